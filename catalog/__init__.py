@@ -1,0 +1,1 @@
+"""Mode catalog data (installed as corruptkit.catalog_data)."""

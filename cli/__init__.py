@@ -1,0 +1,1 @@
+"""corruptkit command-line interface (installed as corruptkit.cli)."""

@@ -1,0 +1,66 @@
+"""Shared camera kernels: honest blending and fast deterministic noise fields.
+
+Noise is regenerated inside kernels from a ``noise_seed`` stored in params, so params stay small
+JSON while a replay still reproduces every byte (the noise is a pure function of the params).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import cv2
+import numpy as np
+from scipy.special import ndtri
+
+from corruptkit.rng import make_rng
+
+__all__ = ["blend", "gaussian_field", "uniform_field", "luminance", "new_noise_seed"]
+
+
+def new_noise_seed(rng: np.random.Generator) -> int:
+    """Draw the seed a kernel will regenerate its noise field from."""
+    return int(rng.integers(0, 2**63 - 1))
+
+
+@functools.cache
+def _normal_lut() -> np.ndarray:
+    # inverse normal CDF at the 65536 uint16 mid-points: a table lookup turns uniform bits into
+    # standard normal samples ~10x faster than numpy's ziggurat at camera sizes
+    u = (np.arange(65536, dtype=np.float64) + 0.5) / 65536.0
+    return ndtri(u).astype(np.float32)
+
+
+def gaussian_field(shape: tuple[int, ...], noise_seed: int) -> np.ndarray:
+    """float32 standard-normal field of ``shape`` (quantised to 16-bit inverse-CDF levels)."""
+    n = int(np.prod(shape))
+    bits = np.frombuffer(make_rng(noise_seed).bytes(2 * n), dtype=np.uint16)
+    return _normal_lut()[bits].reshape(shape)
+
+
+def uniform_field(shape: tuple[int, ...], noise_seed: int) -> np.ndarray:
+    """uint8 uniform field of ``shape``, from the same seed scheme."""
+    n = int(np.prod(shape))
+    return np.frombuffer(make_rng(noise_seed).bytes(n), dtype=np.uint8).reshape(shape)
+
+
+def luminance(image: np.ndarray) -> np.ndarray:
+    """float32 (H, W) Rec. 601 luma in [0, 1] of a uint8 RGB frame."""
+    return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32) * np.float32(1.0 / 255.0)
+
+
+def blend(image: np.ndarray, target: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``image * (1 - M) + target * M``, rounded to uint8, and bit-identical to ``image`` where M == 0.
+
+    Args:
+        image: (H, W, 3) uint8 clean frame.
+        target: (H, W, 3) float32 or uint8, the fully corrupted appearance.
+        mask: (H, W) float32 in [0, 1].
+    """
+    m = mask[..., None]
+    img = image.astype(np.float32)
+    out = img + (target.astype(np.float32, copy=False) - img) * m
+    out = np.clip(out + 0.5, 0, 255).astype(np.uint8)
+    untouched = mask == 0
+    if untouched.any():
+        out[untouched] = image[untouched]
+    return out

@@ -1,0 +1,55 @@
+"""Camera ``signal_drop``: frame-wide blackout, whiteout saturation, or luminance-correlated snow.
+
+Physical fault: the sensor loses power (blackout), is saturated by glare (whiteout), or the readout
+is swamped by snow-like interference whose brightness follows scene luminance, with chromatic jitter.
+Mask: uniform strength s of the failure over the frame; the output is the clean frame blended toward
+the failure field by s, so K = 100 * s exactly (training K 100 means s = 1: nothing of the scene left).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from corruptkit.camera._ops import blend, luminance, new_noise_seed, uniform_field
+from corruptkit.registry import register_mode
+from corruptkit.severity import draw_target
+
+VARIANTS = ("blackout", "whiteout", "snow")
+
+
+def failure_field(image: np.ndarray, variant: str, noise_seed: int) -> np.ndarray:
+    """The fully failed appearance of the frame, float32 (H, W, 3) in [0, 255]."""
+    h, w, _ = image.shape
+    if variant == "blackout":
+        return np.zeros((h, w, 3), np.float32)
+    if variant == "whiteout":
+        return np.full((h, w, 3), 255.0, np.float32)
+    # snow: bright speckle whose density follows luminance, each channel jittered independently
+    u = uniform_field((h, w, 3), noise_seed).astype(np.float32) * np.float32(1.0 / 255.0)
+    lum = luminance(image)[..., None]
+    return np.clip(255.0 * (0.35 + 0.65 * lum) * (0.55 + 0.45 * u) + 60.0 * (u - 0.5), 0, 255).astype(np.float32)
+
+
+@register_mode("camera/signal_drop")
+class SignalDrop:
+    @staticmethod
+    def sample(image: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
+        K = draw_target(SignalDrop.spec.train_K, rng, K_target)
+        variant = VARIANTS[int(rng.integers(len(VARIANTS)))]
+        return {"variant": variant, "strength": K / 100.0, "noise_seed": new_noise_seed(rng)}
+
+    @staticmethod
+    def apply(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        h, w, _ = image.shape
+        s = float(params["strength"])
+        if not 0.0 <= s <= 1.0:
+            raise ValueError(f"params['strength'] must be in [0, 1]; got {s}")
+        variant = params["variant"]
+        if variant not in VARIANTS:
+            raise ValueError(f"params['variant'] must be one of {VARIANTS}; got {variant!r}")
+        mask = np.full((h, w), s, np.float32)
+        if s == 0.0:
+            return image.copy(), mask
+        return blend(image, failure_field(image, variant, int(params["noise_seed"])), mask), mask

@@ -1,0 +1,163 @@
+"""The public corruption API: :func:`corrupt`, :func:`replay` and the :class:`Corruption` record."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from corruptkit.registry import get_mode, validator
+from corruptkit.rng import fresh_seed, make_rng
+from corruptkit.severity import K_TOLERANCE, check_K, severity_of
+
+__all__ = ["Corruption", "corrupt", "replay", "normalise_params"]
+
+
+@dataclass(frozen=True, eq=False)
+class Corruption:
+    """The result of one corruption.
+
+    Attributes:
+        data: the corrupted input, same shape and dtype as the input (for a LiDAR point cloud, the
+            corrupted cloud (N', 4+) float32; see the LiDAR modes).
+        mask: float32 (H, W) in [0, 1], the damage mask M (0 = untouched, 1 = destroyed).
+        K: 100 * mean(M), percent, computed in float64 from ``mask``.
+        K_target: the requested K in percent, or None when K was sampled from the training range.
+        mode: qualified mode name, e.g. ``"camera/motion_blur"``.
+        modality: ``"camera"`` or ``"lidar"``.
+        scope: ``"global"`` or ``"local"``.
+        params: JSON-serialisable parameters; ``replay(x, params)`` reproduces data and mask exactly.
+        seed: the seed the parameters were drawn with (None for a replay).
+        extras: mode-specific companions (e.g. the BEV of a corrupted point cloud).
+    """
+
+    data: np.ndarray
+    mask: np.ndarray
+    K: float
+    K_target: float | None
+    mode: str
+    modality: str
+    scope: str
+    params: dict[str, Any]
+    seed: int | None
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    def record(self) -> dict[str, Any]:
+        """The JSON record (no arrays): mode, modality, scope, K, K_target, seed, params."""
+        return {
+            "mode": self.mode,
+            "modality": self.modality,
+            "scope": self.scope,
+            "K": self.K,
+            "K_target": self.K_target,
+            "seed": self.seed,
+            "params": self.params,
+        }
+
+
+def normalise_params(params: dict[str, Any]) -> dict[str, Any]:
+    """Round-trip params through JSON, so what is applied is exactly what a replay will read."""
+    try:
+        return json.loads(json.dumps(params, allow_nan=False))
+    except (TypeError, ValueError) as exc:  # a mode bug, not a user error
+        raise RuntimeError(f"mode parameters are not plain JSON data: {exc}") from exc
+
+
+def _run(cls: type, x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    out = cls.apply(x, params)
+    data, mask = out[0], out[1]
+    extras = out[2] if len(out) > 2 else {}
+    return data, mask, extras
+
+
+def corrupt(
+    x: np.ndarray,
+    mode: str,
+    K: float | None = None,
+    *,
+    seed: int | None = None,
+    rng: np.random.Generator | None = None,
+) -> Corruption:
+    """Corrupt one frame with one mode.
+
+    Args:
+        x: a camera frame, uint8 (H, W, 3); or a LiDAR BEV, float32 (2, 256, 256); or a LiDAR
+            point cloud, float32 (N, 4+).
+        mode: ``"camera/<name>"`` / ``"lidar/<name>"``, or a bare name where unique.
+        K: target severity in percent (``60.0``); None draws K uniformly from the mode's training range.
+        seed: seed of the parameter draw; a fresh one is drawn (and recorded) when both ``seed`` and
+            ``rng`` are None.
+        rng: a ``numpy.random.Generator`` to draw from instead of ``seed``.
+
+    Returns:
+        Corruption: data, mask, K, K_target, mode, modality, scope, params, seed.
+
+    Raises:
+        TypeError / ValueError: bad input, unknown or ambiguous mode, K not a number in [0, 100].
+        SeverityError: K is outside what the mode can reach on this frame (the message gives the range).
+    """
+    cls = get_mode(mode)
+    x = validator(cls.spec.modality)(x)
+    K_target = None if K is None else check_K(K)
+    if rng is None:
+        if seed is None:
+            seed = fresh_seed()
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise TypeError(f"seed must be a non-negative int; got {seed!r}")
+        seed = int(seed)
+        rng = make_rng(seed)
+    elif not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator; got {type(rng).__name__}")
+    params = cls.sample(x, rng=rng, K_target=K_target)
+    params = normalise_params({"mode": cls.qualified, **params})
+    data, mask, extras = _run(cls, x, params)
+    K_achieved = severity_of(mask)
+    if K_target is not None and not abs(K_achieved - K_target) <= K_TOLERANCE:
+        # a solver that misses is a bug in the mode, never something to hand back silently
+        raise RuntimeError(f"{cls.qualified} reached K={K_achieved:.3f}% for a target of {K_target}%")
+    return Corruption(
+        data=data,
+        mask=mask,
+        K=K_achieved,
+        K_target=K_target,
+        mode=cls.qualified,
+        modality=cls.spec.modality,
+        scope=cls.spec.scope,
+        params=params,
+        seed=seed,
+        extras=extras,
+    )
+
+
+def replay(x: np.ndarray, params: dict[str, Any]) -> Corruption:
+    """Re-apply stored parameters: bit-identical data and mask, no RNG involved.
+
+    Args:
+        x: the same clean input the parameters were drawn for.
+        params: ``Corruption.params`` (or its JSON form, as stored in a shard).
+
+    Raises:
+        TypeError / ValueError: ``params`` is not a dict with a ``"mode"`` entry, or bad input.
+    """
+    if isinstance(params, str):
+        params = json.loads(params)
+    if not isinstance(params, dict) or "mode" not in params:
+        raise TypeError(f"params must be a dict from Corruption.params (with a 'mode' key); got {type(params).__name__}")
+    cls = get_mode(params["mode"])
+    x = validator(cls.spec.modality)(x)
+    params = normalise_params(params)
+    data, mask, extras = _run(cls, x, params)
+    return Corruption(
+        data=data,
+        mask=mask,
+        K=severity_of(mask),
+        K_target=None,
+        mode=cls.qualified,
+        modality=cls.spec.modality,
+        scope=cls.spec.scope,
+        params=params,
+        seed=None,
+        extras=extras,
+    )

@@ -1,0 +1,138 @@
+"""The mode registry: a mode joins by being defined.
+
+A mode is a class decorated with :func:`register_mode` in one file under ``corruptkit/camera/`` or
+``corruptkit/lidar/``. It provides two functions (STYLE.md rule 1):
+
+- ``sample(x, *, rng, K_target) -> params``: draws the mode's random parameters from ``rng`` and
+  solves its strength so that K hits ``K_target`` (percent), or draws K from the catalog's training
+  range when ``K_target`` is None. ``params`` is plain JSON data.
+- ``apply(x, params) -> (data, mask)``: the pure kernel. No RNG; the same params give the same bytes.
+
+All modules of both packages are imported the first time the registry is queried, so dropping a file
+in is all it takes.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+import pkgutil
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import numpy as np
+
+from corruptkit.catalog import ModeSpec, catalog, spec
+
+__all__ = ["Mode", "register_mode", "get_mode", "resolve_name", "modes", "register_modality", "validator"]
+
+
+class Mode(Protocol):
+    """What a registered mode provides (see the module docstring)."""
+
+    qualified: str
+    spec: ModeSpec
+
+    @staticmethod
+    def sample(x: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]: ...
+
+    @staticmethod
+    def apply(x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+_REGISTRY: dict[str, type] = {}
+_VALIDATORS: dict[str, Callable[[Any], np.ndarray]] = {}
+_LOADED = False
+_MODE_PACKAGES = ("corruptkit.camera", "corruptkit.lidar")
+
+
+def register_mode(qualified: str) -> Callable[[type], type]:
+    """Class decorator: register a mode under ``"<modality>/<name>"``.
+
+    The name must have a catalog entry; registering a name twice raises.
+    """
+
+    def deco(cls: type) -> type:
+        if qualified in _REGISTRY:
+            raise ValueError(f"mode {qualified!r} is registered twice ({_REGISTRY[qualified].__module__}, {cls.__module__})")
+        try:
+            cls.spec = spec(qualified)  # type: ignore[attr-defined]
+        except KeyError:
+            raise ValueError(f"mode {qualified!r} has no entry in catalog/{qualified.split('/')[0]}.toml") from None
+        cls.qualified = qualified  # type: ignore[attr-defined]
+        _REGISTRY[qualified] = cls
+        return cls
+
+    return deco
+
+
+def register_modality(modality: str) -> Callable[[Callable[[Any], np.ndarray]], Callable[[Any], np.ndarray]]:
+    """Function decorator: the input validator of a modality (raises TypeError/ValueError)."""
+
+    def deco(fn: Callable[[Any], np.ndarray]) -> Callable[[Any], np.ndarray]:
+        _VALIDATORS[modality] = fn
+        return fn
+
+    return deco
+
+
+def _load() -> None:
+    global _LOADED
+    if _LOADED:
+        return
+    _LOADED = True
+    importlib.import_module("corruptkit.inputs")  # registers the modality validators
+    for pkg_name in _MODE_PACKAGES:
+        pkg = importlib.import_module(pkg_name)
+        for info in pkgutil.iter_modules(pkg.__path__):
+            if not info.name.startswith("_"):
+                importlib.import_module(f"{pkg_name}.{info.name}")
+
+
+def modes() -> dict[str, type]:
+    """All registered modes, qualified name -> mode class, in catalog order."""
+    _load()
+    order = [s.qualified for s in catalog()]
+    return {q: _REGISTRY[q] for q in sorted(_REGISTRY, key=lambda q: order.index(q) if q in order else len(order))}
+
+
+def validator(modality: str) -> Callable[[Any], np.ndarray]:
+    _load()
+    return _VALIDATORS[modality]
+
+
+def resolve_name(name: object) -> str:
+    """Resolve a mode name to its qualified form.
+
+    Accepts ``"camera/motion_blur"``, a bare name where it is unique (``"frustum_occlusion"``) and the
+    paper's short names (``"local_exp"``).
+
+    Raises:
+        TypeError: ``name`` is not a string.
+        ValueError: unknown (with close matches) or ambiguous (listing the candidates).
+    """
+    if not isinstance(name, str):
+        raise TypeError(f"mode must be a string such as 'camera/motion_blur'; got {type(name).__name__} {name!r}")
+    registered = modes()
+    if name in registered:
+        return name
+    bare = name.split("/", 1)[-1]
+    prefix = name.split("/", 1)[0] if "/" in name else None
+    hits = [
+        q
+        for q, cls in registered.items()
+        if bare in (cls.spec.name, cls.spec.short_name) and (prefix is None or cls.spec.modality == prefix)
+    ]
+    if len(hits) == 1:
+        return hits[0]
+    if len(hits) > 1:
+        raise ValueError(f"mode {name!r} is ambiguous: write one of {', '.join(hits)}")
+    vocabulary = list(registered) + sorted({c.spec.name for c in registered.values()})
+    close = difflib.get_close_matches(name, vocabulary, n=3, cutoff=0.5)
+    hint = f"; did you mean {', '.join(close)}?" if close else f"; known modes: {', '.join(registered)}"
+    raise ValueError(f"unknown mode {name!r}{hint}")
+
+
+def get_mode(name: object) -> type:
+    """The registered mode class for a (possibly bare) name; see :func:`resolve_name`."""
+    return modes()[resolve_name(name)]

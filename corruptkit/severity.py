@@ -1,0 +1,133 @@
+"""Severity solving: find the extent parameter that makes a mode hit a requested K.
+
+Every mode exposes one scalar *strength* s on which its mask, and so K, is monotone non-decreasing.
+:func:`solve_strength` brackets the target between the lowest and highest strength, raises
+:class:`~corruptkit.errors.SeverityError` with the feasible range when the target lies outside, and
+otherwise runs a safeguarded regula falsi (Illinois) to within the tolerance. K functions passed here
+should be cheap (mask only), since they are evaluated a handful of times.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from corruptkit.errors import SeverityError
+
+__all__ = ["K_TOLERANCE", "SOLVE_TOLERANCE", "solve_strength", "severity_of", "check_K", "draw_target"]
+
+#: The contract: an achieved K is within this many percentage points of the target.
+K_TOLERANCE = 0.25
+#: What the solver aims for, leaving headroom under :data:`K_TOLERANCE`.
+SOLVE_TOLERANCE = 0.05
+
+
+def severity_of(mask: np.ndarray) -> float:
+    """K = 100 * mean(M), computed in float64 from the mask exactly as given."""
+    return float(100.0 * np.mean(mask, dtype=np.float64))
+
+
+def check_K(K: object, name: str = "K") -> float:
+    """Validate a requested severity in percent and return it as float.
+
+    Raises:
+        TypeError: ``K`` is not a real number.
+        ValueError: ``K`` is NaN, infinite, or outside [0, 100].
+    """
+    if isinstance(K, bool) or not isinstance(K, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a number in percent (0-100); got {type(K).__name__} {K!r}")
+    Kf = float(K)
+    if not math.isfinite(Kf) or not 0.0 <= Kf <= 100.0:
+        raise ValueError(f"{name} must be a finite percentage in [0, 100]; got {K!r}")
+    return Kf
+
+
+def solve_strength(
+    K_of: Callable[[float], float],
+    K_target: float,
+    lo: float,
+    hi: float,
+    *,
+    mode: str,
+    tol: float = SOLVE_TOLERANCE,
+    max_iter: int = 60,
+    K_lo: float | None = None,
+    K_hi: float | None = None,
+) -> float:
+    """Return a strength s in [lo, hi] with ``|K_of(s) - K_target| <= tol``.
+
+    Args:
+        K_of: strength -> K (percent), monotone non-decreasing on [lo, hi].
+        K_target: the requested K, percent.
+        lo, hi: the strength range the mode allows.
+        mode: qualified mode name, for the error message.
+        tol: target tolerance in percentage points.
+        K_lo, K_hi: ``K_of(lo)`` and ``K_of(hi)`` when the caller already knows them.
+
+    Raises:
+        SeverityError: ``K_target`` lies outside [K_of(lo), K_of(hi)] by more than ``tol``.
+    """
+    f_lo = K_of(lo) if K_lo is None else K_lo
+    if abs(f_lo - K_target) <= tol:
+        return lo
+    f_hi = K_of(hi) if K_hi is None else K_hi
+    if abs(f_hi - K_target) <= tol:
+        return hi
+    if not f_lo < K_target < f_hi:
+        raise SeverityError(mode, K_target, (f_lo, f_hi))
+    a, b, fa, fb = lo, hi, f_lo - K_target, f_hi - K_target
+    side = 0
+    best_s, best_err = lo, abs(fa)
+    for _ in range(max_iter):
+        s = b - fb * (b - a) / (fb - fa) if fb != fa else 0.5 * (a + b)
+        # keep the step well inside the bracket, so plateaus cannot stall the search
+        width = b - a
+        s = min(max(s, a + 0.02 * width), b - 0.02 * width)
+        fs = K_of(s) - K_target
+        if abs(fs) < best_err:
+            best_s, best_err = s, abs(fs)
+        if abs(fs) <= tol:
+            return s
+        if fs > 0:
+            b, fb = s, fs
+            if side == -1:
+                fa *= 0.5
+            side = -1
+        else:
+            a, fa = s, fs
+            if side == 1:
+                fb *= 0.5
+            side = 1
+        if b - a <= 1e-12 * max(1.0, abs(hi - lo)):
+            break
+    if best_err <= tol:
+        return best_s
+    # K jumps across the target (a discontinuity at this strength): report what is reachable nearby.
+    closest = K_of(best_s)
+    raise SeverityError(
+        mode, K_target, (f_lo, f_hi), why=f"K jumps across the target here; closest reachable {closest:.2f}%"
+    )
+
+
+def draw_target(
+    train_K: tuple[float, float],
+    rng: np.random.Generator,
+    K_target: float | None,
+    feasible: tuple[float, float] | None = None,
+) -> float:
+    """The K a sampler should solve for.
+
+    The caller's target when given; otherwise a draw uniform over the training range, clipped into
+    ``feasible`` (the range reachable on this frame) so that an untargeted draw never fails.
+    Always consumes one uniform draw from ``rng`` so streams stay aligned whether or not a target is given.
+    """
+    lo, hi = train_K
+    u = rng.uniform()
+    if K_target is not None:
+        return K_target
+    K = lo + u * (hi - lo)
+    if feasible is not None:
+        K = min(max(K, feasible[0]), feasible[1])
+    return K

@@ -1,0 +1,1 @@
+"""Scene sources: synthetic scene, readers, BEV encoders (installed as corruptkit.datasets)."""
