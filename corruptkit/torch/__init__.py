@@ -1,1 +1,35 @@
-"""corruptkit/torch"""
+"""PyTorch side of corruptkit: the VG-SAF reference model, its losses, and shard/augmentation datasets.
+
+Needs the optional extra ``corruptkit[torch]``; ``import corruptkit`` alone never imports torch.
+"""
+
+from __future__ import annotations
+
+from corruptkit.torch.config import BackboneConfig, VGSAFConfig, configs, get_config
+from corruptkit.torch.model import (
+    CameraOutput,
+    FusionOutput,
+    LidarOutput,
+    VGSAF,
+    VGSAFOutput,
+    freeze_batchnorm_stats,
+    pool_variance,
+    split_batch,
+    variance_guided_attention,
+)
+
+__all__ = [
+    "BackboneConfig",
+    "CameraOutput",
+    "FusionOutput",
+    "LidarOutput",
+    "VGSAF",
+    "VGSAFConfig",
+    "VGSAFOutput",
+    "configs",
+    "freeze_batchnorm_stats",
+    "get_config",
+    "pool_variance",
+    "split_batch",
+    "variance_guided_attention",
+]
