@@ -1,0 +1,101 @@
+"""Benchmarks of the scene sources: BEV encoding of a 120k-point scan and one synthetic frame.
+
+Run: ``.venv/bin/python benchmarks/bench_scene.py [--repeat N] [--json]``. Single-threaded numpy work;
+every figure is the median (and minimum) wall time over ``--repeat`` runs after one warm-up.
+Targets (issue 3): encode_bev <= 3 ms for a 120k-point scan; camera + LiDAR of one synthetic frame
+<= 100 ms on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from corruptkit.datasets import bev
+
+KITTI_BIN = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "kitti" / "000000" / "velodyne.bin"
+
+
+def _time(fn: Callable[[], Any], repeat: int) -> dict[str, float]:
+    fn()
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return {"median_ms": 1e3 * float(np.median(ts)), "min_ms": 1e3 * float(np.min(ts)), "runs": repeat}
+
+
+def scan_120k() -> tuple[np.ndarray, str]:
+    """The KITTI scan (115k points) topped up to 120k by repeating points, or a synthetic ring cloud."""
+    if KITTI_BIN.exists():
+        pts = np.fromfile(KITTI_BIN, np.float32).reshape(-1, 4)
+        pts = np.concatenate([pts, pts[: 120_000 - len(pts)]]) if len(pts) < 120_000 else pts[:120_000]
+        return np.ascontiguousarray(pts), "KITTI 000000 (+ repeated points to 120k)"
+    rng = np.random.Generator(np.random.PCG64(0))
+    r, az = rng.uniform(2, 80, 120_000), rng.uniform(-np.pi, np.pi, 120_000)
+    z = np.where(rng.uniform(size=r.size) < 0.6, -1.73, rng.uniform(-1.7, 2.0, r.size))
+    pts = np.stack([r * np.cos(az), r * np.sin(az), z, rng.uniform(0, 1, r.size)], 1).astype(np.float32)
+    return pts, "synthetic ring cloud"
+
+
+def bench_bev(repeat: int = 200) -> dict[str, Any]:
+    pts, what = scan_120k()
+    rows, cols, valid = bev.cell_index(pts)
+    h = np.maximum(pts[valid, 2] + np.float32(1.73), 0)
+
+    def naive() -> None:
+        out = np.zeros((256, 256), np.float32)
+        np.maximum.at(out, (rows[valid], cols[valid]), h)
+
+    return {
+        "scan": what,
+        "points": int(len(pts)),
+        "encode_bev": _time(lambda: bev.encode_bev(pts, ground_z=-1.73), repeat),
+        "encode_transfuser": _time(lambda: bev.encode_transfuser(pts, ground_z=-1.73), repeat),
+        "estimate_ground_z": _time(lambda: bev.estimate_ground_z(pts), max(5, repeat // 10)),
+        "naive_maximum_at_max_only": _time(naive, max(5, repeat // 4)),
+    }
+
+
+def bench_synthetic(repeat: int = 10) -> dict[str, Any]:
+    from corruptkit.datasets import synthetic
+
+    synthetic.render(0)  # builds and caches the scene of seed 0
+
+    def frame() -> None:
+        synthetic.render(0, with_labels=False)
+
+    res = {"camera_plus_lidar_160x704_64beams": _time(frame, repeat)}
+    res["full_frame_with_labels"] = _time(lambda: synthetic.render(0), repeat)
+    t0 = time.perf_counter()
+    synthetic.render(12345)  # a fresh seed: scene construction included
+    res["first_frame_of_new_seed_ms"] = 1e3 * (time.perf_counter() - t0)
+    return res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=200, help="timed runs of the BEV encoders")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--skip-synthetic", action="store_true")
+    args = ap.parse_args()
+    res: dict[str, Any] = {"bev": bench_bev(args.repeat)}
+    if not args.skip_synthetic:
+        res["synthetic"] = bench_synthetic(max(5, args.repeat // 20))
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return
+    for group, vals in res.items():
+        for k, v in vals.items():
+            print(f"{group:10s} {k:38s} {v}")
+
+
+if __name__ == "__main__":
+    main()
