@@ -1,5 +1,5 @@
 """Schedules of a training run: the paper's epochs mapped onto any run length, the optimizer and its
-cosine decay, and the BatchNorm freeze.
+cosine decay. (The BatchNorm freeze itself is ``corruptkit.torch.freeze_batchnorm_stats``.)
 
 Epoch mapping. The paper trains perception for N = 140 epochs (phases at 45 / 65 / 90) and fusion
 for N = 100 (20 / 40 / 60). A run of E epochs maps its epoch e (1-based) to the paper epoch at the
@@ -16,16 +16,16 @@ from typing import Any
 import torch
 
 from corruptkit.catalog import curriculum_constants
+from corruptkit.curriculum import FusionSchedule, PerceptionSchedule
 
 __all__ = [
     "paper_total",
     "paper_epoch",
-    "phase_at",
+    "schedule",
     "phase_epochs",
     "make_optimizer",
     "make_scheduler",
     "batchnorm_layers",
-    "set_train_mode",
     "CLIP_NORM",
     "LEARNING_RATE",
 ]
@@ -63,26 +63,23 @@ def paper_epoch(epoch: int, epochs: int, stage: str) -> float:
         raise ValueError(f"epochs must be an int >= 1; got {epochs!r}")
     if not isinstance(epoch, int) or not 1 <= epoch <= epochs:
         raise ValueError(f"epoch must be an int in [1, {epochs}]; got {epoch!r}")
-    return epoch * paper_total(stage) / epochs
+    # never below paper epoch 1, where the schedules start (a run longer than the paper's)
+    return max(1.0, epoch * paper_total(stage) / epochs)
 
 
-def phase_at(paper_e: float, stage: str) -> int:
-    """The curriculum phase (1-4) at a (possibly fractional) paper epoch: phase 1 while e <= P1,
-    2 while e <= P2, 3 while e <= P3, 4 after."""
+def schedule(stage: str) -> PerceptionSchedule | FusionSchedule:
+    """The stage's reference curriculum (``corruptkit.curriculum``), read from the catalog."""
     _check_stage(stage)
-    c = curriculum_constants()[stage]
-    for phase, bound in ((1, c["P1"]), (2, c["P2"]), (3, c["P3"])):
-        if paper_e <= bound:
-            return phase
-    return 4
+    return PerceptionSchedule.from_catalog() if stage == "perception" else FusionSchedule.from_catalog()
 
 
 def phase_epochs(epochs: int, stage: str) -> dict[int, list[int]]:
-    """Which run epochs fall in each phase, e.g. ``{1: [1, 2, 3, 4], 2: [5, 6], ...}`` (phases a
-    short run skips map to an empty list)."""
+    """Which run epochs fall in each curriculum phase, e.g. ``{1: [1, 2, 3, 4], 2: [5, 6], ...}``
+    (a phase that a short run skips maps to an empty list)."""
+    sched = schedule(stage)
     out: dict[int, list[int]] = {1: [], 2: [], 3: [], 4: []}
     for e in range(1, epochs + 1):
-        out[phase_at(paper_epoch(e, epochs, stage), stage)].append(e)
+        out[sched.phase(paper_epoch(e, epochs, stage))].append(e)
     return out
 
 
@@ -106,13 +103,3 @@ def make_scheduler(optimizer: torch.optim.Optimizer, total_steps: int) -> torch.
 def batchnorm_layers(module: torch.nn.Module) -> list[torch.nn.modules.batchnorm._BatchNorm]:
     """Every BatchNorm layer (1d/2d/3d, sync) inside ``module``."""
     return [m for m in module.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
-
-
-def set_train_mode(module: torch.nn.Module, *, freeze_bn: bool) -> None:
-    """Put ``module`` in training mode; with ``freeze_bn`` every BatchNorm layer goes to eval mode,
-    so it normalises with (and no longer updates) its running statistics while its affine weight and
-    bias keep receiving gradients (Supplementary S6-B)."""
-    module.train()
-    if freeze_bn:
-        for bn in batchnorm_layers(module):
-            bn.eval()
