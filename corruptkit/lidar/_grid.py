@@ -1,0 +1,69 @@
+"""Per-grid constants every LiDAR mode shares, computed once from :mod:`corruptkit.datasets.bev`.
+
+The BEV geometry (cell centres, normalised range) is defined in one place, the encoder; this module
+only derives what the fault kernels need from it (azimuth of every cell, its angular width, a radial
+histogram for cheap severity solving) and caches it, so no kernel recomputes trigonometry per call.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from corruptkit.datasets.bev import GRID_SIZE, PX_PER_M, cell_centres, normalised_range
+
+__all__ = ["Grid", "grid", "N_CELLS", "GRID_SIZE", "PX_PER_M"]
+
+N_CELLS = GRID_SIZE * GRID_SIZE
+_RADIAL_BINS = 1024
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Read-only per-cell constants of the 256 x 256 BEV grid.
+
+    Attributes:
+        r: float32 (256, 256) normalised range of each cell centre, in (0, 1).
+        r_flat: float32 (65536,) the same, raveled.
+        azimuth: float32 (256, 256) angle of the cell centre from straight ahead, radians, positive
+            to the left (atan2(y, x)), in (-pi/2, pi/2).
+        ang_width: float32 (256, 256) angle the cell subtends at the sensor (one cell side over its
+            distance, capped at pi), radians; the width of an anti-aliased angular edge there.
+        radial_r, radial_w: float64 (B,) mean normalised range and cell fraction of each bin of a
+            fine radial histogram: ``mean(f(r)) ~= sum(radial_w * f(radial_r))`` for smooth ``f``.
+    """
+
+    r: np.ndarray
+    r_flat: np.ndarray
+    azimuth: np.ndarray
+    ang_width: np.ndarray
+    radial_r: np.ndarray
+    radial_w: np.ndarray
+
+
+@functools.cache
+def grid() -> Grid:
+    """The cached :class:`Grid` (built on first use, ~5 ms)."""
+    x, y = cell_centres()
+    r = normalised_range()
+    az = np.arctan2(y, x).astype(np.float32)
+    dist_cells = np.hypot(x, y) * PX_PER_M
+    width = np.minimum(1.0 / dist_cells, np.pi).astype(np.float32)
+    rf = r.astype(np.float64).ravel()
+    bins = np.minimum((rf * _RADIAL_BINS).astype(np.int64), _RADIAL_BINS - 1)
+    counts = np.bincount(bins, minlength=_RADIAL_BINS).astype(np.float64)
+    sums = np.bincount(bins, weights=rf, minlength=_RADIAL_BINS)
+    keep = counts > 0
+    arrays = [r, r.ravel(), az, width]
+    for a in arrays:
+        a.setflags(write=False)
+    return Grid(
+        r=r,
+        r_flat=r.ravel(),
+        azimuth=az,
+        ang_width=width,
+        radial_r=sums[keep] / counts[keep],
+        radial_w=counts[keep] / N_CELLS,
+    )

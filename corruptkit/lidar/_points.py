@@ -1,0 +1,83 @@
+"""Shared plumbing of the point-level LiDAR modes: ground plane, per-point uniforms, the result.
+
+A point-level mode drops some of the cloud's points, appends false returns, and reports
+
+- ``data``: the corrupted cloud, float32 (N', C) with the input's column count: kept input points
+  first (in input order), then the false returns (extra columns 0);
+- ``mask``: the BEV-grid damage mask, float32 (256, 256), with the same meaning as the mode's
+  BEV-level mask, so K is comparable between the two forms;
+- ``extras``: ``bev`` / ``occupancy`` (the corrupted cloud encoded with
+  :func:`corruptkit.datasets.bev.encode_bev` at the recorded ``ground_z``), ``point_damage``
+  (float32 (N',): the fault's damage at each output point, 1 for a false return) and ``kept``
+  (bool (N,): which input points survive).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from corruptkit.datasets.bev import check_points, encode_bev, estimate_ground_z
+from corruptkit.lidar._returns import Appearance, false_points
+from corruptkit.rng import make_rng
+
+__all__ = ["ground_of", "uniform16", "finish", "checked_points"]
+
+#: Points used to fit the ground plane (a strided subset: the fit is a plane, 8k returns pin it).
+_GROUND_SAMPLE = 8192
+
+
+def checked_points(points: np.ndarray) -> np.ndarray:
+    """The cloud checked for the encoder (intensity in [0, 1]); raises ValueError otherwise."""
+    return check_points(points, name="lidar")
+
+
+def ground_of(points: np.ndarray) -> float:
+    """z of the ground plane in the sensor frame, fitted deterministically on a strided subset.
+
+    Clouds too sparse for the plane fit (fewer than 50 returns 2.5-30 m from the sensor) take the
+    lowest return as the ground. The value is stored in params, so replay never refits.
+    """
+    stride = max(1, points.shape[0] // _GROUND_SAMPLE)
+    try:
+        return float(estimate_ground_z(points[::stride]))
+    except ValueError:
+        return float(points[:, 2].min())
+
+
+def uniform16(n: int, seed: Any) -> np.ndarray:
+    """n uniform uint16 values from ``seed`` (raw PCG64 output: ~5x faster than ``rng.random``)."""
+    raw = make_rng(seed).bit_generator.random_raw((n + 3) // 4)
+    return raw.view(np.uint16)[:n]
+
+
+def finish(
+    points: np.ndarray,
+    keep: np.ndarray,
+    damage: np.ndarray | float,
+    false_cells: np.ndarray,
+    look_seed: Any,
+    look: Appearance,
+    ground_z: float,
+    mask: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """Assemble a point-level result.
+
+    Args:
+        points: the clean cloud (N, C) float32.
+        keep: bool (N,), input points that survive.
+        damage: the fault's damage at every input point, (N,) or a scalar.
+        false_cells: flat BEV cell indices that receive one false return each.
+        look_seed, look: seed and appearance of the false returns.
+        ground_z: ground plane z used for the false returns' height and for the encoding.
+        mask: the (256, 256) float32 grid mask.
+    """
+    kept_idx = np.flatnonzero(keep)
+    fake = false_points(false_cells, look_seed, look, ground_z, points.shape[1])
+    data = np.concatenate([np.take(points, kept_idx, axis=0), fake], axis=0)
+    dmg = np.empty(data.shape[0], np.float32)
+    dmg[: kept_idx.size] = damage[kept_idx] if isinstance(damage, np.ndarray) else damage
+    dmg[kept_idx.size :] = 1.0
+    bev, occupancy = encode_bev(data, ground_z=ground_z)
+    return data, mask, {"bev": bev, "occupancy": occupancy, "point_damage": dmg, "kept": keep}
