@@ -1,0 +1,365 @@
+"""Training losses of VG-SAF (main paper III-D/III-E, Supplementary S4 and S5).
+
+Perception (per expert, tasks T_rgb = {seg, dep}, T_lid = {bev, det}):
+
+- L_het(y^, y; V) = a (l(y^, y) / V + log V), a = 1/2, with l the cross-entropy (segmentation), the
+  squared error (depth: the Gaussian NLL with V = sigma**2) or the CenterNet focal loss (heatmap);
+  the sparse box regression uses the Laplace NLL |y^ - y| / b + log b.
+- L_sup = L_het(clean) + lambda_sup * W (.) L_het(noisy), W = 1 - M, lambda_sup = 1.
+- L_con = W (.) KL(P_n || sg(P_c)) for the classification heads (softmax for segmentation, per-class
+  Bernoulli for the heatmap), W (.) (y^_n - sg(y^_c))**2 for depth and boxes.
+- L_cal = SmoothL1(log V_n, sg(log V_c) + alpha M), alpha = 3 for the cross-entropy heads and depth,
+  4.6 for the focal-loss heatmap (SmoothL1 with beta = 1).
+- L_percep = sum L_sup + lambda_con(e) sum L_con + lambda_cal(e) sum L_cal.
+
+Reductions: dense terms are means over all head cells (a W-weighted mean still divides by the number of
+cells, so supervision shrinks as damage grows); the CenterNet supervised terms (heatmap and boxes) use
+CenterNet's sum / num_pos, num_pos the number of object-centre cells (at least 1).
+
+Masks: M arrives at input resolution (N, H, W) and the heads sit at (H/4, W/4). :func:`resize_mask`
+brings it there by area averaging: a head cell's M is the mean damage of the input pixels it covers,
+which keeps K = 100 mean(M) unchanged when the sizes divide. ``mode="max"`` gives the worst-case
+alternative. Label maps go to head resolution with :func:`resize_labels` (nearest).
+
+Fusion: L_wp = mean_t(||y^_t - y_t||_1 / V_wp + 2 log V_wp), L_tb = mean over clean samples of
+(t_rgb - 1/2)**2, L_fusion = L_wp + lambda_tb L_tb, lambda_tb = 0.5.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from corruptkit.torch.model.experts import CameraOutput, LidarOutput
+
+__all__ = [
+    "ALPHA_CE",
+    "ALPHA_FOCAL",
+    "CameraTargets",
+    "LidarTargets",
+    "calibration_loss",
+    "camera_perception_loss",
+    "centernet_focal_map",
+    "consistency_bernoulli_kl",
+    "consistency_kl",
+    "consistency_sq",
+    "fusion_loss",
+    "het_map",
+    "laplace_nll",
+    "lidar_perception_loss",
+    "resize_labels",
+    "resize_mask",
+    "trust_balance_loss",
+    "waypoint_loss",
+]
+
+#: alpha of L_cal for the cross-entropy (and depth) heads: a 20x variance ratio at M = 1.
+ALPHA_CE = 3.0
+#: alpha of L_cal for the focal-loss CenterNet heatmap: a 100x ratio at M = 1.
+ALPHA_FOCAL = 4.6
+HET_SCALE = 0.5
+
+
+# ----------------------------------------------------------------------------- masks and labels
+def resize_mask(M: torch.Tensor, size: tuple[int, int], mode: str = "area") -> torch.Tensor:
+    """Bring a damage mask (N, H, W) in [0, 1] to a head's (h, w).
+
+    Args:
+        M: (N, H, W) float mask at input resolution (or already at ``size``: returned as float).
+        size: (h, w) of the head.
+        mode: ``"area"`` (mean damage of the covered input pixels) or ``"max"`` (worst pixel).
+
+    Raises:
+        ValueError: ``M`` is not (N, H, W) or ``mode`` is unknown.
+    """
+    if not isinstance(M, torch.Tensor) or M.ndim != 3:
+        got = tuple(M.shape) if isinstance(M, torch.Tensor) else type(M).__name__
+        raise ValueError(f"M must be a tensor (N, H, W); got {got}")
+    if mode not in ("area", "max"):
+        raise ValueError(f"mode must be 'area' or 'max'; got {mode!r}")
+    M = M.float()
+    if tuple(M.shape[-2:]) == tuple(size):
+        return M
+    pool = F.adaptive_avg_pool2d if mode == "area" else F.adaptive_max_pool2d
+    return pool(M[:, None], size)[:, 0]
+
+
+def resize_labels(labels: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """Nearest resampling of an integer label map (N, H, W) to (N, h, w)."""
+    if tuple(labels.shape[-2:]) == tuple(size):
+        return labels
+    return F.interpolate(labels[:, None].float(), size=size, mode="nearest")[:, 0].to(labels.dtype)
+
+
+def _weights(W: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
+    return torch.ones_like(like) if W is None else W.to(like.dtype)
+
+
+# ----------------------------------------------------------------------------- elementary terms
+def het_map(ell: torch.Tensor, V: torch.Tensor, a: float = HET_SCALE) -> torch.Tensor:
+    """Per-cell loss attenuation a (ell / V + log V) (eq. gnll); same shape as ``ell``."""
+    return a * (ell / V + torch.log(V))
+
+
+def laplace_nll(pred: torch.Tensor, target: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Per-element Laplace NLL |pred - target| / b + log b (Supplementary eq. S-lapnll)."""
+    return (pred - target).abs() / b + torch.log(b)
+
+
+def centernet_focal_map(logits: torch.Tensor, target: torch.Tensor, alpha: float = 2.0, beta: float = 4.0) -> torch.Tensor:
+    """CenterNet's penalty-reduced focal loss per cell, summed over classes.
+
+    ``-(1-p)^alpha log p`` where the Gaussian-splatted target is 1 (object centres) and
+    ``-(1-y)^beta p^alpha log(1-p)`` elsewhere, p = sigmoid(logits) (Zhou et al., 2019).
+
+    Args:
+        logits: (N, K, h, w) heatmap logits. target: (N, K, h, w) in [0, 1].
+
+    Returns:
+        (N, h, w) focal loss per cell (not yet normalised).
+    """
+    log_p = F.logsigmoid(logits)
+    log_1p = F.logsigmoid(-logits)
+    p = log_p.exp()
+    pos = target.eq(1).to(logits.dtype)
+    pos_term = -((1 - p) ** alpha) * log_p * pos
+    neg_term = -((1 - target) ** beta) * (p**alpha) * log_1p * (1 - pos)
+    return (pos_term + neg_term).sum(1)
+
+
+def consistency_kl(logits_n: torch.Tensor, logits_c: torch.Tensor, W: torch.Tensor | None = None) -> torch.Tensor:
+    """W (.) KL(P_n || sg(P_c)) over a softmax class axis 1, mean over cells (eq. S-concls)."""
+    log_pn = F.log_softmax(logits_n, dim=1)
+    log_pc = F.log_softmax(logits_c.detach(), dim=1)
+    kl = (log_pn.exp() * (log_pn - log_pc)).sum(1)
+    return (_weights(W, kl) * kl).mean()
+
+
+def consistency_bernoulli_kl(logits_n: torch.Tensor, logits_c: torch.Tensor, W: torch.Tensor | None = None) -> torch.Tensor:
+    """W (.) KL(Bern(p_n) || sg(Bern(p_c))) summed over sigmoid classes (axis 1), mean over cells."""
+    lc = logits_c.detach()
+    pn = torch.sigmoid(logits_n)
+    kl = pn * (F.logsigmoid(logits_n) - F.logsigmoid(lc)) + (1 - pn) * (F.logsigmoid(-logits_n) - F.logsigmoid(-lc))
+    kl = kl.sum(1)
+    return (_weights(W, kl) * kl).mean()
+
+
+def consistency_sq(y_n: torch.Tensor, y_c: torch.Tensor, W: torch.Tensor | None = None) -> torch.Tensor:
+    """W (.) (y^_n - sg(y^_c))**2, mean over all elements (eq. S-conreg).
+
+    ``W`` is (N, h, w); for a multi-channel ``y`` (N, R, h, w) it is broadcast over channels.
+    """
+    sq = (y_n - y_c.detach()) ** 2
+    if W is None:
+        return sq.mean()
+    W = W.to(sq.dtype)
+    return ((W[:, None] if W.ndim == sq.ndim - 1 else W) * sq).mean()
+
+
+def calibration_loss(V_n: torch.Tensor, V_c: torch.Tensor, M: torch.Tensor, alpha: float) -> torch.Tensor:
+    """Cross-branch dense distillation SmoothL1(log V_n, sg(log V_c) + alpha M), mean (eq. calloss)."""
+    target = torch.log(V_c).detach() + alpha * M.to(V_n.dtype)
+    return F.smooth_l1_loss(torch.log(V_n), target)
+
+
+def _sup(het_c: torch.Tensor, het_n: torch.Tensor | None, W: torch.Tensor | None, lambda_sup: float, norm: float | torch.Tensor | None) -> torch.Tensor:
+    # L_sup = L_het(clean) + lambda_sup W (.) L_het(noisy), each reduced the same way
+    def reduce(x: torch.Tensor) -> torch.Tensor:
+        return x.mean() if norm is None else x.sum() / norm
+
+    loss = reduce(het_c)
+    if het_n is not None:
+        loss = loss + lambda_sup * reduce(_weights(W, het_n) * het_n)
+    return loss
+
+
+# ----------------------------------------------------------------------------- perception
+@dataclass
+class CameraTargets:
+    """Camera labels at head resolution: seg (N, h, w) int64 class ids, depth (N, h, w) in [0, 1]."""
+
+    seg: torch.Tensor
+    depth: torch.Tensor
+
+
+@dataclass
+class LidarTargets:
+    """LiDAR labels at head resolution.
+
+    Attributes:
+        bev: (N, h, w) int64 BEV classes.
+        heatmap: (N, K, h, w) Gaussian-splatted centre heatmap in [0, 1] (1 exactly at centres).
+        boxes: (N, R, h, w) regression targets, read where ``heatmap`` has a centre.
+    """
+
+    bev: torch.Tensor
+    heatmap: torch.Tensor
+    boxes: torch.Tensor
+
+
+def _branch_masks(M: torch.Tensor | None, size: tuple[int, int], mode: str) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    if M is None:
+        return None, None
+    Mh = resize_mask(M, size, mode)
+    return Mh, 1.0 - Mh
+
+
+def camera_perception_loss(
+    clean: CameraOutput,
+    targets: CameraTargets,
+    noisy: CameraOutput | None = None,
+    M: torch.Tensor | None = None,
+    *,
+    lambda_con: float = 0.0,
+    lambda_cal: float = 0.0,
+    lambda_sup: float = 1.0,
+    mask_mode: str = "area",
+) -> dict[str, torch.Tensor]:
+    """L_percep of the camera expert, T_rgb = {seg, dep} (eq. totalpercep).
+
+    Args:
+        clean: predictions of the clean half (or of the single Phase-1 branch).
+        targets: labels at head resolution.
+        noisy: predictions of the noisy half of a [clean | noisy] batch; None in Phase 1.
+        M: (N, H, W) damage masks of the noisy half (any resolution; resized by ``mask_mode``).
+        lambda_con, lambda_cal: the curriculum weights of the epoch.
+
+    Returns:
+        dict with ``total`` and each term: ``sup_seg``, ``sup_dep``, ``con_seg``, ``con_dep``,
+        ``cal_seg``, ``cal_dep`` (the latter four are zero without a noisy branch).
+    """
+    size = tuple(clean.seg_logits.shape[-2:])
+    if noisy is not None and M is None:
+        raise ValueError("M must be given with a noisy branch (the noisy half's damage masks (N, H, W))")
+    Mh, W = _branch_masks(M, size, mask_mode)
+
+    def het_seg(out: CameraOutput) -> torch.Tensor:
+        return het_map(F.cross_entropy(out.seg_logits, targets.seg, reduction="none"), out.V_seg)
+
+    def het_dep(out: CameraOutput) -> torch.Tensor:
+        return het_map((out.depth - targets.depth) ** 2, out.V_dep)
+
+    terms = {
+        "sup_seg": _sup(het_seg(clean), het_seg(noisy) if noisy is not None else None, W, lambda_sup, None),
+        "sup_dep": _sup(het_dep(clean), het_dep(noisy) if noisy is not None else None, W, lambda_sup, None),
+    }
+    zero = clean.V_seg.new_zeros(())
+    if noisy is not None:
+        terms["con_seg"] = consistency_kl(noisy.seg_logits, clean.seg_logits, W)
+        terms["con_dep"] = consistency_sq(noisy.depth, clean.depth, W)
+        terms["cal_seg"] = calibration_loss(noisy.V_seg, clean.V_seg, Mh, ALPHA_CE)
+        terms["cal_dep"] = calibration_loss(noisy.V_dep, clean.V_dep, Mh, ALPHA_CE)
+    else:
+        terms.update(con_seg=zero, con_dep=zero, cal_seg=zero, cal_dep=zero)
+    terms["total"] = (
+        terms["sup_seg"] + terms["sup_dep"]
+        + lambda_con * (terms["con_seg"] + terms["con_dep"])
+        + lambda_cal * (terms["cal_seg"] + terms["cal_dep"])
+    )
+    return terms
+
+
+def lidar_perception_loss(
+    clean: LidarOutput,
+    targets: LidarTargets,
+    noisy: LidarOutput | None = None,
+    M: torch.Tensor | None = None,
+    *,
+    lambda_con: float = 0.0,
+    lambda_cal: float = 0.0,
+    lambda_sup: float = 1.0,
+    mask_mode: str = "area",
+) -> dict[str, torch.Tensor]:
+    """L_percep of the LiDAR expert, T_lid = {bev, det} (eq. totalpercep).
+
+    The detection task is the heatmap (focal L_het with V_det, sum / num_pos) plus the box regression
+    (Laplace NLL with V_box at centre cells, sum / num_pos); its consistency term covers both, its
+    calibration term the dense V_det (alpha = 4.6).
+
+    Returns:
+        dict with ``total``, ``sup_bev``, ``sup_det``, ``con_bev``, ``con_det``, ``cal_bev``, ``cal_det``.
+    """
+    size = tuple(clean.bev_logits.shape[-2:])
+    if noisy is not None and M is None:
+        raise ValueError("M must be given with a noisy branch (the noisy half's damage masks (N, H, W))")
+    Mh, W = _branch_masks(M, size, mask_mode)
+    centres = targets.heatmap.eq(1).any(1).to(clean.boxes.dtype)  # (N, h, w)
+    num_pos = targets.heatmap.eq(1).sum().clamp(min=1).to(clean.boxes.dtype)
+
+    def het_bev(out: LidarOutput) -> torch.Tensor:
+        return het_map(F.cross_entropy(out.bev_logits, targets.bev, reduction="none"), out.V_bev)
+
+    def het_det(out: LidarOutput) -> torch.Tensor:
+        focal = het_map(centernet_focal_map(out.heatmap, targets.heatmap), out.V_det)
+        box = (laplace_nll(out.boxes, targets.boxes, out.V_box).sum(1)) * centres
+        return focal + box
+
+    terms = {
+        "sup_bev": _sup(het_bev(clean), het_bev(noisy) if noisy is not None else None, W, lambda_sup, None),
+        "sup_det": _sup(het_det(clean), het_det(noisy) if noisy is not None else None, W, lambda_sup, num_pos),
+    }
+    zero = clean.V_bev.new_zeros(())
+    if noisy is not None:
+        box_con = ((noisy.boxes - clean.boxes.detach()) ** 2).sum(1) * centres * W
+        terms["con_bev"] = consistency_kl(noisy.bev_logits, clean.bev_logits, W)
+        terms["con_det"] = consistency_bernoulli_kl(noisy.heatmap, clean.heatmap, W) + box_con.sum() / num_pos
+        terms["cal_bev"] = calibration_loss(noisy.V_bev, clean.V_bev, Mh, ALPHA_CE)
+        terms["cal_det"] = calibration_loss(noisy.V_det, clean.V_det, Mh, ALPHA_FOCAL)
+    else:
+        terms.update(con_bev=zero, con_det=zero, cal_bev=zero, cal_det=zero)
+    terms["total"] = (
+        terms["sup_bev"] + terms["sup_det"]
+        + lambda_con * (terms["con_bev"] + terms["con_det"])
+        + lambda_cal * (terms["cal_bev"] + terms["cal_det"])
+    )
+    return terms
+
+
+# ----------------------------------------------------------------------------- fusion
+def waypoint_loss(waypoints: torch.Tensor, target: torch.Tensor, V_wp: torch.Tensor) -> torch.Tensor:
+    """L_wp = mean over batch and t of ||y^_t - y_t||_1 / V_wp + 2 log V_wp (eq. wpnll).
+
+    Args:
+        waypoints, target: (B, T, 2). V_wp: (B,) positive Laplace scale shared by all steps.
+    """
+    if waypoints.shape != target.shape or waypoints.ndim != 3 or V_wp.shape != waypoints.shape[:1]:
+        raise ValueError(f"waypoints and target must be (B, T, 2) and V_wp (B,); got {tuple(waypoints.shape)}, {tuple(target.shape)}, {tuple(V_wp.shape)}")
+    l1 = (waypoints - target).abs().sum(-1)  # (B, T)
+    return (l1 / V_wp[:, None] + 2.0 * torch.log(V_wp)[:, None]).mean()
+
+
+def trust_balance_loss(trust: torch.Tensor, clean: torch.Tensor) -> torch.Tensor:
+    """L_tb = mean over clean samples of (t_rgb - 1/2)**2; zero (still in the graph) without any.
+
+    Args:
+        trust: (B, 2) softmax trust before the floor, ordered (rgb, lid).
+        clean: (B,) bool, True where neither modality was corrupted (beta_rgb = beta_lid = 0).
+    """
+    sel = clean.to(torch.bool)
+    if not bool(sel.any()):
+        return trust.sum() * 0.0
+    return ((trust[sel, 0] - 0.5) ** 2).mean()
+
+
+def fusion_loss(
+    waypoints: torch.Tensor,
+    target: torch.Tensor,
+    V_wp: torch.Tensor,
+    trust: torch.Tensor,
+    faults: torch.Tensor,
+    *,
+    lambda_tb: float = 0.5,
+) -> dict[str, torch.Tensor]:
+    """L_fusion = L_wp + lambda_tb L_tb (eq. S-fusionloss).
+
+    Args:
+        faults: (B, 2) fault flags (beta_rgb, beta_lid); a sample is clean when both are 0.
+
+    Returns:
+        dict with ``total``, ``wp`` and ``tb``.
+    """
+    wp = waypoint_loss(waypoints, target, V_wp)
+    tb = trust_balance_loss(trust, ~faults.to(torch.bool).any(1))
+    return {"total": wp + lambda_tb * tb, "wp": wp, "tb": tb}
