@@ -32,6 +32,7 @@ __all__ = [
     "METRICS",
     "epoch_seed",
     "torch_generator",
+    "atomic_torch_save",
     "save_checkpoint",
     "load_checkpoint",
     "MetricsLog",
@@ -63,7 +64,7 @@ def torch_generator(seed: int) -> torch.Generator:
     return g
 
 
-def _atomic_torch_save(obj: Any, path: Path) -> None:
+def atomic_torch_save(obj: Any, path: Path) -> None:
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
     os.close(fd)
     try:
@@ -113,7 +114,7 @@ def save_checkpoint(
         "torch_version": torch.__version__,
         "numpy_version": np.__version__,
     }
-    _atomic_torch_save(state, path)
+    atomic_torch_save(state, path)
     return path
 
 

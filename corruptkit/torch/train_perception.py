@@ -1,0 +1,204 @@
+"""Stage 1: one perception expert under the perception curriculum (Supplementary S6-A, S6-B).
+
+Per epoch e of E (paper epoch ``e * 140 / E``, see :mod:`corruptkit.torch.train_schedule`):
+
+- Phase 1: single-branch batches; a frame is corrupted with probability p_aug = 0.2 from the Phase 1
+  mix (camera signal_drop excluded, LiDAR signal_drop capped at 5 %); loss = the supervised
+  heteroscedastic terms only.
+- Phase 2 on: [clean | noisy] dual batches through one forward pass, the noisy half always corrupted
+  (uniform mix; the hard mix in Phase 4); loss = L_sup + lambda_con(e) L_con + lambda_cal(e) L_cal
+  with the staggered ramps; BatchNorm running statistics frozen from the first Phase 2 epoch on
+  (``freeze_batchnorm_stats``: eval-mode normalisation, affine weights still trained).
+
+After the last epoch the clean-validation means of the expert's two variance maps (n_seg_rgb, n_dep
+for the camera; n_seg_lid, n_det for the LiDAR) are measured and stored in the checkpoint and in
+``normalisers.json``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+import corruptkit as ck
+from corruptkit.torch.config import get_config
+from corruptkit.torch.data import OnlineCorruption
+from corruptkit.torch.losses import CameraTargets, LidarTargets, camera_perception_loss, lidar_perception_loss
+from corruptkit.torch.model import VGSAF, freeze_batchnorm_stats, split_batch
+from corruptkit.torch.train_data import SceneSet, perception_batch
+from corruptkit.torch.train_loop import EpochInfo, StageJob, run_epochs
+from corruptkit.torch.train_schedule import paper_epoch, schedule
+from corruptkit.torch.train_state import CHECKPOINT, atomic_torch_save, epoch_seed, load_checkpoint, torch_generator
+
+__all__ = ["train_perception", "measure_normalisers", "registered_modes", "epoch_order"]
+
+#: The normaliser names each expert provides (keys of VGSAFFusion.set_normalisers).
+EXPERT_NORMALISERS = {"camera": ("seg_rgb", "dep"), "lidar": ("seg_lid", "det")}
+
+
+def registered_modes(modality: str) -> tuple[str, ...]:
+    """The catalog modes of ``modality`` that are registered (normally all of them)."""
+    have = ck.modes()
+    return tuple(s.qualified for s in ck.catalog(modality) if s.qualified in have)
+
+
+def epoch_order(seed: int, epoch: int, n: int, batch_size: int) -> list[list[int]]:
+    """Shuffled batches of epoch ``epoch``: a permutation from (seed, epoch) cut into full batches
+    (a last partial batch is dropped, so every step sees ``batch_size`` frames; with fewer than
+    ``batch_size`` samples the epoch is one batch of all of them)."""
+    g = torch_generator(epoch_seed(seed, epoch, "order"))
+    perm = torch.randperm(n, generator=g).tolist()
+    if n < batch_size:
+        return [perm]
+    return [perm[i : i + batch_size] for i in range(0, n - batch_size + 1, batch_size)]
+
+
+@torch.no_grad()
+def measure_normalisers(expert: torch.nn.Module, modality: str, scenes: SceneSet, batch_size: int = 8) -> dict[str, float]:
+    """Clean-data means of the expert's two variance maps over ``scenes`` (eval mode)."""
+    was_training = expert.training
+    expert.eval()
+    sums = torch.zeros(2, dtype=torch.float64)
+    count = 0
+    view = scenes.view(modality)
+    for start in range(0, len(view), batch_size):
+        items = [view[i] for i in range(start, min(start + batch_size, len(view)))]
+        if modality == "camera":
+            x = torch.from_numpy(np.stack([it["image"] for it in items])).permute(0, 3, 1, 2).float() / 255.0
+            out = expert(x)
+            maps = (out.V_seg, out.V_dep)
+        else:
+            x = torch.from_numpy(np.stack([it["bev"] for it in items])).float()
+            out = expert(x)
+            maps = (out.V_bev, out.V_det)
+        sums += torch.stack([m.double().mean((1, 2)).sum() for m in maps])
+        count += len(items)
+    expert.train(was_training)
+    means = (sums / count).tolist()
+    return dict(zip(EXPERT_NORMALISERS[modality], means, strict=True))
+
+
+def _loss(modality: str, batch: dict[str, Any], clean: Any, noisy: Any, M: torch.Tensor | None, info: EpochInfo) -> dict[str, torch.Tensor]:
+    kw = {"lambda_con": info.values["lambda_con"], "lambda_cal": info.values["lambda_cal"]}
+    if modality == "camera":
+        targets = CameraTargets(seg=batch["seg"], depth=batch["depth"])
+        return camera_perception_loss(clean, targets, noisy, M, **kw)
+    targets = LidarTargets(bev=batch["bev_seg"], heatmap=batch["heatmap"], boxes=batch["boxes"])
+    return lidar_perception_loss(clean, targets, noisy, M, **kw)
+
+
+def train_perception(
+    settings: Any,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+    scenes: SceneSet | None = None,
+    val_scenes: SceneSet | None = None,
+    stop_after_steps: int | None = None,
+) -> dict[str, Any]:
+    """Train the expert of ``settings.modality``; see the module docstring and ``train.train``."""
+    cfg = get_config(settings.config)
+    modality = settings.modality
+    epochs = settings.run_epochs
+    if scenes is None:
+        scenes = _scenes(settings, "train", settings.samples, cfg)
+    if val_scenes is None:
+        val_scenes = _scenes(settings, "val", settings.val_samples, cfg)
+    model = VGSAF(cfg, generator=torch_generator(epoch_seed(settings.seed, 0, "init")))
+    expert = model.camera if modality == "camera" else model.lidar
+    sched = schedule("perception")
+    modes = registered_modes(modality)
+    corrupt_seed = epoch_seed(settings.seed, 0, "corrupt") % (2**62)
+
+    def augmentor(epoch: int) -> Any:
+        return ck.Augmentor(modality, epoch=paper_epoch(max(epoch, 1), epochs, "perception"), seed=corrupt_seed, modes=modes)
+
+    online = OnlineCorruption(scenes.view(modality), augmentor)
+    key = "image" if modality == "camera" else "bev"
+
+    def begin_epoch(epoch: int, pe: float) -> EpochInfo:
+        phase = sched.phase(pe)
+        online.set_epoch(epoch)
+        expert.train()
+        frozen = 0
+        if phase >= 2:
+            freeze_batchnorm_stats(expert)  # idempotent; also re-applied after a resume
+            frozen = 1
+        return EpochInfo(
+            epoch,
+            pe,
+            phase,
+            {
+                "dual": sched.dual(phase),
+                "p_aug": sched.p_aug_of(phase),
+                "lambda_con": sched.lambda_con(pe),
+                "lambda_cal": sched.lambda_cal(pe),
+                "bn_frozen": frozen,
+                "modes": len(modes),
+            },
+        )
+
+    def batches(info: EpochInfo) -> list[list[int]]:
+        return epoch_order(settings.seed, info.epoch, len(online), settings.batch_size)
+
+    def step(indices: list[int], info: EpochInfo) -> tuple[torch.Tensor, dict[str, float]]:
+        b = perception_batch(online, indices)
+        noisy_x = b[key]
+        if info.values["dual"]:
+            n = noisy_x.shape[0]
+            out = expert(torch.cat([b[f"clean_{key}"], noisy_x]))
+            clean, noisy = split_batch(out, n)
+            terms = _loss(modality, b, clean, noisy, b["mask"], info)
+        else:
+            terms = _loss(modality, b, expert(noisy_x), None, None, info)
+        metrics = {k: float(v.detach()) for k, v in terms.items() if k != "total"}
+        metrics["K_mean"] = float(b["K"].mean())
+        metrics["corrupted"] = float(b["fault"].float().mean())
+        return terms["total"], metrics
+
+    job = StageJob(
+        stage="perception",
+        model=expert,
+        parameters=[p for p in expert.parameters() if p.requires_grad],
+        epochs=epochs,
+        seed=settings.seed,
+        settings=settings.record(),
+        begin_epoch=begin_epoch,
+        batches=batches,
+        step=step,
+        steps_per_epoch=len(epoch_order(settings.seed, 1, len(online), settings.batch_size)),
+        lr=settings.lr,
+    )
+    result = run_epochs(job, settings.out, resume=resume, progress=progress, stop_after_steps=stop_after_steps)
+    if result["epoch"] < epochs:  # stopped early (tests): no normalisers yet
+        return result
+    state = load_checkpoint(settings.out)
+    norms = state["extra"].get("normalisers")
+    if not norms:
+        expert.load_state_dict(state["model"])
+        norms = measure_normalisers(expert, modality, val_scenes, settings.batch_size)
+        state["extra"]["normalisers"] = norms
+        state["extra"]["val_samples"] = len(val_scenes)
+        _rewrite(settings.out, state)
+    Path(settings.out, "normalisers.json").write_text(json.dumps(norms, indent=2) + "\n", "utf-8")
+    return {**result, "normalisers": norms}
+
+
+def _scenes(settings: Any, split: str, n: int, cfg: Any) -> SceneSet:
+    from corruptkit.torch.train import scene_seeds
+
+    if settings.shards:
+        from corruptkit.torch.train_shards import shard_scenes
+
+        return shard_scenes(settings.shards, split, n, cfg)
+    return SceneSet(scene_seeds(split, n, settings.scene_seed), cfg)
+
+
+def _rewrite(run_dir: str, state: dict[str, Any]) -> None:
+    # add the normalisers to the final checkpoint without touching anything else in it
+    atomic_torch_save(state, Path(run_dir) / CHECKPOINT)
+
