@@ -13,6 +13,8 @@ __all__ = ["check_image", "check_lidar", "BEV_SHAPE", "is_points", "describe"]
 
 #: The paper's LiDAR BEV grid: (channels, rows, columns).
 BEV_SHAPE = (2, 256, 256)
+#: Widest point record accepted (x, y, z, intensity plus ring, time, ...); wider 2-D arrays are grids.
+MAX_POINT_COLUMNS = 16
 
 
 def describe(x: Any) -> str:
@@ -63,6 +65,10 @@ def check_lidar(x: Any, name: str = "lidar") -> np.ndarray:
             raise ValueError(f"{name} point cloud is empty; expected (N, 4+) with N > 0, got {describe(x)}")
         if x.shape[1] < 4:
             raise ValueError(f"{name} point cloud must be (N, 4+) x, y, z, intensity; got {describe(x)}")
+        if x.shape[1] > MAX_POINT_COLUMNS:  # e.g. a single-channel (256, 256) grid, not a cloud
+            raise ValueError(
+                f"{name} must be a BEV {BEV_SHAPE} or a point cloud (N, 4-{MAX_POINT_COLUMNS}); got {describe(x)}"
+            )
     elif x.shape != BEV_SHAPE:
         raise ValueError(f"{name} BEV must be float32 {BEV_SHAPE}; got {describe(x)}")
     if not np.isfinite(x).all():

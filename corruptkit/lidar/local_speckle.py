@@ -23,24 +23,24 @@ import functools
 import math
 from typing import Any
 
+import cv2
 import numpy as np
 
 from corruptkit.camera._ops import new_noise_seed
 from corruptkit.datasets.bev import cell_index, occupancy_of
-from corruptkit.errors import SeverityError
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
 from corruptkit.lidar._grid import GRID_SIZE, grid
 from corruptkit.registry import register_mode
-from corruptkit.severity import SOLVE_TOLERANCE, draw_target, solve_strength
+from corruptkit.severity import draw_target, solve_strength
 
 N_BLOBS = (2, 5)
 #: Blob envelope is cut at this many standard deviations.
 TRUNCATE = 3.0
 #: Largest common blob scale (cells per unit of a blob's relative sigma): covers the whole grid.
-SCALE_MAX = 512.0
+SCALE_MAX = 2048.0
 _E_T = math.exp(-0.5 * TRUNCATE**2)
-_COARSE = 4  # the solver's grid stride
+_STRIDE = 4  # lattice stride of the envelope, cells
 _CELLS, _LOOK = 2, 3
 
 
@@ -51,78 +51,93 @@ def _blob_axes(blob: list[float]) -> tuple[float, float, float, float, float, fl
     return row, col, a_major, a_minor, angle, amp
 
 
-def envelope(blobs: list[list[float]], scale: float, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """Dust density min(1, sum of blobs) at cell coordinates ``rows`` (R,) x ``cols`` (C,), float32 (R, C).
+def _lattice_q(blobs: list[list[float]]) -> tuple[np.ndarray, np.ndarray]:
+    """Unit-scale squared Mahalanobis distance of every lattice point to every blob, float32
+    (n, 64, 64), and the blobs' amplitudes divided by the bump's normaliser, float32 (n,)."""
+    b = np.array([_blob_axes(blob) for blob in blobs], np.float64).reshape(-1, 6)
+    c = _lattice()
+    ca, sa = np.cos(b[:, 4]), np.sin(b[:, 4])
+    dr = (c[None, :] - b[:, 0:1].astype(np.float32))[:, :, None]  # (n, 64, 1)
+    dc = (c[None, :] - b[:, 1:2].astype(np.float32))[:, None, :]  # (n, 1, 64)
+    f = lambda v: v.astype(np.float32)[:, None, None]  # noqa: E731
+    u = dr * f(ca / b[:, 2]) + dc * f(sa / b[:, 2])
+    v = dc * f(ca / b[:, 3]) - dr * f(sa / b[:, 3])
+    u *= u
+    v *= v
+    u += v
+    return u, (b[:, 5] / (1.0 - _E_T)).astype(np.float32)
 
-    Each blob is evaluated only inside the bounding box of its support.
-    """
-    out = np.zeros((rows.size, cols.size), np.float32)
+
+def _lattice_envelope(q: np.ndarray, amp: np.ndarray, scale: float) -> np.ndarray:
+    """min(1, sum_k amp_k * bump(q_k / scale^2)) on the lattice, float32 (64, 64)."""
     if scale <= 0:
-        return out
-    for blob in blobs:
-        r0, c0, a1, a2, ang, amp = _blob_axes(blob)
-        s1, s2 = scale * a1, scale * a2
-        ca, sa = math.cos(ang), math.sin(ang)
-        half_r = TRUNCATE * math.hypot(s1 * ca, s2 * sa)
-        half_c = TRUNCATE * math.hypot(s1 * sa, s2 * ca)
-        i0, i1 = np.searchsorted(rows, [r0 - half_r, r0 + half_r])
-        j0, j1 = np.searchsorted(cols, [c0 - half_c, c0 + half_c])
-        if i0 >= i1 or j0 >= j1:
-            continue
-        dr = (rows[i0:i1] - np.float32(r0))[:, None]
-        dc = (cols[j0:j1] - np.float32(c0))[None, :]
-        u = dr * np.float32(ca / s1) + dc * np.float32(sa / s1)
-        v = dc * np.float32(ca / s2) - dr * np.float32(sa / s2)
-        q = u * u
-        q += v * v
-        q *= np.float32(-0.5)
-        np.exp(q, out=q)
-        q -= np.float32(_E_T)
-        np.maximum(q, 0.0, out=q)
-        out[i0:i1, j0:j1] += q * np.float32(amp / (1.0 - _E_T))
-    return np.minimum(out, 1.0, out=out)
+        return np.zeros(q.shape[1:], np.float32)
+    t = np.multiply(q, np.float32(-0.5 / scale**2))
+    np.exp(t, out=t)
+    t -= np.float32(_E_T)
+    np.maximum(t, 0.0, out=t)
+    e = (amp @ t.reshape(len(amp), -1)).reshape(q.shape[1:])
+    return np.minimum(e, 1.0, out=e)
 
 
-@functools.cache
-def _coords() -> tuple[np.ndarray, np.ndarray]:
-    full = np.arange(GRID_SIZE, dtype=np.float32)
-    coarse = np.arange(_COARSE / 2 - 0.5, GRID_SIZE, _COARSE, dtype=np.float32)  # block centres
-    return full, coarse
+def envelope(blobs: list[list[float]], scale: float) -> np.ndarray:
+    """The dust density of the blobs at blob scale ``scale``, float32 (256, 256) in [0, 1].
+
+    Evaluated on a 64 x 64 lattice (the centres of 4 x 4 cell blocks) and upsampled bilinearly:
+    dust clouds are metres wide, and the lattice makes the severity solver exact and cheap.
+    """
+    q, amp = _lattice_q(blobs)
+    return cv2.resize(_lattice_envelope(q, amp, scale), (GRID_SIZE, GRID_SIZE), interpolation=cv2.INTER_LINEAR)
 
 
 def speckle_mask(blobs: list[list[float]], scale: float, empty: np.ndarray) -> np.ndarray:
     """float32 (256, 256) mask: the envelope on empty cells, 0 on occupied ones."""
-    full, _ = _coords()
-    m = envelope(blobs, scale, full, full)
+    m = envelope(blobs, scale)
     m *= empty
     return m
 
 
+@functools.cache
+def _lattice() -> np.ndarray:
+    return np.arange(_STRIDE / 2 - 0.5, GRID_SIZE, _STRIDE, dtype=np.float32)  # block centres
+
+
+#: Bilinear weights (cv2's half-pixel convention) of the 4 cells of a block for the lattice point at
+#: its own centre, the one above and the one below (rows 4j..4j+3 sit at j - 3/8, -1/8, +1/8, +3/8).
+_PHASE_W = np.array([[0.625, 0.375, 0.0], [0.875, 0.125, 0.0], [0.875, 0.0, 0.125], [0.625, 0.0, 0.375]], np.float32)
+
+
+def _adjoint(a: np.ndarray) -> np.ndarray:
+    """Transpose of the 4x bilinear upsampling (cv2 INTER_LINEAR, replicated border) along axis 0:
+    ``sum(up(E) * A) == sum(E * adjoint(A))`` for this axis."""
+    p = a.reshape(GRID_SIZE // _STRIDE, _STRIDE, -1).transpose(0, 2, 1)  # (64, C, 4)
+    w = p @ _PHASE_W  # (64, C, 3): to the lattice row itself, the one above, the one below
+    w, down, up = w[..., 0], w[..., 1], w[..., 2]
+    w[:-1] += down[1:]
+    w[0] += down[0]
+    w[1:] += up[:-1]
+    w[-1] += up[-1]
+    return w
+
+
 def _solve(blobs: list[list[float]], empty: np.ndarray, K: float) -> float:
-    """The blob scale whose mask has K within the solver tolerance: coarse solve, exact correction."""
-    full, coarse = _coords()
-    blk = _COARSE
-    frac = empty.reshape(GRID_SIZE // blk, blk, GRID_SIZE // blk, blk).mean(axis=(1, 3), dtype=np.float32)
+    """The blob scale whose mask has K within the solver tolerance.
 
-    def K_coarse(s: float) -> float:
-        return float(100.0 * np.mean(envelope(blobs, s, coarse, coarse) * frac, dtype=np.float64))
+    K is linear in the lattice envelope, ``K = 100 / 65536 * sum(E_lattice * W)`` with ``W`` the
+    adjoint of the upsampling applied to the empty-cell grid, so each solver step costs a 64 x 64
+    evaluation and no full-grid pass.
+    """
+    q, amp = _lattice_q(blobs)
+    w = _adjoint(_adjoint(empty.astype(np.float32)).T).T.ravel() * np.float32(100.0 / empty.size)
 
-    def K_exact(s: float) -> float:
-        return float(100.0 * np.mean(speckle_mask(blobs, s, empty), dtype=np.float64))
+    def K_of(area: float) -> float:  # solved in scale^2: K is close to linear in it until blobs merge
+        return float(np.dot(_lattice_envelope(q, amp, math.sqrt(area)).ravel(), w))
 
-    K_hi = float(100.0 * np.mean(empty, dtype=np.float64))  # at SCALE_MAX every empty cell is covered
-    if K > K_hi + SOLVE_TOLERANCE:
-        raise SeverityError(LocalSpeckle.qualified, K, (0.0, K_hi), why="dust only lands on empty cells")
-    if K <= SOLVE_TOLERANCE:
-        return 0.0
-    aim = K
-    for _ in range(4):
-        s = solve_strength(K_coarse, min(max(aim, 1e-3), K_hi), 0.0, SCALE_MAX, mode=LocalSpeckle.qualified, K_lo=0.0, K_hi=K_hi)
-        err = K_exact(s) - K
-        if abs(err) <= SOLVE_TOLERANCE:
-            return s
-        aim -= err
-    return solve_strength(K_exact, K, 0.0, SCALE_MAX, mode=LocalSpeckle.qualified, K_lo=0.0, K_hi=K_hi)
+    # this scale covers the whole grid: K_hi is the empty fraction (dust lands nowhere else)
+    minor = min(float(blob[3]) for blob in blobs)
+    s_hi = min(SCALE_MAX, 1.05 * math.hypot(GRID_SIZE, GRID_SIZE) / (TRUNCATE * minor))
+    area = solve_strength(K_of, K, 0.0, s_hi**2, mode=LocalSpeckle.qualified, K_lo=0.0)
+    return math.sqrt(area)
 
 
 def _empty(x: np.ndarray) -> np.ndarray:
@@ -149,7 +164,7 @@ class LocalSpeckle:
                     float(rng.uniform(24.0, GRID_SIZE - 24.0)),  # row
                     float(rng.uniform(24.0, GRID_SIZE - 24.0)),  # col
                     a_major,
-                    a_major * float(rng.uniform(0.35, 1.0)),  # minor axis
+                    a_major * float(rng.uniform(0.5, 1.0)),  # minor axis
                     float(rng.uniform(0.0, math.pi)),  # orientation
                     float(rng.uniform(0.6, 1.0)),  # peak dust density
                 ]
