@@ -288,3 +288,14 @@ def test_public_names():
     for name in ("VGSAF", "configs", "variance_guided_attention", "ShardDataset", "OnlineCorruption", "collate"):
         assert hasattr(ckt, name)
     assert set(configs) >= {"tiny", "paper"}
+
+
+def test_attention_accepts_half_precision_maps():
+    # autocast hands the fusion float16/bfloat16 maps; the quartile is taken in float32
+    Vr = torch.rand(2, 5, 22, generator=gen(0))
+    Vl = torch.rand(2, 8, 8, generator=gen(1))
+    g = torch.tensor([0.2, -0.3])
+    ref = variance_guided_attention(Vr, Vl, g, g)
+    low = variance_guided_attention(Vr.bfloat16(), Vl.bfloat16(), g, g)
+    for a, b in zip(ref, low, strict=True):
+        assert torch.allclose(a, b.float(), atol=2e-2)

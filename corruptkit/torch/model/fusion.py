@@ -32,6 +32,15 @@ def _check_vbar(Vbar: torch.Tensor, name: str) -> None:
         raise ValueError(f"{name} must be a float tensor (B, h, w); got {got}")
 
 
+def _lower_quartile(Vbar: torch.Tensor) -> torch.Tensor:
+    # Q0.25 over the h * w cells with linear interpolation; torch.quantile takes float32/64 only, so
+    # half-precision maps (autocast) are summarised in float32
+    flat = Vbar.flatten(1)
+    if flat.dtype not in (torch.float32, torch.float64):
+        flat = flat.float()
+    return torch.quantile(flat, 0.25, dim=1)
+
+
 def variance_guided_attention(
     Vbar_rgb: torch.Tensor,
     Vbar_lid: torch.Tensor,
@@ -83,9 +92,7 @@ def variance_guided_attention(
 
     eta_loc = F.softplus(gamma_loc) + eta_floor
     eta_tru = F.softplus(gamma_tru) + eta_floor
-    quartiles = torch.stack(
-        [torch.quantile(Vbar_rgb.flatten(1), 0.25, dim=1), torch.quantile(Vbar_lid.flatten(1), 0.25, dim=1)], dim=1
-    )
+    quartiles = torch.stack([_lower_quartile(Vbar_rgb), _lower_quartile(Vbar_lid)], dim=1)
     t = torch.softmax(-eta_tru * quartiles, dim=1)
     t_floor = tau + (1.0 - 2.0 * tau) * t
 
