@@ -8,7 +8,7 @@ surface is left as it is), and they are sparse: false returns are range-modulate
 
 Mask: the dust density at the cell on empty cells, 0 on occupied ones:
 ``M = min(1, sum_k A_k * bump_k) * empty``, with ``bump_k`` an oriented Gaussian of the blob's
-shape, cut to compact support at 3 sigma (shifted so it reaches 0 continuously: the support is
+shape, cut to compact support at 2 sigma (shifted so it reaches 0 continuously: the support is
 geometrically bounded, a local fault). The blob shapes are drawn first; one scalar, the blobs'
 common size, is solved for K.
 
@@ -36,7 +36,7 @@ from corruptkit.severity import draw_target, solve_strength
 
 N_BLOBS = (2, 5)
 #: Blob envelope is cut at this many standard deviations.
-TRUNCATE = 3.0
+TRUNCATE = 2.0
 #: Largest common blob scale (cells per unit of a blob's relative sigma): covers the whole grid.
 SCALE_MAX = 2048.0
 _E_T = math.exp(-0.5 * TRUNCATE**2)
