@@ -1,0 +1,103 @@
+"""Point-level LiDAR modes: corrupted cloud, per-point damage, replay, and agreement with the BEV."""
+
+from __future__ import annotations
+
+import functools
+import json
+
+import numpy as np
+import pytest
+
+import corruptkit as ck
+from corruptkit.datasets.bev import encode_bev, occupancy_of
+
+from _frames import REAL, point_cloud
+
+POINT_MODES = ["lidar/signal_drop", "lidar/range_dropout", "lidar/frustum_occlusion", "lidar/local_speckle"]
+
+
+@functools.cache
+def _kitti() -> np.ndarray | None:
+    path = REAL / "kitti" / "000000" / "velodyne.bin"
+    return np.fromfile(path, np.float32).reshape(-1, 4) if path.exists() else None
+
+
+def _clouds():
+    yield "synthetic", point_cloud(0)
+    wide = np.concatenate([point_cloud(1, 8000), np.arange(8000, dtype=np.float32)[:, None] % 32], axis=1)
+    yield "five-columns", wide  # nuScenes-like extra ring column
+    if _kitti() is not None:
+        yield "kitti", _kitti()
+
+
+@pytest.mark.parametrize("mode", POINT_MODES)
+def test_point_variant_contract(mode):
+    spec = ck.get_mode(mode).spec
+    for name, pts in _clouds():
+        K = spec.eval_K if mode != "lidar/signal_drop" else 60.0
+        r = ck.corrupt(pts, mode, K=K, seed=4)
+        assert abs(r.K - K) <= 0.25, (name, r.K)
+        d, e = r.data, r.extras
+        assert d.dtype == np.float32 and d.ndim == 2 and d.shape[1] == pts.shape[1]
+        assert r.mask.shape == (256, 256) and r.mask.dtype == np.float32
+        assert e["kept"].shape == (pts.shape[0],) and e["kept"].dtype == bool
+        dmg = e["point_damage"]
+        assert dmg.shape == (d.shape[0],) and dmg.dtype == np.float32 and dmg.min() >= 0 and dmg.max() <= 1
+        n_kept = int(e["kept"].sum())
+        assert np.array_equal(d[:n_kept], pts[e["kept"]]), "kept points come first, unchanged"
+        assert np.all(dmg[n_kept:] == 1.0), "false returns are fully damaged"
+        # the BEV in extras is the encoding of the returned cloud
+        bev, occ = encode_bev(d, ground_z=r.params["ground_z"])
+        assert np.array_equal(bev, e["bev"]) and np.array_equal(occ, e["occupancy"])
+        # replay from JSON is bit-exact
+        again = ck.replay(pts, json.loads(json.dumps(r.params)))
+        assert again.data.tobytes() == d.tobytes() and again.mask.tobytes() == r.mask.tobytes()
+        assert again.extras["point_damage"].tobytes() == dmg.tobytes()
+
+
+@pytest.mark.parametrize("mode", POINT_MODES)
+def test_mask_agrees_with_the_bev_mode_on_the_encoded_cloud(mode):
+    pts = point_cloud(2)
+    r = ck.corrupt(pts, mode, K=ck.get_mode(mode).spec.train_K[1], seed=1)
+    clean_bev, clean_occ = encode_bev(pts, ground_z=r.params["ground_z"])
+    params = {k: v for k, v in r.params.items() if k != "ground_z"}
+    b = ck.replay(clean_bev, params)
+    agree = occupancy_of(clean_bev) == clean_occ  # all-zero occupied cells are the only possible gap
+    assert agree.mean() > 0.99
+    assert np.array_equal(r.mask[agree], b.mask[agree])
+    assert abs(r.K - b.K) < 0.5
+    # false returns land in the same cells in both forms
+    new_pts = r.extras["occupancy"] & ~clean_occ
+    new_bev = occupancy_of(b.data) & ~occupancy_of(clean_bev)
+    assert np.array_equal(new_pts & agree, new_bev & agree)
+
+
+def test_points_physics():
+    pts = point_cloud(3)
+    r = ck.corrupt(pts, "lidar/frustum_occlusion", K=20.0, seed=2)
+    kept = pts[r.extras["kept"]]
+    d = np.abs(np.arctan2(kept[:, 1], kept[:, 0]) - r.params["azimuth"])
+    assert np.all(np.minimum(d, 2 * np.pi - d) >= r.params["half_width"] - 1e-6), "nothing survives in the wedge"
+    r = ck.corrupt(pts, "lidar/range_dropout", K=40.0, seed=2)
+    rng_ = np.hypot(pts[:, 0], pts[:, 1])
+    near, far = r.extras["kept"][rng_ < 10].mean(), r.extras["kept"][rng_ > 30].mean()
+    assert near > far + 0.2
+    r = ck.corrupt(pts, "lidar/local_speckle", K=15.0, seed=2)
+    assert r.extras["kept"].all() and r.data.shape[0] > pts.shape[0]
+
+
+BAD_POINTS = [
+    (np.zeros((0, 4), np.float32), ValueError, "empty"),
+    (np.zeros((10, 2), np.float32), ValueError, "(N, 4+)"),
+    (np.full((10, 4), np.nan, np.float32), ValueError, "NaN"),
+    (np.zeros((10, 4), np.float64), TypeError, "float32"),
+    (np.full((10, 4), 200.0, np.float32), ValueError, "intensity"),
+]
+
+
+@pytest.mark.parametrize("x,exc,needle", BAD_POINTS)
+@pytest.mark.parametrize("mode", POINT_MODES)
+def test_bad_points(mode, x, exc, needle):
+    with pytest.raises(exc) as info:
+        ck.corrupt(x, mode, seed=0)
+    assert needle in str(info.value) and "\n" not in str(info.value)
