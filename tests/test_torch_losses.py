@@ -67,7 +67,7 @@ def test_waypoint_trust_balance_and_fusion_by_hand():
     assert float(L.waypoint_loss(pred, target, V)) == approx(((3 / 2 + 2 * LOG2) + (1 / 2 + 2 * LOG2)) / 2)
     trust = torch.tensor([[0.7, 0.3], [0.4, 0.6], [0.9, 0.1]])
     assert float(L.trust_balance_loss(trust, torch.tensor([True, False, True]))) == approx((0.04 + 0.16) / 2)
-    none = L.trust_balance_loss(trust.requires_grad_(), torch.zeros(3, dtype=torch.bool))
+    none = L.trust_balance_loss(trust.clone().requires_grad_(), torch.zeros(3, dtype=torch.bool))
     assert float(none.detach()) == 0.0 and none.requires_grad
     faults = torch.tensor([[0, 0], [1, 0], [0, 0]])
     out = L.fusion_loss(torch.zeros(3, 2, 2), target.expand(3, 2, 2), torch.full((3,), 2.0), trust, faults)
