@@ -1,0 +1,210 @@
+"""Soft elliptical blobs on a coarse lattice: the shared geometry of the local camera modes.
+
+A local mode (noise patches, flare spots, lens debris) places n soft ellipses on the frame. Their
+centres, relative sizes, aspect ratios, orientations and peaks are drawn first; one scalar *scale*
+then multiplies every semi-axis, and that scale is the strength the severity solver varies, so the
+mask grows monotonically and continuously with it.
+
+The blob field is evaluated on a coarse lattice of about :data:`LATTICE_POINTS` points (one per
+block of a few pixels) and upsampled bilinearly with ``cv2.resize``; that upsampled field *is* the
+mask. The blobs are tens of pixels wide at any severity the catalog uses, so nothing is lost at that
+stride, and because bilinear upsampling is linear, ``mean(mask) = w^T C v / (H W)`` for two fixed
+weight vectors: K of a candidate scale costs one coarse evaluation, exactly (to float32 rounding).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from corruptkit.errors import SeverityError
+from corruptkit.severity import draw_target, solve_strength
+
+__all__ = ["LATTICE_POINTS", "Lattice", "draw_blobs", "unit_rho2", "plateau", "bump", "solve_scale", "check_blobs"]
+
+#: About how many lattice points the coarse field has (fewer on frames with fewer pixels).
+LATTICE_POINTS = 2500
+#: Solver tolerance on the lattice K, percentage points (the contract allows 0.25, we aim for 0.05).
+LATTICE_TOL = 0.02
+
+
+@dataclass(frozen=True)
+class Lattice:
+    """Coarse sample points of an (H, W) frame and the weights that give the mean of the upsampled field.
+
+    Attributes:
+        H, W: the frame size in pixels.
+        ys, xs: float32 (gh,), (gw,) lattice coordinates in pixels (pixel y spans [y, y + 1)).
+        wy, wx: float64 (gh,), (gw,) weights: mean(upsample(C)) = wy @ C @ wx / (H * W).
+    """
+
+    H: int
+    W: int
+    ys: np.ndarray
+    xs: np.ndarray
+    wy: np.ndarray
+    wx: np.ndarray
+
+    @classmethod
+    def for_frame(cls, H: int, W: int, points: int = LATTICE_POINTS) -> Lattice:
+        """The lattice of an (H, W) frame (cached: arrays are shared, never modify them)."""
+        return _lattice(int(H), int(W), int(points))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (len(self.ys), len(self.xs))
+
+    def K(self, field: np.ndarray) -> float:
+        """K (percent) of the mask that :meth:`upsample` would make from a lattice field (gh, gw)."""
+        return float(100.0 * (self.wy @ field.astype(np.float64) @ self.wx) / (self.H * self.W))
+
+    def upsample(self, field: np.ndarray) -> np.ndarray:
+        """(gh, gw) -> (H, W) float32, bilinear, clipped to [0, 1] (exact zeros stay zeros)."""
+        if field.shape == (self.H, self.W):
+            out = field.astype(np.float32, copy=True)
+        else:
+            out = cv2.resize(np.ascontiguousarray(field, np.float32), (self.W, self.H), interpolation=cv2.INTER_LINEAR)
+        return np.clip(out, 0.0, 1.0, out=out)
+
+
+@functools.lru_cache(maxsize=32)
+def _lattice(H: int, W: int, points: int) -> Lattice:
+    stride = max(1.0, math.sqrt(H * W / points))
+    gh, gw = max(1, min(H, math.ceil(H / stride))), max(1, min(W, math.ceil(W / stride)))
+    # cv2.resize maps lattice index i to frame coordinate (i + 0.5) * H / gh
+    ys = ((np.arange(gh) + 0.5) * (H / gh)).astype(np.float32)
+    xs = ((np.arange(gw) + 0.5) * (W / gw)).astype(np.float32)
+    # the upsampling operator applied to the identity gives its matrix; its column sums are the weights
+    wy = cv2.resize(np.eye(gh, dtype=np.float32), (gh, H), interpolation=cv2.INTER_LINEAR).sum(0, dtype=np.float64)
+    wx = cv2.resize(np.eye(gw, dtype=np.float32), (W, gw), interpolation=cv2.INTER_LINEAR).sum(1, dtype=np.float64)
+    for a in (ys, xs, wy, wx):
+        a.setflags(write=False)
+    return Lattice(H, W, ys, xs, wy, wx)
+
+
+def draw_blobs(
+    rng: np.random.Generator,
+    n: int,
+    *,
+    size: tuple[float, float],
+    aspect: tuple[float, float],
+    peak: tuple[float, float],
+) -> list[dict[str, float]]:
+    """Draw n blobs: centre (x, y as fractions of W, H), semi-axes (a, b as fractions of the frame
+    diagonal at scale 1), orientation (radians) and peak value. Always n * 6 draws from ``rng``."""
+    blobs = []
+    for _ in range(n):
+        x, y, s, asp, angle, pk = rng.uniform(size=6)
+        a = size[0] + s * (size[1] - size[0])
+        blobs.append(
+            {
+                "x": float(x),
+                "y": float(y),
+                "a": float(a),
+                "b": float(a * (aspect[0] + asp * (aspect[1] - aspect[0]))),
+                "angle": float(math.pi * angle),
+                "peak": float(peak[0] + pk * (peak[1] - peak[0])),
+            }
+        )
+    return blobs
+
+
+def check_blobs(params: dict[str, Any], peak_max: float) -> tuple[list[dict[str, float]], float]:
+    """The blobs and scale of a local mode's params, validated (ValueError naming the key)."""
+    blobs, scale = params["blobs"], float(params["scale"])
+    if not isinstance(blobs, list) or not blobs:
+        raise ValueError(f"params['blobs'] must be a non-empty list of blobs; got {blobs!r}")
+    if not math.isfinite(scale) or scale < 0:
+        raise ValueError(f"params['scale'] must be a finite number >= 0; got {scale}")
+    for b in blobs:
+        if not (b["a"] > 0 and b["b"] > 0 and 0 <= b["peak"] <= peak_max):
+            raise ValueError(f"params['blobs'] entries need a, b > 0 and peak in [0, {peak_max}]; got {b!r}")
+    return blobs, scale
+
+
+def unit_rho2(blobs: list[dict[str, float]], lattice: Lattice, H: int, W: int) -> np.ndarray:
+    """float32 (n, gh, gw): the squared elliptical radius of every lattice point for each blob at scale 1.
+
+    At scale s the squared radius is this divided by s**2 (every semi-axis is multiplied by s).
+    """
+    diag = math.hypot(H, W)
+    out = np.empty((len(blobs), *lattice.shape), np.float32)
+    for i, b in enumerate(blobs):
+        A, B = b["a"] * diag, b["b"] * diag
+        c, s = math.cos(b["angle"]), math.sin(b["angle"])
+        P = c * c / (A * A) + s * s / (B * B)
+        R = s * s / (A * A) + c * c / (B * B)
+        Q = 2.0 * c * s * (1.0 / (A * A) - 1.0 / (B * B))
+        dx = lattice.xs - np.float32(b["x"] * W)
+        dy = lattice.ys - np.float32(b["y"] * H)
+        # rho^2 = P dx^2 + Q dx dy + R dy^2, built from two 1-D terms and one outer product
+        np.multiply.outer(np.float32(Q) * dy, dx, out=out[i])
+        out[i] += np.float32(P) * dx * dx
+        out[i] += (np.float32(R) * dy * dy)[:, None]
+    return out
+
+
+def plateau(rho2: np.ndarray, scale: float, edge: float) -> np.ndarray:
+    """Flat-topped soft ellipse: 1 for rho^2 <= 1 - edge, a smoothstep down to 0 at rho = 1, 0 outside."""
+    if scale <= 0:
+        return np.zeros_like(rho2)
+    t = rho2 * np.float32(-1.0 / (scale * scale * edge))
+    t += np.float32(1.0 / edge)
+    np.clip(t, 0.0, 1.0, out=t)
+    # smoothstep t^2 (3 - 2 t): continuous slope at both ends of the edge band
+    u = np.float32(3.0) - np.float32(2.0) * t
+    t *= t
+    t *= u
+    return t
+
+
+def bump(rho2: np.ndarray, scale: float) -> np.ndarray:
+    """Peaked soft ellipse (1 - rho^2)^3 inside, 0 outside: a flare core with a smooth halo."""
+    if scale <= 0:
+        return np.zeros_like(rho2)
+    t = rho2 * np.float32(-1.0 / (scale * scale))
+    t += np.float32(1.0)
+    np.maximum(t, 0.0, out=t)
+    u = t * t
+    u *= t
+    return u
+
+
+def solve_scale(
+    K_at: Callable[[float], float],
+    *,
+    rng: np.random.Generator,
+    K_target: float | None,
+    train_K: tuple[float, float],
+    scale_max: float,
+    mode: str,
+) -> float:
+    """Draw the target (training range when ``K_target`` is None) and solve the blob scale for it.
+
+    Args:
+        K_at: scale -> K (percent) on the lattice, monotone non-decreasing.
+        scale_max: the largest scale the mode allows.
+
+    Returns:
+        the scale, in [0, scale_max].
+
+    Raises:
+        SeverityError: the target is beyond what ``scale_max`` reaches on this frame.
+    """
+    K_max = K_at(scale_max)
+    K = draw_target(train_K, rng, K_target, feasible=(0.0, max(0.0, K_max - 0.1)))
+    if K <= 0.0:
+        return 0.0
+    if K > K_max + LATTICE_TOL:
+        raise SeverityError(mode, K, (0.0, K_max), why="the blobs cover the frame at their largest scale")
+    # blob area grows with scale^2, so K is close to linear in q = (scale / scale_max)^2
+    q = solve_strength(
+        lambda q: K_at(scale_max * math.sqrt(q)), K, 0.0, 1.0, mode=mode, tol=LATTICE_TOL, K_lo=0.0, K_hi=K_max
+    )
+    return scale_max * math.sqrt(q)
