@@ -112,7 +112,7 @@ class FrustumOcclusion:
         )
         params: dict[str, Any] = {"azimuth": azimuth0, "half_width": w, "peak": peak, "noise_seed": noise_seed}
         if is_points(x):
-            params["ground_z"] = _points.ground_of(_points.checked_points(x))
+            params["ground_z"] = _points.ground_of(x)
         return params
 
     @staticmethod
@@ -128,8 +128,15 @@ class FrustumOcclusion:
             d = np.abs(az - np.float32(params["azimuth"]))
             d = np.minimum(d, np.float32(2.0 * math.pi) - d)  # points behind the sensor wrap round
             keep = d >= np.float32(params["half_width"])
-            width = np.minimum(np.float32(1.0 / PX_PER_M) / np.maximum(np.hypot(pts[:, 0], pts[:, 1]), 1e-3), np.float32(math.pi))
-            dmg = np.clip((np.float32(params["half_width"]) - d) / width + np.float32(0.5), 0.0, 1.0)
+            # coverage at the point, ramped over the angle one cell subtends there (as in the mask)
+            dist = pts[:, 0] * pts[:, 0]
+            dist += pts[:, 1] * pts[:, 1]
+            np.sqrt(dist, out=dist)
+            dist *= np.float32(PX_PER_M)  # 1 / angular width of a cell at this range (cells)
+            np.maximum(dist, np.float32(1.0 / math.pi), out=dist)
+            dmg = (np.float32(params["half_width"]) - d) * dist
+            dmg += np.float32(0.5)
+            np.clip(dmg, 0.0, 1.0, out=dmg)
             return _points.finish(pts, keep, dmg, cells, look_seed, _returns.MUD, float(params["ground_z"]), mask)
         out = x * ~blocked  # exact copy outside the wedge (x * 1), zeros inside
         _returns.write_cells(out, cells, look_seed, _returns.MUD)

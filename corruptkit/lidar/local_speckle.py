@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 
 from corruptkit.camera._ops import new_noise_seed
-from corruptkit.datasets.bev import cell_index, occupancy_of
+from corruptkit.datasets.bev import _flat_cells, encode_bev, occupancy_of
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
 from corruptkit.lidar._grid import GRID_SIZE, grid
@@ -142,10 +142,11 @@ def _solve(blobs: list[list[float]], empty: np.ndarray, K: float) -> float:
 
 def _empty(x: np.ndarray) -> np.ndarray:
     if is_points(x):
-        rows, cols, valid = cell_index(x)
-        occ = np.zeros(GRID_SIZE * GRID_SIZE, bool)
-        occ[rows[valid] * GRID_SIZE + cols[valid]] = True
-        return ~occ.reshape(GRID_SIZE, GRID_SIZE)
+        # the encoder's authoritative occupancy (a cell with >= 1 return), without encoding heights
+        flat, _ = _flat_cells(x)
+        empty = np.ones(GRID_SIZE * GRID_SIZE, bool)
+        empty[flat] = False
+        return empty.reshape(GRID_SIZE, GRID_SIZE)
     return ~occupancy_of(x)
 
 
@@ -171,8 +172,6 @@ class LocalSpeckle:
             )
         peak = bernoulli.draw_peak(rng)
         noise_seed = new_noise_seed(rng)
-        if is_points(x):
-            x = _points.checked_points(x)
         empty = _empty(x)
         K = draw_target(LocalSpeckle.spec.train_K, rng, K_target, (0.0, float(100.0 * empty.mean())))
         params: dict[str, Any] = {"blobs": blobs, "scale": _solve(blobs, empty, K), "peak": peak, "noise_seed": noise_seed}
@@ -185,13 +184,27 @@ class LocalSpeckle:
         scale = float(params["scale"])
         if not 0.0 <= scale <= SCALE_MAX:
             raise ValueError(f"params['scale'] must be in [0, {SCALE_MAX}]; got {scale}")
-        pts = _points.checked_points(x) if is_points(x) else None
-        mask = speckle_mask(params["blobs"], scale, _empty(x))
         seed = int(params["noise_seed"])
-        cells = np.flatnonzero(bernoulli.draw(grid().r, params["peak"], [seed, _CELLS], weight=mask))
-        if pts is not None:
+        if is_points(x):
+            # Nothing is dropped and dust lands only in empty cells, one point each, so the encoded
+            # corrupted cloud is the clean encoding with the dust cells written in (bit-identical).
+            pts = _points.checked_points(x)
+            g = float(params["ground_z"])
+            bev, occ = encode_bev(pts, ground_z=g)
+            mask = speckle_mask(params["blobs"], scale, ~occ)
+            cells = np.flatnonzero(bernoulli.draw(grid().r, params["peak"], [seed, _CELLS], weight=mask))
+            fake = _returns.false_points(cells, [seed, _LOOK], _returns.DUST, g, pts.shape[1])
+            data = np.concatenate([pts, fake])
+            flat = bev.reshape(2, -1)
+            flat[0, cells] = (fake[:, 2] - np.float32(g)).clip(0.0)
+            flat[1, cells] = fake[:, 3]
+            occ.ravel()[cells] = True
+            dmg = np.zeros(data.shape[0], np.float32)
+            dmg[pts.shape[0] :] = 1.0
             keep = np.ones(pts.shape[0], bool)
-            return _points.finish(pts, keep, 0.0, cells, [seed, _LOOK], _returns.DUST, float(params["ground_z"]), mask)
+            return data, mask, {"bev": bev, "occupancy": occ, "point_damage": dmg, "kept": keep}
+        mask = speckle_mask(params["blobs"], scale, _empty(x))
+        cells = np.flatnonzero(bernoulli.draw(grid().r, params["peak"], [seed, _CELLS], weight=mask))
         out = x.copy()
         _returns.write_cells(out, cells, [seed, _LOOK], _returns.DUST)
         return out, mask

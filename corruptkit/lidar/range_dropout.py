@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from corruptkit.camera._ops import new_noise_seed
-from corruptkit.datasets.bev import occupancy_of, point_range
+from corruptkit.datasets.bev import MAX_RANGE_M, occupancy_of
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
 from corruptkit.lidar._grid import grid
@@ -45,6 +45,22 @@ def drop_probability(r: np.ndarray, beta: float, gamma: float) -> np.ndarray:
     t = np.asarray(r, np.float32) * np.float32(beta)
     if gamma != 1.0:
         np.power(t, np.float32(gamma), out=t)
+    np.negative(t, out=t)
+    np.expm1(t, out=t)
+    np.negative(t, out=t)
+    return t
+
+
+def _point_drop_probability(pts: np.ndarray, beta: float, gamma: float) -> np.ndarray:
+    """p of every point's own planar range (r > 1 beyond the grid's corners), float32 (N,).
+
+    Same as ``drop_probability(point_range(pts), ...)`` up to rounding, from the squared range
+    (no square root: (beta r)^gamma = (beta^2 r^2)^(gamma / 2)).
+    """
+    t = pts[:, 0] * pts[:, 0]
+    t += pts[:, 1] * pts[:, 1]
+    t *= np.float32((beta / MAX_RANGE_M) ** 2)
+    np.power(t, np.float32(0.5 * gamma), out=t)
     np.negative(t, out=t)
     np.expm1(t, out=t)
     np.negative(t, out=t)
@@ -86,7 +102,7 @@ class RangeDropout:
         beta = solve_strength(lambda b: _K_of(b, gamma), K, 0.0, BETA_MAX, mode=RangeDropout.qualified, K_lo=K_lo, K_hi=K_hi)
         params: dict[str, Any] = {"beta": beta, "gamma": gamma, "peak": peak, "noise_seed": noise_seed}
         if is_points(x):
-            params["ground_z"] = _points.ground_of(_points.checked_points(x))
+            params["ground_z"] = _points.ground_of(x)
         return params
 
     @staticmethod
@@ -96,7 +112,7 @@ class RangeDropout:
         mask = drop_probability(grid().r, beta, gamma)
         if is_points(x):
             pts = _points.checked_points(x)
-            p = drop_probability(point_range(pts), beta, gamma)
+            p = _point_drop_probability(pts, beta, gamma)
             keep = _points.uniform16(pts.shape[0], [seed, _DROP]) >= p * np.float32(65536.0)
             cells = _backscatter_cells(params, beta, gamma, mask) if beta > 0 else np.zeros(0, np.int64)
             return _points.finish(pts, keep, p, cells, [seed, _LOOK], _returns.BACKSCATTER, float(params["ground_z"]), mask)

@@ -57,7 +57,7 @@ class SignalDrop:
         K = draw_target(SignalDrop.spec.train_K, rng, K_target)
         params: dict[str, Any] = {"strength": K / 100.0, "peak": peak, "noise_seed": noise_seed}
         if is_points(x):
-            params["ground_z"] = _points.ground_of(_points.checked_points(x))
+            params["ground_z"] = _points.ground_of(x)
         return params
 
     @staticmethod
