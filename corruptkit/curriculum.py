@@ -306,7 +306,7 @@ def fusion_flag_distribution(phase: int, **overrides: Any) -> dict[tuple[int, in
 def clean_corruption(x: np.ndarray, modality: str, *, seed: int | None = None) -> Corruption:
     """The record of a frame left clean: ``mode == "clean"``, data = a copy of ``x``, mask zeros, K 0.
 
-    Its params ``{"mode": "clean"}`` replay through :func:`corruptkit.protocol.replay`.
+    Its params ``{"mode": "clean", "modality": modality}`` replay through :func:`corruptkit.protocol.replay`.
     """
     x = validator(modality)(x)
     shape = x.shape[-2:] if (modality == "lidar" and x.ndim == 3) else x.shape[:2]
@@ -320,7 +320,7 @@ def clean_corruption(x: np.ndarray, modality: str, *, seed: int | None = None) -
         mode=CLEAN,
         modality=modality,
         scope="global",
-        params={"mode": CLEAN},
+        params={"mode": CLEAN, "modality": modality},
         seed=seed,
     )
 

@@ -189,7 +189,7 @@ def test_augmentor_returns_corruptions_and_reproduces():
     p1 = Augmentor("camera", phase=1, seed=9, p_aug_phase1=0.0)
     c = p1(x, index=0)
     assert c.mode == CLEAN and c.K == 0.0 and not c.mask.any() and c.data.tobytes() == x.tobytes()
-    assert c.mask.shape == x.shape[:2] and c.params == {"mode": CLEAN}
+    assert c.mask.shape == x.shape[:2] and c.params == {"mode": CLEAN, "modality": "camera"}
     clean, noisy = aug.branches(x, index=4)
     assert clean.mode == CLEAN and noisy.data.tobytes() == r.data.tobytes()
     assert len(p1.branches(x, index=0)) == 1
