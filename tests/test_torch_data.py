@@ -184,6 +184,9 @@ def test_collate_layout():
     ds = online()
     batch = collate([ds[i] for i in range(3)])
     assert batch["image"].shape == (3, 3, 64, 96) and batch["image"].dtype == torch.float32
+    assert batch["image"].is_contiguous()  # plain NCHW, not a permuted HWC view
+    ref = torch.stack([torch.from_numpy(ds[i]["data"].numpy()) for i in range(3)]).permute(0, 3, 1, 2).float() / 255
+    assert torch.equal(batch["image"], ref)
     assert float(batch["image"].max()) <= 1.0 and float(batch["image"].min()) >= 0.0
     assert batch["mask"].shape == (3, 64, 96) and batch["mask"].dtype == torch.float32
     assert batch["mode_id"].dtype == torch.int64 and batch["fault"].dtype == torch.bool

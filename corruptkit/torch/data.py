@@ -272,15 +272,17 @@ def _image_batch(frames: Sequence[Any]) -> torch.Tensor:
     t = torch.stack([torch.as_tensor(np.asarray(f)) for f in frames])
     if t.ndim != 4 or t.shape[-1] != 3:
         raise ValueError(f"camera frames must be (H, W, 3); got a batch of {tuple(t.shape)}")
-    t = t.permute(0, 3, 1, 2)
-    return t.float().div_(255.0) if t.dtype == torch.uint8 else t.float()
+    t = t.float().div_(255.0) if t.dtype == torch.uint8 else t.float()
+    # a plain NCHW copy, not a permuted (channels-last) view: torch 2.13's CPU backward of a strided
+    # 1 x 1 convolution was seen to corrupt the heap on such input
+    return t.permute(0, 3, 1, 2).contiguous()
 
 
 def collate(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Batch rows of :class:`ShardDataset` or items of :class:`OnlineCorruption`.
 
     Returns:
-        dict with ``image`` (N, 3, H, W) float32 in [0, 1] for camera rows or ``bev`` (N, 2, 256, 256)
+        dict with ``image`` (N, 3, H, W) contiguous float32 in [0, 1] for camera rows or ``bev`` (N, 2, 256, 256)
         float32 for LiDAR rows (and ``clean_image`` / ``clean_bev`` where rows carry ``clean``);
         ``mask`` (N, H, W) float32; ``K`` (N,) float32; ``mode_id`` (N,) int64 (:data:`MODE_NAMES`
         order); ``fault`` (N,) bool (the frame was corrupted); ``sample_id``, ``mode`` and ``params``

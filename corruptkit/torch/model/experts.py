@@ -118,7 +118,10 @@ class CameraExpert(nn.Module):
 
     def forward(self, rgb: torch.Tensor) -> CameraOutput:
         _check_input(rgb, "rgb", 3, self.stride)
+        # contiguous NCHW: a permuted (channels-last) view of an HWC batch has been seen to corrupt
+        # the heap in torch 2.13's CPU backward of strided 1 x 1 convolutions
         x = (rgb - self.mean) / self.std if self.normalise else rgb
+        x = x.contiguous()
         f, levels = self.fpn(self.backbone(x))
         seg_logits, rho_seg = self.seg(levels[-1])
         depth, rho_dep = self.dep(levels[-1])
@@ -147,7 +150,7 @@ class LidarExpert(nn.Module):
 
     def forward(self, bev: torch.Tensor) -> LidarOutput:
         _check_input(bev, "bev", 2, self.stride)
-        f, levels = self.fpn(self.backbone(bev))
+        f, levels = self.fpn(self.backbone(bev.contiguous()))
         top = levels[-1]
         bev_logits, rho_bev = self.bev(top)
         heatmap, rho_det = self.det(top)
