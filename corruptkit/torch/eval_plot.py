@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["Series", "line_plot", "side_by_side", "nice_ticks", "PALETTE"]
+__all__ = ["Series", "line_plot", "bar_plot", "side_by_side", "nice_ticks", "PALETTE"]
 
 #: Line colours (RGB), colour-blind-safe (Okabe-Ito).
 PALETTE = [(0, 114, 178), (213, 94, 0), (0, 158, 115), (204, 121, 167), (230, 159, 0), (86, 180, 233), (0, 0, 0)]
@@ -187,6 +187,72 @@ def line_plot(
         else:
             cv2.line(img, (lx + 5, yy), (lx + 25, yy), color, 2, cv2.LINE_AA)
         _text(img, s.label, (lx + 30, yy), scale=0.38)
+    return img
+
+
+def bar_plot(
+    labels: Sequence[str],
+    values: Sequence[float],
+    *,
+    title: str = "",
+    xlabel: str = "",
+    colors: Sequence[tuple[int, int, int]] | None = None,
+    reference: float | None = None,
+    reference_label: str = "",
+    log_x: bool = False,
+    size: tuple[int, int] = (560, 420),
+) -> np.ndarray:
+    """Horizontal bars, one per label, with the value printed at each bar's end.
+
+    Args:
+        labels, values: one bar each (non-finite values draw no bar and print "n/a").
+        colors: one colour per bar (default the first palette colour).
+        reference: draw a dashed vertical line at this value (e.g. the 3x threshold).
+        log_x: logarithmic value axis (positive values only).
+
+    Returns:
+        (height, width, 3) uint8 RGB image.
+    """
+    if len(labels) != len(values) or not labels:
+        raise ValueError(f"labels and values must be non-empty and of one length; got {len(labels)} and {len(values)}")
+    width, height = size
+    img = np.full((height, width, 3), 255, np.uint8)
+    left = 12 + max(cv2.getTextSize(lab, _FONT, 0.38, 1)[0][0] for lab in labels)
+    right, top, bottom = 56, 30, 42
+    finite = [float(v) for v in values if math.isfinite(float(v)) and (not log_x or float(v) > 0)]
+    tr = (lambda v: math.log10(v)) if log_x else (lambda v: v)
+    hi = max([tr(v) for v in finite] + ([tr(reference)] if reference else []) + [tr(1.0) if log_x else 0.0])
+    lo = min([0.0] if not log_x else [min(tr(v) for v in finite) if finite else 0.0, 0.0])
+    ticks = nice_ticks(lo, hi, 5)
+    lo, hi = ticks[0], ticks[-1]
+    pw, ph = width - left - right, height - top - bottom
+
+    def ux(v: float) -> int:
+        return int(round(left + (tr(v) - lo) / ((hi - lo) or 1.0) * pw))
+
+    for t in ticks:
+        u = int(round(left + (t - lo) / ((hi - lo) or 1.0) * pw))
+        cv2.line(img, (u, top), (u, top + ph), (232, 232, 232), 1)
+        _text(img, _fmt(10**t if log_x else t), (u, top + ph + 12), anchor="center")
+    row = ph / len(labels)
+    for i, (lab, v) in enumerate(zip(labels, values)):
+        yc = int(top + (i + 0.5) * row)
+        _text(img, lab, (left - 6, yc), scale=0.38, anchor="right")
+        v = float(v)
+        if math.isfinite(v) and (not log_x or v > 0):
+            color = colors[i] if colors else PALETTE[0]
+            x0 = ux(10**lo) if log_x else ux(0.0)
+            cv2.rectangle(img, (x0, int(yc - 0.35 * row)), (ux(v), int(yc + 0.35 * row)), color, -1)
+            _text(img, _fmt(v), (ux(v) + 4, yc), scale=0.36)
+        else:
+            _text(img, "n/a", (left + 4, yc), scale=0.36)
+    if reference is not None:
+        u = ux(reference)
+        _dashed(img, (u, top), (u, top + ph), (200, 0, 0), 1)
+        _text(img, reference_label, (u + 4, top + 8), scale=0.36, color=(200, 0, 0))
+    cv2.rectangle(img, (left, top), (left + pw, top + ph), (60, 60, 60), 1)
+    _text(img, title, (width // 2, 12), scale=0.5, anchor="center")
+    _text(img, xlabel, (left + pw // 2, height - 12), anchor="center")
     return img
 
 

@@ -98,12 +98,24 @@ class TrainSettings:
         return d
 
 
-def scene_seeds(split: str, n: int, base: int = 0) -> list[int]:
-    """Scene seeds of a split (``"train"``, ``"val"``), disjoint from each other and from the
-    held-out evaluation pools of :mod:`corruptkit.protocol`."""
-    from corruptkit.protocol import seed_pool
+#: Index offset of the validation scenes inside the training pool (far above any training index).
+VAL_OFFSET = 1 << 40
 
-    return seed_pool(split, n, base=base)
+
+def scene_seeds(split: str, n: int, base: int = 0) -> list[int]:
+    """Scene seeds of a split from :class:`corruptkit.protocol.SeedPool`.
+
+    ``"train"`` is indices 0..n-1 of the training pool of dataset seed ``base``; ``"val"`` is the same
+    pool from index 2**40 on (so never a training scene); ``"eval"`` is the evaluation pool, disjoint
+    from both by construction (bit 62 of every seed).
+    """
+    from corruptkit.protocol import SeedPool
+
+    if split not in ("train", "val", "eval"):
+        raise ValueError(f"split must be 'train', 'val' or 'eval'; got {split!r}")
+    pool = SeedPool("eval" if split == "eval" else "train", base)
+    offset = VAL_OFFSET if split == "val" else 0
+    return [pool[offset + i] for i in range(n)]
 
 
 def load_expert(run_dir: str | Path) -> dict[str, Any]:

@@ -133,7 +133,13 @@ class _ModalityView(torch.utils.data.Dataset):
 def perception_batch(dataset: Any, indices: Sequence[int]) -> dict[str, Any]:
     """Collate ``OnlineCorruption`` items: the corrupted view under ``image``/``bev``, the clean one
     under ``clean_image``/``clean_bev`` (dual phases), masks, K, mode ids, and stacked targets."""
-    return collate([dataset[int(i)] for i in indices])
+    batch = collate([dataset[int(i)] for i in indices])
+    for key in ("image", "clean_image"):
+        if key in batch:
+            # collate's (N, 3, H, W) is a permuted view (channels-last strides); torch 2.13's CPU
+            # backward of a strided 1x1 convolution corrupts the heap on such input, so copy it
+            batch[key] = batch[key].contiguous()
+    return batch
 
 
 class FusionViews(torch.utils.data.Dataset):
@@ -182,6 +188,7 @@ def fusion_batch(dataset: FusionViews, indices: Sequence[int]) -> dict[str, torc
     256), ``faults`` (N, 2) int64, ``waypoints`` (N, T, 2), ``goal`` (N, 2), K and mode ids."""
     items = [dataset[int(i)] for i in indices]
     img = torch.from_numpy(np.stack([it["image"] for it in items])).permute(0, 3, 1, 2).float().div_(255.0)
+    img = img.contiguous()  # see perception_batch: never hand the model channels-last strides
     return {
         "image": img,
         "bev": torch.from_numpy(np.stack([it["bev"] for it in items])).float(),

@@ -33,6 +33,8 @@ __all__ = [
     "epoch_seed",
     "torch_generator",
     "atomic_torch_save",
+    "atomic_write",
+    "png_bytes",
     "save_checkpoint",
     "load_checkpoint",
     "MetricsLog",
@@ -65,7 +67,7 @@ def torch_generator(seed: int) -> torch.Generator:
 
 
 def atomic_torch_save(obj: Any, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix="tmp-", suffix=".partial", dir=path.parent)  # torch.save rejects names that start with "."
     os.close(fd)
     try:
         torch.save(obj, tmp)
@@ -74,6 +76,30 @@ def atomic_torch_save(obj: Any, path: Path) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def atomic_write(path: str | os.PathLike[str], payload: bytes) -> None:
+    """Write ``payload`` to a temporary file beside ``path`` and rename it into place."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix="tmp-", suffix=".partial", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(payload)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def png_bytes(rgb: np.ndarray) -> bytes:
+    """Encode a uint8 RGB array (H, W, 3) as PNG."""
+    import cv2
+
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
 
 
 def save_checkpoint(
