@@ -118,7 +118,9 @@ def claims(rows: list[dict[str, Any]], sweep: dict[str, Any], *, attention_K_max
 def _spearman(x: list[float], y: list[float]) -> float:
     from scipy.stats import spearmanr
 
-    return float(spearmanr(x, y).statistic) if len(x) > 2 else float("nan")
+    if len(x) < 3 or len(set(y)) < 2:  # undefined for a constant curve
+        return float("nan")
+    return float(spearmanr(x, y).statistic)
 
 
 def evaluate(checkpoint_dir: str | Path, out: str | Path, settings: EvalSettings = EvalSettings(), *, progress: bool = True, scenes: Any = None) -> dict[str, Any]:
