@@ -210,3 +210,18 @@ def test_online_corruption_of_dict_items_passes_labels_through():
     assert bool(batch["fault"].all())  # from phase 2 on the noisy branch is always corrupted
     with pytest.raises(TypeError, match="augmentor"):
         OnlineCorruption(base, "camera")
+
+
+def test_rank_comes_from_torch_distributed(monkeypatch):
+    import torch.distributed as dist
+
+    if not dist.is_available():
+        pytest.skip("torch.distributed is not available in this build")
+    # rank 1 of 2, as an initialised process group would report it
+    monkeypatch.setattr(dist, "is_initialized", lambda: True)
+    monkeypatch.setattr(dist, "get_rank", lambda: 1)
+    monkeypatch.setattr(dist, "get_world_size", lambda: 2)
+    ds = ShardDataset(FakeShards(SIZES))
+    assert ds.assigned_row_groups() == [1, 3, 5, 7, 9]
+    explicit = ShardDataset(FakeShards(SIZES), rank=1, world_size=2)
+    assert [r["sample_id"] for r in ds] == [r["sample_id"] for r in explicit]
