@@ -18,7 +18,7 @@ from typing import Any
 
 from corruptkit.datasets.frame import DataError, Frame, Source
 
-__all__ = ["Frame", "Source", "DataError", "load", "open_source", "detect", "KINDS"]
+__all__ = ["Frame", "Source", "DataError", "load", "load_frame", "open_source", "detect", "KINDS"]
 
 #: Source kinds a spec may name.
 KINDS = ("synthetic", "kitti", "nuscenes", "transfuser", "generic")
@@ -101,3 +101,8 @@ def open_source(spec: str | Path, **options: Any) -> Source:
 def load(path_or_spec: str | Path, **options: Any) -> Source:
     """Alias of :func:`open_source` (the dataset generator's entry point)."""
     return open_source(path_or_spec, **options)
+
+
+def load_frame(path_or_spec: str | Path, index: int = 0, **options: Any) -> Frame:
+    """One frame of a source: ``open_source(path_or_spec, **options)[index]`` (the CLI's ``--input``)."""
+    return open_source(path_or_spec, **options)[index]

@@ -1,0 +1,142 @@
+"""Triangle-mesh primitives for the synthetic scene, built straight into numpy arrays.
+
+Every triangle carries a material row: camera class, BEV class, RGB albedo and LiDAR reflectivity,
+so one ray cast tells the camera and the LiDAR everything about the surface they hit.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Material", "MeshBuilder", "Mesh"]
+
+# The 12 triangles of a unit box with corners 0..7 (bit 0: x, bit 1: y, bit 2: z), outward winding.
+_BOX_TRIS = np.array(
+    [[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
+     [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]], np.int64)
+_BOX_CORNERS = np.array([[(i & 1) - 0.5, ((i >> 1) & 1) - 0.5, (i >> 2) & 1] for i in range(8)], np.float64)
+
+
+@dataclass(frozen=True)
+class Material:
+    """Surface properties: camera class (0-6), BEV class (0-2), albedo RGB in [0, 1], LiDAR reflectivity."""
+
+    cam_class: int
+    bev_class: int
+    albedo: tuple[float, float, float]
+    reflectivity: float
+    emissive: float = 0.0  # added radiance (lit lamps), in albedo units
+
+
+@dataclass
+class Mesh:
+    """A triangle soup with per-triangle material attributes."""
+
+    vertices: np.ndarray  # float32 (V, 3)
+    triangles: np.ndarray  # uint32 (T, 3)
+    cam_class: np.ndarray  # uint8 (T,)
+    bev_class: np.ndarray  # uint8 (T,)
+    albedo: np.ndarray  # float32 (T, 3)
+    reflectivity: np.ndarray  # float32 (T,)
+    emissive: np.ndarray  # float32 (T,)
+
+    @staticmethod
+    def concat(meshes: list[Mesh]) -> Mesh:
+        offs = np.cumsum([0] + [m.vertices.shape[0] for m in meshes[:-1]])
+        return Mesh(
+            np.concatenate([m.vertices for m in meshes]),
+            np.concatenate([m.triangles + np.uint32(o) for m, o in zip(meshes, offs)]),
+            *(np.concatenate([getattr(m, k) for m in meshes]) for k in ("cam_class", "bev_class", "albedo", "reflectivity", "emissive")),
+        )
+
+
+@functools.cache
+def _unit_sphere() -> tuple[np.ndarray, np.ndarray]:
+    """An icosphere (1 subdivision, 80 triangles) of radius 1, built without open3d."""
+    t = (1 + 5**0.5) / 2
+    v = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
+                  [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], np.float64)
+    f = [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6],
+         [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10],
+         [8, 6, 7], [9, 8, 1]]
+    verts = list(v / np.linalg.norm(v, axis=1, keepdims=True))
+    cache: dict[tuple[int, int], int] = {}
+
+    def mid(a: int, b: int) -> int:
+        key = (min(a, b), max(a, b))
+        if key not in cache:
+            m = verts[a] + verts[b]
+            verts.append(m / np.linalg.norm(m))
+            cache[key] = len(verts) - 1
+        return cache[key]
+
+    faces = []
+    for a, b, c in f:
+        ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
+        faces += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
+    return np.array(verts), np.array(faces, np.int64)
+
+
+class MeshBuilder:
+    """Accumulates primitives (world coordinates, z up) and their materials."""
+
+    def __init__(self) -> None:
+        self._v: list[np.ndarray] = []
+        self._t: list[np.ndarray] = []
+        self._m: list[tuple[Material, int]] = []
+        self._n = 0
+
+    def _add(self, verts: np.ndarray, tris: np.ndarray, mat: Material) -> None:
+        self._v.append(verts)
+        self._t.append(tris + self._n)
+        self._m.append((mat, tris.shape[0]))
+        self._n += verts.shape[0]
+
+    def box(self, centre_xy: tuple[float, float], z0: float, size: tuple[float, float, float], yaw: float, mat: Material) -> None:
+        """A box of (length along yaw, width, height) whose bottom face is at z0."""
+        c, s = np.cos(yaw), np.sin(yaw)
+        local = _BOX_CORNERS * np.array(size)
+        x = centre_xy[0] + c * local[:, 0] - s * local[:, 1]
+        y = centre_xy[1] + s * local[:, 0] + c * local[:, 1]
+        self._add(np.column_stack([x, y, z0 + local[:, 2]]), _BOX_TRIS, mat)
+
+    def prism(self, centre_xy: tuple[float, float], z0: float, radius: float, height: float, mat: Material, sides: int = 8) -> None:
+        """A vertical n-sided prism (poles, trunks)."""
+        a = np.arange(sides) * (2 * np.pi / sides)
+        ring = np.column_stack([centre_xy[0] + radius * np.cos(a), centre_xy[1] + radius * np.sin(a)])
+        verts = np.vstack([np.column_stack([ring, np.full(sides, z0)]), np.column_stack([ring, np.full(sides, z0 + height)])])
+        i = np.arange(sides)
+        j = (i + 1) % sides
+        side = np.vstack([np.column_stack([i, j, i + sides]), np.column_stack([j, j + sides, i + sides])])
+        cap = np.column_stack([np.full(sides - 2, sides), sides + np.arange(1, sides - 1), sides + np.arange(2, sides)])
+        self._add(verts, np.vstack([side, cap]), mat)
+
+    def sphere(self, centre: tuple[float, float, float], radii: tuple[float, float, float], mat: Material) -> None:
+        """An ellipsoid (tree canopies, heads)."""
+        v, f = _unit_sphere()
+        self._add(v * np.array(radii) + np.array(centre), f, mat)
+
+    def strip(self, left: np.ndarray, right: np.ndarray, mat: Material) -> None:
+        """A ribbon of quads between two polylines (K, 3) sampled at the same stations (road, lanes)."""
+        k = left.shape[0]
+        verts = np.vstack([left, right])
+        i = np.arange(k - 1)
+        tris = np.vstack([np.column_stack([i, i + k, i + 1]), np.column_stack([i + 1, i + k, i + k + 1])])
+        self._add(verts, tris, mat)
+
+    def build(self) -> Mesh:
+        mats = [m for m, _ in self._m]
+        counts = np.array([n for _, n in self._m])
+        rep = np.repeat(np.arange(len(mats)), counts)
+        return Mesh(
+            np.vstack(self._v).astype(np.float32),
+            np.vstack(self._t).astype(np.uint32),
+            np.array([m.cam_class for m in mats], np.uint8)[rep],
+            np.array([m.bev_class for m in mats], np.uint8)[rep],
+            np.array([m.albedo for m in mats], np.float32)[rep],
+            np.array([m.reflectivity for m in mats], np.float32)[rep],
+            np.array([m.emissive for m in mats], np.float32)[rep],
+        )

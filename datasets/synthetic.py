@@ -1,0 +1,346 @@
+"""The built-in synthetic driving scene: procedural urban streets, ray-cast with open3d (no downloads).
+
+``render(seed)`` draws one street from the seed (:mod:`._layout`: road with lane markings, parking
+strips, kerbs and sidewalks, buildings, parked and moving vehicles, pedestrians, lamp posts, traffic
+lights, trees and hedges), places the ego in the inner right lane and casts, in one
+``RaycastingScene.cast_rays`` call each, a pinhole camera and a spinning LiDAR. Consistent outputs
+of one frame (a :class:`Frame`, source "synthetic"):
+
+- ``image`` uint8 (H, W, 3): per-material albedo, Lambertian sun + sky light with cast shadows,
+  procedural surface texture (asphalt grain, facade windows), sky gradient, 8-bit sensor noise;
+- ``labels["depth"]`` float32 (H, W): z-depth in metres along the optical axis, 0 where the ray
+  sees sky; ``labels["semantics"]`` uint8 (H, W) with the 7 classes of :data:`CAM_CLASSES`
+  (0 road, 1 lane marking, 2 sidewalk and kerb, 3 building, 4 vehicle, 5 pedestrian, 6 other:
+  vegetation, poles, traffic lights, terrain and sky);
+- ``points`` float32 (N, 4): the LiDAR sweep in the sensor frame (x forward, y left, z up; sensor
+  ``lidar_height`` above the road, so ``ground_z = -lidar_height``), intensity = reflectivity of the
+  material x (0.3 + 0.7 |cos incidence|) x exp(-range / 200 m) with a little noise, ranges with
+  1.5 cm noise, 1 % of the returns dropped;
+- ``labels["bev_seg"]`` uint8 (256, 256) on the SPEC BEV grid, classes :data:`BEV_CLASSES`
+  (0 other, 1 road surface, 2 vehicle footprint); ``labels["boxes"]`` (M, 7) of the vehicles and
+  pedestrians within 60 m in the sensor frame (layout in :mod:`.frame`), ``box_classes``;
+- ``labels["waypoints"]`` float32 (4, 2): the ego's positions 0.5, 1.0, 1.5 and 2.0 s ahead along
+  its lane at its speed, and ``labels["goal"]`` (2,): the lane centre 40 m ahead, both in the ego
+  (= sensor) frame x, y.
+
+``route(seed, n)`` gives consecutive frames of one street: the ego advances ``step_m`` per frame and
+every other agent moves on for the same time. Deterministic by seed: the street comes from
+``sample_rng(seed, 0, "scene")`` and each frame's noise from ``sample_rng(seed, 1 + frame, "scene")``.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from corruptkit.camera._ops import normal_field8
+from corruptkit.datasets import bev as _bev
+from corruptkit.datasets._layout import BEV_CLASSES, CAM_CLASSES, ROAD_S, Layout, agent_mesh, layout
+from corruptkit.datasets._mesh import Mesh
+from corruptkit.datasets.frame import Frame, Source
+from corruptkit.rng import sample_rng
+
+__all__ = ["render", "route", "default_frame", "SyntheticSource", "CAM_CLASSES", "BEV_CLASSES", "LIDAR_HEIGHT_M",
+           "CAMERA_OFFSET", "WAYPOINT_DT_S", "GOAL_AHEAD_M"]
+
+#: LiDAR mounting height above the road (as KITTI's HDL-64E), metres.
+LIDAR_HEIGHT_M = 1.73
+#: Camera position in the LiDAR frame (x forward, y left, z up), metres.
+CAMERA_OFFSET = (0.3, 0.0, -0.2)
+#: Time between future waypoints, seconds (T = 4 waypoints cover 2 s).
+WAYPOINT_DT_S = 0.5
+#: How far ahead along the lane the navigation goal lies, metres.
+GOAL_AHEAD_M = 40.0
+_AGENT_RANGE_M = 140.0  # agents farther than this (along the road) are not meshed
+_BOX_RANGE_M = 60.0
+
+
+@functools.lru_cache(maxsize=16)
+def _camera_dirs(h: int, w: int, hfov_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel ray directions in the sensor frame with unit forward component (so t_hit = z-depth),
+    and the intrinsic matrix K."""
+    fx = (w / 2) / np.tan(np.radians(hfov_deg) / 2)
+    K = np.array([[fx, 0, w / 2], [0, fx, h / 2], [0, 0, 1]])
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64) + 0.5
+    d = np.stack([np.ones_like(u), -(u - w / 2) / fx, -(v - h / 2) / fx], -1)  # forward, left, up
+    return d.reshape(-1, 3).astype(np.float32), K
+
+
+@functools.lru_cache(maxsize=16)
+def _lidar_dirs(beams: int, fov_up: float, fov_down: float, h_res_deg: float) -> np.ndarray:
+    elev = np.radians(np.linspace(fov_up, fov_down, beams))
+    az = np.radians(np.arange(0.0, 360.0, h_res_deg)) - np.pi
+    e, a = np.meshgrid(elev, az, indexing="ij")
+    return np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], -1).reshape(-1, 3).astype(np.float32)
+
+
+def _rot(d: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Rows of ``d`` (N, 3) rotated by R, as float32 (explicit: BLAS matmul of (N, 3) x (3, 3) is slow
+    and spawns threads)."""
+    d = d.astype(np.float32, copy=False)
+    out = d[:, :1] * R[:, 0].astype(np.float32)
+    out += d[:, 1:2] * R[:, 1].astype(np.float32)
+    out += d[:, 2:3] * R[:, 2].astype(np.float32)
+    return out
+
+
+def _hash(p: np.ndarray, scale: float) -> np.ndarray:
+    """Value noise in [0, 1) on a lattice of ``scale`` metres, a pure function of world position."""
+    q = np.floor(p * np.float32(1.0 / scale))
+    h = np.sin(q[:, 0] * np.float32(12.9898) + q[:, 1] * np.float32(78.233) + q[:, 2] * np.float32(37.719))
+    h *= np.float32(437.585453)  # float32-safe: keep the product small enough to retain fractional bits
+    return h - np.floor(h)
+
+
+def _shade(lay: Layout, mesh: Mesh, prim: np.ndarray, hit: np.ndarray, n: np.ndarray, lit: np.ndarray) -> np.ndarray:
+    """Linear RGB radiance of the hit points (albedo x (sky + sun) x texture + emission)."""
+    albedo = mesh.albedo[prim]
+    cls = mesh.cam_class[prim]
+    tex = 0.8 + 0.2 * _hash(hit, 0.6) * (0.6 + 0.4 * _hash(hit, 0.07))
+    road = cls == 0
+    tex[road] = 0.82 + 0.3 * _hash(hit[road], 0.04)
+    facade = (cls == 3) & (np.abs(n[:, 2]) < 0.5)
+    if facade.any():
+        hp, nf = hit[facade], n[facade]
+        u = hp[:, 0] * nf[:, 1] - hp[:, 1] * nf[:, 0]  # along the facade
+        win = ((u / 2.8) % 1.0 > 0.25) & ((u / 2.8) % 1.0 < 0.75) & ((hp[:, 2] / 3.1) % 1.0 > 0.35) & (hp[:, 2] > 1.5)
+        tex[facade] = np.where(win, 0.3, tex[facade])
+    sun = lay.sun.astype(np.float32)
+    cos_sun = np.clip(n[:, 0] * sun[0] + n[:, 1] * sun[1] + n[:, 2] * sun[2], 0.0, None) * lit
+    light = 0.35 + 0.25 * np.clip(n[:, 2], 0, 1) + 0.9 * cos_sun
+    rgb = albedo * (light * tex)[:, None]
+    rgb += mesh.emissive[prim][:, None] * albedo
+    return rgb.astype(np.float32, copy=False)
+
+
+_GAMMA = (255.0 * (np.arange(1024, dtype=np.float32) / 1023.0) ** (1 / 2.2)).astype(np.float32)
+
+
+def _sky(lay: Layout, cdirs: np.ndarray) -> np.ndarray:
+    """Sky radiance per camera ray: horizon colour blending to the zenith colour with elevation."""
+    up = cdirs[:, 2] / np.sqrt(1.0 + cdirs[:, 1] ** 2 + cdirs[:, 2] ** 2)  # sin(elevation), forward = 1
+    k = np.clip(up * 2.5, 0, 1).astype(np.float32)[:, None]
+    return lay.sky_horizon.astype(np.float32) + (lay.sky_top - lay.sky_horizon).astype(np.float32) * k
+
+
+def _ego_pose(lay: Layout, s_ego: float) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation (sensor -> world) and origin of the LiDAR at arc length s_ego in the ego lane."""
+    x, y, th = lay.to_world(s_ego, lay.ego_l)
+    c, s = np.cos(float(th)), np.sin(float(th))
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    return R, np.array([float(x), float(y), LIDAR_HEIGHT_M])
+
+
+def _build_scene(mesh: Mesh) -> Any:
+    import open3d as o3d  # heavy import, only when a scene is rendered
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(mesh.vertices), o3d.core.Tensor(mesh.triangles))
+    return scene
+
+
+def _cast(scene: Any, origins: np.ndarray, dirs: np.ndarray, threads: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    import open3d as o3d
+
+    rays = np.empty((dirs.shape[0], 6), np.float32)
+    rays[:, :3] = origins
+    rays[:, 3:] = dirs
+    out = scene.cast_rays(o3d.core.Tensor(rays), nthreads=threads)
+    return out["t_hit"].numpy(), out["primitive_ids"].numpy(), out["primitive_normals"].numpy()
+
+
+def _bev_seg(lay: Layout, R: np.ndarray, o: np.ndarray, t: float) -> np.ndarray:
+    x, y = _bev.cell_centres()
+    wx, wy = o[0] + R[0, 0] * x + R[0, 1] * y, o[1] + R[1, 0] * x + R[1, 1] * y
+    _, l = lay.to_road(wx, wy)
+    seg = np.where(np.abs(l) < lay.road_half, 1, 0).astype(np.uint8)
+    ego_yaw = float(np.arctan2(R[1, 0], R[0, 0]))
+    for a in lay.agents:
+        if a.kind != "vehicle":
+            continue
+        ax, ay, yaw = lay.agent_state(a, t)
+        ex, ey = R[:2, :2].T @ np.array([ax - o[0], ay - o[1]])
+        rad = 0.5 * np.hypot(a.length, a.width)
+        r0, r1 = int(_bev.GRID_SIZE - 1 - (ex + rad) * _bev.PX_PER_M), int(_bev.GRID_SIZE - (ex - rad) * _bev.PX_PER_M) + 1
+        c0, c1 = int(128 - (ey + rad) * _bev.PX_PER_M), int(128 - (ey - rad) * _bev.PX_PER_M) + 1
+        r0, c0, r1, c1 = max(r0, 0), max(c0, 0), min(r1, _bev.GRID_SIZE), min(c1, _bev.GRID_SIZE)
+        if r0 >= r1 or c0 >= c1:
+            continue
+        dx, dy = x[r0:r1, c0:c1] - ex, y[r0:r1, c0:c1] - ey
+        rel = yaw - ego_yaw
+        c, s = np.cos(rel), np.sin(rel)
+        inside = (np.abs(c * dx + s * dy) <= a.length / 2) & (np.abs(-s * dx + c * dy) <= a.width / 2)
+        seg[r0:r1, c0:c1][inside] = 2
+    return seg
+
+
+def _boxes(lay: Layout, R: np.ndarray, o: np.ndarray, t: float) -> tuple[np.ndarray, list[str]]:
+    rows, names = [], []
+    for a in lay.agents:
+        ax, ay, yaw = lay.agent_state(a, t)
+        d = np.array([ax - o[0], ay - o[1]])
+        if np.hypot(*d) > _BOX_RANGE_M:
+            continue
+        ex, ey = R[:2, :2].T @ d
+        z0 = lay.kerb_h if abs(a.l) > lay.road_half else 0.0
+        ego_yaw = np.arctan2(R[1, 0], R[0, 0])
+        rel = (yaw - ego_yaw + np.pi) % (2 * np.pi) - np.pi
+        rows.append([ex, ey, z0 + a.height / 2 - LIDAR_HEIGHT_M, a.length, a.width, a.height, rel])
+        names.append(a.kind)
+    return np.array(rows, np.float32).reshape(-1, 7), names
+
+
+def render(seed: int, *, frame: int = 0, step_m: float = 2.0, camera_size: tuple[int, int] = (160, 704),
+           hfov_deg: float = 100.0, beams: int = 64, vfov_deg: tuple[float, float] = (2.0, -24.8),
+           h_res_deg: float = 0.2, max_range_m: float = 100.0, shadows: bool = True, with_labels: bool = True,
+           threads: int = 1) -> Frame:
+    """Render frame ``frame`` of the street of ``seed`` (see the module docstring).
+
+    Args:
+        seed: the street (any int >= 0).
+        frame: position along the route; the ego is ``frame * step_m`` metres down the lane.
+        step_m: metres the ego advances per frame.
+        camera_size: (H, W) of the camera image.
+        hfov_deg: horizontal field of view of the pinhole camera.
+        beams: LiDAR channels; ``vfov_deg`` (top, bottom) elevation of the first and last beam;
+        h_res_deg: azimuth step of the 360-degree sweep; max_range_m: farthest return.
+        shadows: cast shadow rays towards the sun for the camera (a second ray cast).
+        with_labels: also compute bev_seg, boxes, waypoints and goal (depth and semantics are free).
+        threads: ray-casting threads (1 = one core; 0 = all).
+
+    Returns:
+        A :class:`Frame` with image, points, ground_z, calib and labels.
+
+    Raises:
+        ValueError: an argument out of range (named in the message).
+    """
+    h, w = (int(v) for v in camera_size)
+    if h < 1 or w < 1:
+        raise ValueError(f"camera_size must be (H, W) with H, W >= 1; got {camera_size!r}")
+    if not 1 <= int(beams) <= 512:
+        raise ValueError(f"beams must be in 1..512; got {beams!r}")
+    if not 0 < max_range_m <= 300:
+        raise ValueError(f"max_range_m must be in (0, 300]; got {max_range_m!r}")
+    s_ego = int(frame) * float(step_m)
+    if int(frame) < 0 or s_ego > ROAD_S[1] - 170:
+        raise ValueError(f"frame * step_m must lie in [0, {ROAD_S[1] - 170:g}] m of the street; got frame={frame}, step_m={step_m}")
+    lay = layout(int(seed))
+    t = s_ego / lay.ego_speed
+    R, o = _ego_pose(lay, s_ego)
+    near = [a for a in lay.agents if abs(a.s - s_ego) < _AGENT_RANGE_M]
+    mesh = Mesh.concat([lay.static, _agents_near(lay, near, t)])
+    scene = _build_scene(mesh)
+    rng = sample_rng(int(seed), 1 + int(frame), "scene")
+
+    # camera: one cast for the image, one towards the sun for shadows
+    cdirs, K = _camera_dirs(h, w, float(hfov_deg))
+    cam_o = o + R @ np.array(CAMERA_OFFSET)
+    wd = _rot(cdirs, R)
+    depth, prim, nrm = _cast(scene, cam_o, wd, threads)
+    hit = np.flatnonzero(np.isfinite(depth))
+    prim_h = prim[hit].astype(np.int64)
+    wdh = wd[hit]
+    n = nrm[hit]
+    n *= -np.sign(np.einsum("ij,ij->i", n, wdh))[:, None]  # face the camera
+    pts = cam_o.astype(np.float32) + wdh * depth[hit, None]
+    lit = np.ones(pts.shape[0], np.float32)
+    if shadows:  # only surfaces facing the sun can be shadowed
+        sun = lay.sun.astype(np.float32)
+        front = np.flatnonzero(n[:, 0] * sun[0] + n[:, 1] * sun[1] + n[:, 2] * sun[2] > 0)
+        ts, _, _ = _cast(scene, pts[front] + n[front] * np.float32(0.02), np.broadcast_to(sun, (front.shape[0], 3)), threads)
+        lit[front[np.isfinite(ts)]] = 0.0
+    rgb = np.empty((h * w, 3), np.float32)
+    rgb[:] = _sky(lay, cdirs)
+    rgb[hit] = _shade(lay, mesh, prim_h, pts, n, lit)
+    img = _GAMMA[np.clip(rgb * 1023.0, 0, 1023).astype(np.int16)].reshape(h, w, 3)
+    img += 2.0 * normal_field8((h, w, 3), int(rng.integers(2**62)))
+    image = np.clip(img + 0.5, 0, 255).astype(np.uint8)
+    sem = np.full(h * w, 6, np.uint8)
+    sem[hit] = mesh.cam_class[prim_h]
+    depth_map = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32).reshape(h, w)
+
+    # LiDAR: one 360-degree sweep
+    ldirs = _lidar_dirs(int(beams), float(vfov_deg[0]), float(vfov_deg[1]), float(h_res_deg))
+    wl = _rot(ldirs, R)
+    rng_l, lprim, lnrm = _cast(scene, o, wl, threads)
+    ok = np.isfinite(rng_l) & (rng_l <= max_range_m) & (rng.random(rng_l.shape[0], np.float32) >= 0.01)
+    ok = np.flatnonzero(ok)
+    r = rng_l[ok] + rng.normal(0.0, 0.015, ok.shape[0]).astype(np.float32)
+    cos_inc = np.abs(np.einsum("ij,ij->i", lnrm[ok], wl[ok]))
+    refl = mesh.reflectivity[lprim[ok].astype(np.int64)]
+    inten = refl * (0.3 + 0.7 * cos_inc) * np.exp(-r / np.float32(200.0))
+    inten += rng.normal(0.0, 0.01, r.shape[0]).astype(np.float32)
+    points = np.empty((ok.shape[0], 4), np.float32)
+    points[:, :3] = ldirs[ok] * r[:, None]
+    points[:, 3] = np.clip(inten, 0.0, 1.0)
+
+    T_cam = np.eye(4)
+    T_cam[:3, 3] = CAMERA_OFFSET
+    calib = {"K": K, "T_lidar_from_camera": T_cam, "camera_axes": "x forward, y left, z up (rays of the sensor frame)",
+             "lidar_height_m": LIDAR_HEIGHT_M, "beams": int(beams), "vfov_deg": tuple(vfov_deg), "h_res_deg": h_res_deg,
+             "hfov_deg": float(hfov_deg),
+             "ego_pose_world": (float(o[0]), float(o[1]), float(np.arctan2(R[1, 0], R[0, 0]))),
+             "time_s": t}
+    labels: dict[str, Any] = {"depth": depth_map, "semantics": sem.reshape(h, w), "speed": lay.ego_speed}
+    if with_labels:
+        labels["bev_seg"] = _bev_seg(lay, R, o, t)
+        labels["boxes"], labels["box_classes"] = _boxes(lay, R, o, t)
+        labels["waypoints"], labels["goal"] = _future(lay, R, o, s_ego)
+    return Frame(source="synthetic", frame_id=f"seed{int(seed)}-f{int(frame):04d}", image=image, points=points,
+                 ground_z=-LIDAR_HEIGHT_M, calib=calib, labels=labels, sequence=f"synthetic-seed{int(seed)}")
+
+
+def _agents_near(lay: Layout, agents: Sequence[Any], t: float) -> Mesh:
+    sub = Layout(**{**lay.__dict__, "agents": list(agents)})
+    return agent_mesh(sub, t)
+
+
+def _future(lay: Layout, R: np.ndarray, o: np.ndarray, s_ego: float) -> tuple[np.ndarray, np.ndarray]:
+    ahead = s_ego + lay.ego_speed * WAYPOINT_DT_S * np.arange(1, 5)
+    ss = np.append(ahead, s_ego + GOAL_AHEAD_M)
+    x, y, _ = lay.to_world(ss, lay.ego_l)
+    local = (np.column_stack([x - o[0], y - o[1]]) @ R[:2, :2]).astype(np.float32)
+    return local[:4], local[4]
+
+
+def route(seed: int, n_frames: int, *, step_m: float = 2.0, **kwargs: Any) -> list[Frame]:
+    """``n_frames`` consecutive frames of the street of ``seed``; the ego advances ``step_m`` per frame."""
+    if int(n_frames) < 1:
+        raise ValueError(f"n_frames must be >= 1; got {n_frames!r}")
+    return [render(seed, frame=k, step_m=step_m, **kwargs) for k in range(int(n_frames))]
+
+
+def default_frame() -> Frame:
+    """The frame used when no input is given (CLI ``render`` without ``--input``): seed 0, frame 0."""
+    return render(0)
+
+
+class SyntheticSource(Source):
+    """``routes`` streets x ``frames_per_route`` consecutive frames, in route-major order.
+
+    Route r renders the street of seed ``seed * 100_000 + r``, so sources with different ``seed``
+    share no street (for ``routes`` < 100,000); frame i is frame ``i % frames_per_route`` of route
+    ``i // frames_per_route``.
+    """
+
+    name = "synthetic"
+
+    def __init__(self, seed: int = 0, routes: int = 64, frames_per_route: int = 8, step_m: float = 2.0,
+                 **render_kwargs: Any) -> None:
+        if int(routes) < 1 or int(frames_per_route) < 1:
+            raise ValueError(f"routes and frames_per_route must be >= 1; got {routes!r}, {frames_per_route!r}")
+        if int(frames_per_route) * float(step_m) > ROAD_S[1] - 170:
+            raise ValueError(f"frames_per_route * step_m must be <= {ROAD_S[1] - 170:g} m; got {frames_per_route} x {step_m}")
+        self.seed, self.routes, self.frames_per_route, self.step_m = int(seed), int(routes), int(frames_per_route), float(step_m)
+        self.render_kwargs = render_kwargs
+        super().__init__([f"seed{self.scene_seed(r)}-f{k:04d}" for r in range(self.routes) for k in range(self.frames_per_route)])
+
+    def scene_seed(self, r: int) -> int:
+        return self.seed * 100_000 + r
+
+    def _load(self, i: int) -> Frame:
+        r, k = divmod(i, self.frames_per_route)
+        return render(self.scene_seed(r), frame=k, step_m=self.step_m, **self.render_kwargs)

@@ -1,0 +1,163 @@
+"""The built-in synthetic scene: determinism, shapes, label consistency (boxes on vehicle cells,
+camera depth = LiDAR range along the same rays, waypoints on the road), routes, the source, the CLI."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from corruptkit.datasets import bev, open_source
+from corruptkit.datasets import synthetic as S
+from corruptkit.datasets._layout import layout
+
+SMALL = {"camera_size": (48, 160), "beams": 16, "h_res_deg": 0.5}
+
+
+@pytest.fixture(scope="module")
+def frames() -> dict[int, object]:
+    return {seed: S.render(seed) for seed in (0, 3, 7)}
+
+
+def _arrays(f) -> dict[str, np.ndarray]:
+    out = {"image": f.image, "points": f.points}
+    out.update({k: np.asarray(v) for k, v in f.labels.items() if k != "box_classes"})
+    return out
+
+
+def test_shapes_and_dtypes(frames):
+    f = frames[0]
+    assert f.source == "synthetic" and f.frame_id == "seed0-f0000" and f.ground_z == -S.LIDAR_HEIGHT_M
+    assert f.image.shape == (160, 704, 3) and f.image.dtype == np.uint8
+    assert f.points.dtype == np.float32 and f.points.shape[1] == 4 and 60_000 < len(f.points) <= 64 * 1800
+    assert 0 <= f.points[:, 3].min() and f.points[:, 3].max() <= 1
+    L = f.labels
+    assert L["depth"].shape == (160, 704) and L["depth"].dtype == np.float32 and (L["depth"] >= 0).all()
+    assert L["semantics"].shape == (160, 704) and L["semantics"].dtype == np.uint8
+    assert set(np.unique(L["semantics"])) <= set(range(7)) and len(np.unique(L["semantics"])) >= 6
+    assert L["bev_seg"].shape == (256, 256) and L["bev_seg"].dtype == np.uint8
+    assert set(np.unique(L["bev_seg"])) == {0, 1, 2}
+    assert L["boxes"].dtype == np.float32 and L["boxes"].shape[1] == 7 and len(L["box_classes"]) == len(L["boxes"])
+    assert set(L["box_classes"]) == {"vehicle", "pedestrian"}
+    assert L["waypoints"].shape == (4, 2) and L["goal"].shape == (2,)
+    b, occ = f.bev()
+    assert 0.07 <= occ.mean() <= 0.19  # like a real 64-beam scan (KITTI 000000: 15.4 %)
+    assert len(S.CAM_CLASSES) == 7 and len(S.BEV_CLASSES) == 3
+
+
+def test_configurable_sensors():
+    f = S.render(1, **SMALL, vfov_deg=(5.0, -20.0), max_range_m=40.0)
+    assert f.image.shape == (48, 160, 3) and f.labels["depth"].shape == (48, 160)
+    assert len(f.points) <= 16 * 720
+    assert np.linalg.norm(f.points[:, :3], axis=1).max() <= 40.1
+    elev = np.degrees(np.arctan2(f.points[:, 2], np.hypot(f.points[:, 0], f.points[:, 1])))
+    assert elev.max() <= 5.2 and elev.min() >= -20.2
+
+
+def test_deterministic_by_seed(frames):
+    a = _arrays(frames[3])
+    layout.cache_clear()  # rebuilding the street from scratch gives the same bytes
+    b = _arrays(S.render(3))
+    assert a.keys() == b.keys()
+    for k in a:
+        assert np.array_equal(a[k], b[k]), k
+    other = S.render(4, **SMALL)
+    assert not np.array_equal(other.image, S.render(3, **SMALL).image)
+
+
+def test_vehicle_boxes_sit_on_vehicle_cells(frames):
+    checked = 0
+    for f in frames.values():
+        seg, (_, occ) = f.labels["bev_seg"], f.bev()
+        x, y = bev.cell_centres()
+        for box, cls in zip(f.labels["boxes"], f.labels["box_classes"]):
+            rows, cols, valid = bev.cell_index(box[None, :2])
+            if cls != "vehicle" or not valid[0] or box[0] > 30:
+                continue
+            assert seg[rows[0], cols[0]] == 2
+            c, s = np.cos(box[6]), np.sin(box[6])
+            du, dv = c * (x - box[0]) + s * (y - box[1]), -s * (x - box[0]) + c * (y - box[1])
+            inside = (np.abs(du) <= box[3] / 2) & (np.abs(dv) <= box[4] / 2)
+            assert (seg[inside] == 2).mean() > 0.95
+            assert occ[inside].any()  # the LiDAR sees it
+            assert box[2] - box[5] / 2 == pytest.approx(-S.LIDAR_HEIGHT_M, abs=0.01)  # stands on the road
+            checked += 1
+    assert checked >= 3
+
+
+def test_camera_depth_matches_lidar_ranges(frames):
+    for f in frames.values():
+        K = f.calib["K"]
+        p = f.points[:, :3] - np.array(S.CAMERA_OFFSET, np.float32)  # camera-centred, forward = x
+        m = p[:, 0] > 1.0
+        u = K[0, 2] - K[0, 0] * p[m, 1] / p[m, 0]
+        v = K[1, 2] - K[1, 1] * p[m, 2] / p[m, 0]
+        ok = (u >= 0) & (u < f.image.shape[1]) & (v >= 0) & (v < f.image.shape[0])
+        assert ok.sum() > 10_000
+        depth = f.labels["depth"][v[ok].astype(int), u[ok].astype(int)]
+        fwd = p[m, 0][ok]
+        diff = np.abs(depth - fwd)
+        assert np.median(diff) < 0.05  # 1.5 cm range noise; misses only at object edges
+        assert (diff < 0.05 + 0.01 * fwd).mean() > 0.85
+
+
+def test_waypoints_and_goal_lie_on_the_road(frames):
+    for seed, f in frames.items():
+        lay = layout(seed)
+        wp = f.labels["waypoints"]
+        assert (np.diff(wp[:, 0]) > 0).all()  # moving forward
+        step = np.linalg.norm(np.diff(np.vstack([[0, 0], wp]), axis=0), axis=1)
+        np.testing.assert_allclose(step, lay.ego_speed * S.WAYPOINT_DT_S, rtol=0.02)
+        rows, cols, valid = bev.cell_index(wp)
+        assert valid.all() and np.isin(f.labels["bev_seg"][rows, cols], (1, 2)).all()
+        x0, y0, yaw = f.calib["ego_pose_world"]
+        c, s = np.cos(yaw), np.sin(yaw)
+        pts = np.vstack([wp, f.labels["goal"]])
+        _, lat = lay.to_road(x0 + c * pts[:, 0] - s * pts[:, 1], y0 + s * pts[:, 0] + c * pts[:, 1])
+        np.testing.assert_allclose(lat, lay.ego_l, atol=0.05)  # on the centre of the ego lane
+        assert np.linalg.norm(f.labels["goal"]) == pytest.approx(S.GOAL_AHEAD_M, rel=0.02)
+
+
+def test_route_advances_the_ego():
+    frames = S.route(2, 3, step_m=2.5, **SMALL)
+    assert [f.frame_id for f in frames] == ["seed2-f0000", "seed2-f0001", "seed2-f0002"]
+    assert len({f.sequence for f in frames}) == 1
+    poses = np.array([f.calib["ego_pose_world"] for f in frames])
+    np.testing.assert_allclose(np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1), 2.5, rtol=0.01)
+    assert np.array_equal(frames[1].image, S.render(2, frame=1, step_m=2.5, **SMALL).image)
+    assert not np.array_equal(frames[0].points, frames[1].points)
+
+
+def test_synthetic_source_random_access():
+    src = open_source("synthetic:2", routes=2, frames_per_route=2, **SMALL)
+    assert len(src) == 4 and src.ids[3] == "seed200001-f0001"
+    f = src[3]
+    assert f.frame_id == "seed200001-f0001"
+    assert np.array_equal(f.points, S.render(200001, frame=1, **SMALL).points)
+    assert open_source("synthetic").ids[0] == "seed0-f0000"
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="beams"):
+        S.render(0, beams=0)
+    with pytest.raises(ValueError, match="camera_size"):
+        S.render(0, camera_size=(0, 10))
+    with pytest.raises(ValueError, match="frame"):
+        S.render(0, frame=10_000)
+    with pytest.raises(ValueError, match="SEED"):
+        open_source("synthetic:abc")
+
+
+def test_scene_cli(tmp_path):
+    from corruptkit.cli.main import main
+
+    res = CliRunner().invoke(main, ["scene", "--seed", "3", "--out", str(tmp_path), "--height", "48", "--width", "160",
+                                    "--beams", "16"])
+    assert res.exit_code == 0, res.output
+    for name in ("camera", "semantics", "depth", "bev", "bev_labels", "preview"):
+        assert (tmp_path / f"{name}.png").stat().st_size > 500
+    assert res.output.count("\n") == 1 and "seed3-f0000" in res.output and "occupied" in res.output
+    bad = CliRunner().invoke(main, ["scene", "--seed", "-1"])
+    assert bad.exit_code == 2 and "seed" in bad.output.lower()
+    far = CliRunner().invoke(main, ["scene", "--frame", "100000", "--out", str(tmp_path)])
+    assert far.exit_code == 1 and "Error:" in far.output and "Traceback" not in far.output
