@@ -50,9 +50,15 @@ def bench_bev(repeat: int = 200) -> dict[str, Any]:
     rows, cols, valid = bev.cell_index(pts)
     h = np.maximum(pts[valid, 2] + np.float32(1.73), 0)
 
-    def naive() -> None:
-        out = np.zeros((256, 256), np.float32)
-        np.maximum.at(out, (rows[valid], cols[valid]), h)
+    def naive() -> None:  # the textbook encoder: 2-D ufunc.at for max height, counts and sums
+        out = np.zeros((2, 256, 256), np.float32)
+        rv, cv = rows[valid], cols[valid]
+        np.maximum.at(out[0], (rv, cv), h)
+        cnt = np.zeros((256, 256))
+        s = np.zeros((256, 256))
+        np.add.at(cnt, (rv, cv), 1)
+        np.add.at(s, (rv, cv), pts[valid, 3])
+        out[1] = np.where(cnt > 0, s / np.maximum(cnt, 1), 0)
 
     return {
         "scan": what,
@@ -60,7 +66,7 @@ def bench_bev(repeat: int = 200) -> dict[str, Any]:
         "encode_bev": _time(lambda: bev.encode_bev(pts, ground_z=-1.73), repeat),
         "encode_transfuser": _time(lambda: bev.encode_transfuser(pts, ground_z=-1.73), repeat),
         "estimate_ground_z": _time(lambda: bev.estimate_ground_z(pts), max(5, repeat // 10)),
-        "naive_maximum_at_max_only": _time(naive, max(5, repeat // 4)),
+        "naive_ufunc_at_encoder": _time(naive, max(5, repeat // 4)),
     }
 
 

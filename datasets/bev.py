@@ -26,10 +26,10 @@ grid (cell has >= 1 return) is returned alongside and is the authoritative one: 
 returns sit on or below the ground with intensity 0 is occupied yet all-zero, which
 :func:`occupancy_of` (the SPEC's derivation for a bare BEV array) cannot see.
 
-Speed: heights are non-negative after the clamp, so their float32 bit patterns sort like the values;
-one ``np.sort`` of the 64-bit keys ``cell << 32 | bits(height)`` puts every cell's maximum last in
-its run, and ``np.bincount`` gives the counts and intensity sums. About 1 ms for a 120k-point
-KITTI scan (benchmarks/bench_scene.py), against ~8 ms for ``np.maximum.at``.
+Speed: one pass computes the flat cell index of the in-grid points; ``np.maximum.at`` on the flat
+(1-D) height channel (numpy >= 2 runs 1-D ``ufunc.at`` through a fast indexed loop) gives the maxima
+and two ``np.bincount`` calls the counts and intensity sums. 1.4-2.5 ms for a 120k-point KITTI scan
+on one (shared) core, see benchmarks/bench_scene.py.
 
 Ground plane
 ------------
