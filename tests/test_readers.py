@@ -168,6 +168,24 @@ def test_transfuser_route(tmp_path):
     assert "waypoints" not in src[5].labels and "goal" in src[5].labels  # no future frames left
 
 
+def test_nuscenes_samples_tree_pairs_cameras_by_timestamp(tmp_path):
+    lid, cam = tmp_path / "samples" / "LIDAR_TOP", tmp_path / "samples" / "CAM_FRONT"
+    lid.mkdir(parents=True)
+    cam.mkdir()
+    log = "n015-2018-07-24-11-22-45+0800"
+    for k, ts in enumerate((1532402927647951, 1532402928147951)):
+        raw = np.zeros((4, 5), np.float32)
+        raw[:, 1] = 5.0 + k  # 5 m forward in nuScenes' y
+        raw[:, 3] = 255
+        raw.tofile(lid / f"{log}__LIDAR_TOP__{ts}.pcd.bin")
+    cv2.imwrite(str(cam / f"{log}__CAM_FRONT__{1532402927662404}.jpg"), np.full((6, 8, 3), 200, np.uint8))
+    src = open_source(tmp_path)
+    assert len(src) == 2 and src.ids[0].endswith("1532402927647951")
+    a, b = src[0], src[1]
+    assert a.image is not None and a.image.shape == (6, 8, 3) and b.image is None  # 0.5 s away: no pairing
+    assert a.sequence == log and (a.points[:, 0] == 5.0).all() and (a.points[:, 3] == 1.0).all()
+
+
 def test_generic_formats(tmp_path):
     import open3d as o3d
 

@@ -61,6 +61,8 @@ def test_deterministic_by_seed(frames):
     assert a.keys() == b.keys()
     for k in a:
         assert np.array_equal(a[k], b[k]), k
+    c = S.render(3, threads=0)  # all cores: the same bytes
+    assert np.array_equal(c.image, a["image"]) and np.array_equal(c.points, a["points"])
     other = S.render(4, **SMALL)
     assert not np.array_equal(other.image, S.render(3, **SMALL).image)
 
