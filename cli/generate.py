@@ -1,0 +1,59 @@
+"""``corruptkit generate``: a corrupted dataset as Parquet shards with a manifest (resumable)."""
+
+from __future__ import annotations
+
+import click
+
+from corruptkit.cli._common import echo_json, runtime_errors
+
+
+@click.command("generate")
+@click.option("--source", required=True, help="synthetic | kitti:DIR | nuscenes:DIR | transfuser:DIR")
+@click.option("--split", type=click.Choice(["train", "eval"]), required=True,
+              help="train: curriculum sampling; eval: the held-out protocol (disjoint seeds, persistent routes).")
+@click.option("--n", "n", type=click.IntRange(min=1), required=True, help="Number of frames (one row per frame and modality).")
+@click.option("--phase", type=click.IntRange(1, 4), default=None, help="Curriculum phase 1-4 (train split).")
+@click.option("--epoch", type=click.FloatRange(min=1), default=None, help="Curriculum epoch, mapped to its phase (train split).")
+@click.option("--seed", type=click.IntRange(min=0), required=True, help="Dataset seed.")
+@click.option("--out", "out", type=click.Path(file_okay=False), required=True, help="Output folder.")
+@click.option("--rows-per-shard", type=click.IntRange(min=1), default=256, show_default=True)
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Worker processes (or Ray CPUs).")
+@click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True)
+@click.option("--recipe-only", is_flag=True, help="Store no arrays; they are regenerated from source, seed and params.")
+@click.option("--with-clean", is_flag=True, help="Also store the clean input of every row.")
+@click.option("--modality", "modalities", type=click.Choice(["camera", "lidar"]), multiple=True,
+              help="Modalities to corrupt (repeatable; default both).")
+@click.option("--frames-per-route", type=click.IntRange(min=1), default=8, show_default=True,
+              help="Frames per route (synthetic streets; an eval route shares one corruption).")
+@click.option("--hard-weight", type=click.FloatRange(0, 1), default=None, help="Phase 4 hard-mode mass (default from the catalog).")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
+@click.option("--no-progress", is_flag=True, help="No progress bar on stderr.")
+@runtime_errors
+def generate(source, split, n, phase, epoch, seed, out, rows_per_shard, workers, engine, recipe_only, with_clean,
+             modalities, frames_per_route, hard_weight, as_json, no_progress) -> None:
+    """Generate a corrupted dataset as Parquet shards.
+
+    Run the same command again after a crash or kill to finish the dataset: finished shards are
+    kept, nothing is lost or duplicated. A different command on a non-empty folder is refused.
+    """
+    from corruptkit.shards.generate import generate as run
+    from corruptkit.shards.plan import GenerateConfig
+
+    if split == "train" and (phase is None) == (epoch is None):
+        raise click.UsageError("a train split needs exactly one of --phase or --epoch")
+    if split == "eval" and (phase is not None or epoch is not None):
+        raise click.UsageError("--phase/--epoch apply to the train split; the eval split follows the held-out protocol")
+    config = GenerateConfig(
+        source=source, split=split, n=n, seed=seed, phase=phase,
+        epoch=None if epoch is None else float(epoch), rows_per_shard=rows_per_shard,
+        recipe_only=recipe_only, with_clean=with_clean,
+        modalities=tuple(modalities) if modalities else ("camera", "lidar"),
+        frames_per_route=frames_per_route, hard_weight=hard_weight,
+    )
+    summary = run(config, out, workers=workers, engine=engine, progress=not no_progress)
+    if as_json:
+        echo_json(summary)
+    else:
+        click.echo(f"{summary['out']}: {summary['rows']} rows in {summary['shards']} shards, "
+                   f"{summary['bytes'] / 1e6:.1f} MB ({summary['written_now']} rows written now, "
+                   f"{summary['resumed_shards']} shards kept from an earlier run)")

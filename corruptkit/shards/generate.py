@@ -1,0 +1,237 @@
+"""Generate a dataset: plan the shards, skip what a previous run finished, build the rest.
+
+:func:`build_shard` is the one shard function every engine runs (in this process, in spawned worker
+processes, or as Ray tasks): it computes the rows of shard ``j`` from the config alone and writes
+the file atomically. :func:`generate` owns the manifest and the resume logic:
+
+- a fresh folder gets a manifest (status ``in_progress``) before any shard;
+- a folder with a manifest of the *same* config resumes: stray temporary files are deleted, shards
+  the manifest lists are checked (size and sha256), shards renamed into place after the manifest was
+  last written are re-read and adopted, anything unreadable is rebuilt;
+- a folder with a different config, or files but no manifest, is refused with the reason.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from pathlib import Path
+from typing import Any
+
+from corruptkit.shards.manifest import (
+    BINDING_VERSIONS,
+    MANIFEST,
+    new_manifest,
+    read_manifest,
+    versions,
+    write_manifest,
+)
+from corruptkit.shards.plan import GenerateConfig, RowMaker
+from corruptkit.shards.progress import Progress
+from corruptkit.shards.schema import LAYOUT, arrow_schema
+from corruptkit.shards.writer import remove_stale_temporaries, sha256_of, write_shard
+
+__all__ = ["ENGINES", "build_shard", "generate", "shard_schema"]
+
+ENGINES = ("local", "ray")
+
+
+def shard_schema(config: GenerateConfig, j: int) -> Any:
+    """The schema of shard ``j``, with the generator version and config in its key-value metadata."""
+    meta = {
+        "corruptkit": json.dumps(
+            {"layout": LAYOUT, "config": config.to_dict(), "versions": versions(), "shard": j,
+             "shard_count": config.shard_count},
+            sort_keys=True,
+        )
+    }
+    return arrow_schema(recipe_only=config.recipe_only, with_clean=config.with_clean, metadata=meta)
+
+
+def build_shard(config: GenerateConfig | dict[str, Any], j: int, out: str, on_row: Any = None) -> dict[str, Any]:
+    """Compute and write shard ``j`` of ``config`` into folder ``out``; return its manifest entry.
+
+    Raises:
+        OSError: the shard cannot be written (the message names the shard); no partial file is left
+            under its final name.
+    """
+    if isinstance(config, dict):
+        config = GenerateConfig.from_dict(config)
+    name = config.shard_names()[j]
+    path = Path(out) / name
+    maker = RowMaker(config)
+    try:
+        n = write_shard(path, shard_schema(config, j), maker.rows(config.shard_rows(j), on_row), config.row_group_rows)
+    except OSError as exc:
+        raise OSError(exc.errno, f"cannot write shard {path}: {exc.strerror or exc}") from None
+    return {"index": j, "name": name, "rows": n, "bytes": path.stat().st_size, "sha256": sha256_of(path)}
+
+
+def _worker_init() -> None:
+    # one process per core: keep OpenCV from starting its own thread pool in every worker
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def _differences(manifest: dict[str, Any], config: GenerateConfig) -> list[str]:
+    old = manifest.get("config", {})
+    new = config.to_dict()
+    diff = [f"{k}: {old.get(k)!r} there, {new[k]!r} now" for k in new if old.get(k) != new[k]]
+    here = versions()
+    diff += [
+        f"{k} version {manifest.get('versions', {}).get(k)} there, {here[k]} now"
+        for k in BINDING_VERSIONS
+        if manifest.get("versions", {}).get(k) != here[k]
+    ]
+    return diff
+
+
+def _adopt(out: Path, config: GenerateConfig, manifest: dict[str, Any]) -> dict[int, dict[str, Any]]:
+    """The finished shards already in ``out``, checked; anything broken is deleted."""
+    import pyarrow.parquet as pq
+
+    listed = {s["index"]: s for s in manifest.get("shards", [])}
+    done: dict[int, dict[str, Any]] = {}
+    for j, name in enumerate(config.shard_names()):
+        path = out / name
+        if not path.exists():
+            continue
+        entry = listed.get(j)
+        if entry is not None and entry["name"] == name and path.stat().st_size == entry["bytes"] and sha256_of(path) == entry["sha256"]:
+            done[j] = entry
+            continue
+        # renamed into place after the manifest was last written (or damaged since): re-read it
+        expected = len(config.shard_rows(j))
+        try:
+            rows = pq.ParquetFile(path).metadata.num_rows
+        except Exception:  # noqa: BLE001 - any unreadable file is rebuilt
+            rows = -1
+        if entry is None and rows == expected:
+            done[j] = {"index": j, "name": name, "rows": rows, "bytes": path.stat().st_size, "sha256": sha256_of(path)}
+        else:
+            path.unlink()
+    return done
+
+
+def generate(
+    config: GenerateConfig,
+    out: str | Path,
+    *,
+    workers: int = 1,
+    engine: str = "local",
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Write the dataset of ``config`` into folder ``out`` (resuming a killed run of the same config).
+
+    Args:
+        config: the dataset recipe.
+        out: output folder (created if missing).
+        workers: processes (local engine) or Ray CPUs (ray engine, when this call starts Ray).
+        engine: ``"local"`` (this process for 1 worker, spawned processes otherwise) or ``"ray"``.
+        progress: draw a progress bar on stderr.
+
+    Returns:
+        A summary: folder, rows, shards, bytes, rows written now, resumed shards, rate.
+
+    Raises:
+        ValueError: a different dataset (or foreign files) in ``out``; bad workers or engine.
+        OSError: the folder or a shard cannot be written.
+    """
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {list(ENGINES)}; got {engine!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1; got {workers!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if not os.access(out, os.W_OK):
+        raise PermissionError(13, f"output folder {out} is not writable")
+    remove_stale_temporaries(out)
+    if (out / MANIFEST).exists():
+        manifest = read_manifest(out)
+        diff = _differences(manifest, config)
+        if diff:
+            raise ValueError(f"{out} holds a different dataset ({'; '.join(diff)}); use an empty --out folder or the original command")
+    else:
+        foreign = sorted(p.name for p in out.iterdir())
+        if foreign:
+            raise ValueError(f"{out} is not empty ({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''}) and holds no corruptkit manifest; use an empty --out folder")
+        manifest = new_manifest(config.to_dict(), config.shard_names(), config.rows, list(shard_schema(config, 0).names))
+        write_manifest(out, manifest)
+    done = _adopt(out, config, manifest)
+    manifest["shards"] = list(done.values())
+    manifest["status"] = "in_progress"
+    write_manifest(out, manifest)
+    todo = [j for j in range(config.shard_count) if j not in done]
+    bar = Progress(config.rows, f"generate {config.split}", enabled=progress)
+    bar.skip(sum(e["rows"] for e in done.values()))
+
+    def record(entry: dict[str, Any], count_rows: bool) -> None:
+        manifest["shards"].append(entry)
+        write_manifest(out, manifest)
+        if count_rows:
+            bar.update(entry["rows"])
+
+    if engine == "ray":
+        _run_ray(config, todo, out, workers, lambda e: record(e, True))
+    elif workers == 1 or len(todo) <= 1:
+        for j in todo:
+            record(build_shard(config, j, str(out), on_row=bar.update), False)
+    else:
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx, initializer=_worker_init) as ex:
+            futures = {ex.submit(build_shard, config.to_dict(), j, str(out)) for j in todo}
+            while futures:
+                finished, futures = wait(futures, return_when=FIRST_EXCEPTION)
+                for f in finished:
+                    if f.exception() is not None:
+                        for g in futures:
+                            g.cancel()
+                        raise f.exception()  # type: ignore[misc]
+                    record(f.result(), True)
+    rows = sum(s["rows"] for s in manifest["shards"])
+    if rows != config.rows or len(manifest["shards"]) != config.shard_count:
+        raise RuntimeError(f"{out}: {rows} rows in {len(manifest['shards'])} shards, expected {config.rows} in {config.shard_count}")
+    manifest["status"] = "complete"
+    write_manifest(out, manifest)
+    bar.close()
+    return {
+        "out": str(out),
+        "split": config.split,
+        "rows": rows,
+        "shards": config.shard_count,
+        "bytes": sum(s["bytes"] for s in manifest["shards"]),
+        "written_now": sum(s["rows"] for s in manifest["shards"] if s["index"] in set(todo)),
+        "resumed_shards": len(done),
+        "samples_per_s": round(bar.rate(), 2),
+        "engine": engine,
+        "workers": workers,
+    }
+
+
+def _run_ray(config: GenerateConfig, todo: list[int], out: Path, workers: int, record: Any) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("--engine ray needs ray: pip install 'corruptkit[ray]'") from None
+    started = False
+    if not ray.is_initialized():
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        task = ray.remote(num_cpus=1)(build_shard)
+        pending = [task.remote(config.to_dict(), j, str(out)) for j in todo]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            try:
+                record(ray.get(ready[0]))
+            except ray.exceptions.RayTaskError as exc:
+                for p in pending:
+                    ray.cancel(p)
+                cause = exc.cause if getattr(exc, "cause", None) is not None else exc
+                raise cause from None
+    finally:
+        if started:
+            ray.shutdown()
