@@ -29,9 +29,11 @@ from corruptkit.severity import draw_target, solve_strength
 __all__ = ["LATTICE_POINTS", "Lattice", "draw_blobs", "unit_rho2", "plateau", "bump", "solve_scale", "check_blobs"]
 
 #: About how many lattice points the coarse field has (fewer on frames with fewer pixels).
-LATTICE_POINTS = 2500
+LATTICE_POINTS = 2000
 #: Solver tolerance on the lattice K, percentage points (the contract allows 0.25, we aim for 0.05).
 LATTICE_TOL = 0.02
+#: Profile values below this are set to 0 (see :func:`_flush`).
+_TINY = np.float32(1e-6)
 
 
 @dataclass(frozen=True)
@@ -161,7 +163,7 @@ def plateau(rho2: np.ndarray, scale: float, edge: float) -> np.ndarray:
     u = np.float32(3.0) - np.float32(2.0) * t
     t *= t
     t *= u
-    return t
+    return _flush(t)
 
 
 def bump(rho2: np.ndarray, scale: float) -> np.ndarray:
@@ -173,7 +175,14 @@ def bump(rho2: np.ndarray, scale: float) -> np.ndarray:
     np.maximum(t, 0.0, out=t)
     u = t * t
     u *= t
-    return u
+    return _flush(u)
+
+
+def _flush(f: np.ndarray) -> np.ndarray:
+    # values this small change K by < 1e-4 pp but would turn into float32 denormals downstream,
+    # which make every multiply on them ~100x slower
+    f[f < _TINY] = 0.0
+    return f
 
 
 def solve_scale(

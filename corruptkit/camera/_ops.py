@@ -7,6 +7,7 @@ JSON while a replay still reproduces every byte (the noise is a pure function of
 from __future__ import annotations
 
 import functools
+import threading
 
 import cv2
 import numpy as np
@@ -14,7 +15,26 @@ from scipy.special import ndtri
 
 from corruptkit.rng import make_rng
 
-__all__ = ["blend", "gaussian_field", "normal_field8", "uniform_field", "luminance", "new_noise_seed", "gray3", "to_uint8"]
+__all__ = ["blend", "gaussian_field", "normal_field8", "uniform_field", "luminance", "new_noise_seed", "gray3", "to_uint8", "scratch"]
+
+
+_SCRATCH = threading.local()
+
+
+def scratch(slot: str, shape: tuple[int, ...], dtype: type | np.dtype) -> np.ndarray:
+    """A reusable per-thread work array (contents undefined) for a kernel's temporaries.
+
+    Frame-sized temporaries allocated afresh on every call cost more in page faults than the
+    arithmetic on them (a 160 x 704 x 3 float32 chain runs 2x slower), so kernels write their
+    intermediates into these and allocate only what they return. Never return a scratch array.
+    """
+    dtype = np.dtype(dtype)
+    n = int(np.prod(shape)) * dtype.itemsize
+    pool = _SCRATCH.__dict__
+    buf = pool.get(slot)
+    if buf is None or buf.size < n:
+        buf = pool[slot] = np.empty(max(n, 1), np.uint8)
+    return buf[:n].view(dtype).reshape(shape)
 
 
 def new_noise_seed(rng: np.random.Generator) -> int:
@@ -46,7 +66,7 @@ def _normal_lut8() -> np.ndarray:
     return z.astype(np.float32).reshape(1, 256, 1)
 
 
-def normal_field8(shape: tuple[int, int, int], noise_seed: int) -> np.ndarray:
+def normal_field8(shape: tuple[int, int, int], noise_seed: int, slot: str | None = None) -> np.ndarray:
     """float32 standard-normal field of shape (h, w, c), quantised to 256 inverse-CDF levels.
 
     One random byte per sample through ``cv2.LUT``: about 4x cheaper than :func:`gaussian_field` at
@@ -55,12 +75,19 @@ def normal_field8(shape: tuple[int, int, int], noise_seed: int) -> np.ndarray:
     """
     n = int(np.prod(shape))
     bits = np.frombuffer(make_rng(noise_seed).bytes(n), dtype=np.uint8).reshape(shape)
-    return cv2.LUT(bits, _normal_lut8())
+    if slot is None:
+        return cv2.LUT(bits, _normal_lut8())
+    return cv2.LUT(bits, _normal_lut8(), dst=scratch(slot, shape, np.float32))
 
 
-def gray3(mask: np.ndarray) -> np.ndarray:
-    """(H, W) float32 -> (H, W, 3) float32 copy (cv2 arithmetic is far faster than numpy broadcasting)."""
-    return cv2.cvtColor(np.ascontiguousarray(mask), cv2.COLOR_GRAY2RGB)
+def gray3(mask: np.ndarray, slot: str | None = None) -> np.ndarray:
+    """(H, W) -> (H, W, 3) copy, same dtype (cv2 arithmetic is far faster than numpy broadcasting).
+
+    With ``slot`` the result lands in that :func:`scratch` array."""
+    mask = np.ascontiguousarray(mask)
+    if slot is None:
+        return cv2.cvtColor(mask, cv2.COLOR_GRAY2RGB)
+    return cv2.cvtColor(mask, cv2.COLOR_GRAY2RGB, dst=scratch(slot, (*mask.shape, 3), mask.dtype))
 
 
 def to_uint8(x: np.ndarray) -> np.ndarray:

@@ -22,6 +22,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from corruptkit.camera._ops import scratch
 from corruptkit.registry import register_mode
 from corruptkit.severity import draw_target, solve_strength
 
@@ -92,20 +93,26 @@ class Ghosting:
         A = sum(g[2] for g in ghosts)
         if not 0.0 <= A <= 1.0:
             raise ValueError(f"params['ghosts'] opacities must sum to at most 1; got {A}")
-        valid = np.outer((1.0 - r).astype(np.float32), (1.0 - c).astype(np.float32))
-        mask = 1.0 - valid * np.float32(1.0 - A)
+        mask = np.multiply.outer((1.0 - r).astype(np.float32), ((1.0 - c) * (1.0 - A)).astype(np.float32))
+        np.subtract(np.float32(1.0), mask, out=mask)
         if s == 0.0:
             return image.copy(), mask
         # running blends acc = (1 - b_i) acc + b_i ghost_i leave ghost i with weight alpha_i and the
         # clean frame with 1 - A when b_i = alpha_i / (1 - sum of the alphas blended after it)
-        acc = image.astype(np.float32)
         later = 0.0
         betas = []
         for _, _, alpha in reversed(ghosts):
             betas.append(alpha / (1.0 - later) if later < 1.0 else 0.0)
             later += alpha
-        for (dx, dy, _), beta in zip(ghosts, reversed(betas)):
+        betas.reverse()
+        moved = scratch("ghost.moved", image.shape, np.uint8)
+        acc = scratch("ghost.acc", image.shape, np.float32)
+        for i, ((dx, dy, _), beta) in enumerate(zip(ghosts, betas)):
             # dst(p) = I(p - d); outside the frame the border is replicated (and marked invalid)
-            moved = cv2.warpAffine(image, np.float32([[1, 0, dx], [0, 1, dy]]), (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            cv2.accumulateWeighted(moved, acc, beta)
+            shift = np.float32([[1, 0, dx], [0, 1, dy]])
+            cv2.warpAffine(image, shift, (W, H), dst=moved, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            if i == 0:
+                cv2.addWeighted(image, 1.0 - beta, moved, beta, 0.0, dst=acc, dtype=cv2.CV_32F)
+            else:
+                cv2.accumulateWeighted(moved, acc, beta)
         return cv2.convertScaleAbs(acc), mask

@@ -3,14 +3,16 @@
 Physical fault: a strong light source (low sun on a specular surface, oncoming headlights) floods a
 few regions of the sensor. Each spot has a round core and an elongated bloom streak along a drawn
 direction (charge spilling along the readout direction, lens streaks). Inside a spot the pixel
-response is pushed through a gamma-gain curve ``A(I) = min(255, 255 * g_c * (I / 255) ** gamma)``
-(extra exposure that lifts the mid-tones and clips the highlights, with a warm flare tint per channel)
-and, at the centre, all the way to white saturation.
+response is pushed through a gamma-gain curve ``A(I) = min(255, 255 * g * (I / 255) ** gamma)``
+(extra exposure that lifts the mid-tones and clips the highlights), whose added light carries the
+flare's warm tint t_c, ``A_c(I) = I + t_c (A(I) - I)``, and, at the centre, all the way to white
+saturation.
 
 Mask: M is the flare intensity, ``min(1, sum of the spots' bump profiles times their peaks)``; the
 peaks exceed 1, so spot cores saturate. The output follows a quadratic Bezier in M from the clean
-pixel (M = 0, untouched) through the gamma-gain response to pure white (M = 1, fully washed out):
-``out = (1 - M)^2 I + 2 M (1 - M) A(I) + M^2 255``.
+pixel (M = 0, untouched) through the tinted gamma-gain response to pure white (M = 1, fully washed out):
+``out = (1 - M)^2 I + 2 M (1 - M) A_c(I) + M^2 255``, evaluated in 8-bit fixed point (cv2 saturating
+arithmetic, blend weights in 1/255 steps).
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import cv2
 import numpy as np
 
 from corruptkit.camera._blobs import Lattice, bump, check_blobs, draw_blobs, solve_scale, unit_rho2
-from corruptkit.camera._ops import gray3
+from corruptkit.camera._ops import gray3, scratch
 from corruptkit.registry import register_mode
 
 #: Number of spots (inclusive); core sizes (fraction of the diagonal at scale 1), aspect and peak.
@@ -30,7 +32,7 @@ N_SPOTS = (1, 3)
 SIZE, ASPECT, PEAK = (0.5, 1.0), (0.8, 1.0), (1.5, 3.0)
 #: Bloom streak: length and width relative to the core radius, peak relative to the core's peak.
 STREAK_LENGTH, STREAK_WIDTH, STREAK_PEAK = (2.5, 5.0), (0.25, 0.5), (0.35, 0.6)
-#: Gamma-gain response: exponent, gain, and the blue/green tint of the flare (red is 1).
+#: Gamma-gain response: exponent, gain, and the green / blue tint of the flare's light (red is 1).
 GAMMA, GAIN, TINT_G, TINT_B = (0.35, 0.6), (1.4, 2.2), (0.92, 1.0), (0.75, 0.92)
 #: Largest scale: the smallest core then spans more than the frame.
 SCALE_MAX = 4.0
@@ -59,13 +61,21 @@ def draw_spots(rng: np.random.Generator) -> list[dict[str, float]]:
     return blobs
 
 
-def response_luts(gamma: float, gain: float, tint: list[float]) -> tuple[np.ndarray, np.ndarray]:
-    """(1, 256, 3) float32 LUTs of A(I) - I (per channel) and 255 - I."""
+def response_lut(gamma: float, gain: float) -> np.ndarray:
+    """(1, 256, 1) uint8 table of the lift A(I) - I of the gamma-gain curve (>= 0: it lies above I)."""
     level = np.arange(256, dtype=np.float64)
-    A = np.minimum(255.0, 255.0 * gain * np.asarray(tint)[None, :] * (level[:, None] / 255.0) ** gamma)
-    d1 = (A - level[:, None]).astype(np.float32).reshape(1, 256, 3)
-    d2 = np.repeat((255.0 - level)[:, None], 3, axis=1).astype(np.float32).reshape(1, 256, 3)
-    return d1, d2
+    A = np.minimum(255.0, 255.0 * gain * (level / 255.0) ** gamma)
+    return np.clip(np.rint(A - level), 0, 255).astype(np.uint8).reshape(1, 256, 1)
+
+
+def _weight8(w: np.ndarray, slot: str, tint: list[float] | None = None) -> np.ndarray:
+    """(h, w) float weights in [0, 1] -> (h, w, 3) uint8 in 1/255 steps (0 stays exactly 0),
+    optionally times a per-channel tint."""
+    if tint is None:
+        w8 = cv2.convertScaleAbs(w, alpha=255.0, dst=scratch(slot + "1", w.shape, np.uint8))
+        return gray3(w8, slot=slot + "3")
+    planes = [cv2.convertScaleAbs(w, alpha=255.0 * t, dst=scratch(f"{slot}{c}", w.shape, np.uint8)) for c, t in enumerate(tint)]
+    return cv2.merge(planes, dst=scratch(slot + "3", (*w.shape, 3), np.uint8))
 
 
 @register_mode("camera/local_exposure_pulse")
@@ -110,12 +120,20 @@ class LocalExposurePulse:
             return out, mask
         r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
         sub, m = image[r0:r1, c0:c1], mask[r0:r1, c0:c1]
-        d1, d2 = response_luts(gamma, gain, tint)
-        # out = I + 2 M (1 - M) (A(I) - I) + M^2 (255 - I); M == 0 adds exact zeros
-        lift = cv2.LUT(sub, d1)
-        cv2.multiply(lift, gray3(2.0 * m * (1.0 - m)), dst=lift)
-        wash = cv2.LUT(sub, d2)
-        cv2.multiply(wash, gray3(m * m), dst=wash)
-        cv2.add(lift, wash, dst=lift)
-        cv2.add(sub, lift, dst=out[r0:r1, c0:c1], dtype=cv2.CV_8U)
+        # out = I + 2 M (1 - M) t_c (A(I) - I) + M^2 (255 - I), in 8-bit fixed point (weights in 1/255
+        # steps, each product rounded): every term is >= 0, so saturating adds are the clip to 255
+        shape = sub.shape
+        lut = cv2.LUT(sub, response_lut(gamma, gain), dst=scratch("flare.lift", shape, np.uint8))
+        w = scratch("flare.w", m.shape, np.float32)
+        np.subtract(1.0, m, out=w)
+        w *= m
+        w *= 2.0
+        lift = cv2.multiply(lut, _weight8(w, "flare.a", tint), scale=1.0 / 255.0, dst=lut)
+        np.multiply(m, m, out=w)
+        inv = cv2.bitwise_not(sub, dst=scratch("flare.wash", shape, np.uint8))
+        wash = cv2.multiply(inv, _weight8(w, "flare.b"), scale=1.0 / 255.0, dst=inv)
+        # M == 0 gives zero weights there, so those pixels stay exactly as they were
+        view = out[r0:r1, c0:c1]
+        cv2.add(sub, lift, dst=view)
+        cv2.add(view, wash, dst=view)
         return out, mask

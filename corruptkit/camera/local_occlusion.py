@@ -7,8 +7,8 @@ is thickest and refracts light away (edge darkening), and fades out over a soft 
 composite over the scene and over each other with the usual "over" operator.
 
 Mask: M is the total alpha (opacity) of the debris over the pixel, ``1 - prod(1 - alpha_i)``, with
-alpha_i = peak_i * profile_i; the output is exactly ``I (1 - M) + C`` with C the premultiplied
-debris colour, so M = 1 hides the scene and M == 0 leaves the pixel untouched.
+alpha_i = peak_i * profile_i; the output is ``I (1 - M) + C`` with C the premultiplied debris
+colour (in 8-bit fixed point), so M = 1 hides the scene and M == 0 leaves the pixel untouched.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from corruptkit.camera._blobs import Lattice, check_blobs, draw_blobs, plateau, solve_scale, unit_rho2
-from corruptkit.camera._ops import gray3, new_noise_seed, uniform_field
+from corruptkit.camera._ops import gray3, new_noise_seed, scratch, uniform_field
 from corruptkit.registry import register_mode
 
 #: Number of occluders (inclusive), sizes (fraction of the diagonal at scale 1), aspect, peak alpha.
@@ -96,6 +96,19 @@ class LocalOcclusion:
         rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
         if rows.size == 0:
             return out, mask
+        r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+        # 8-bit fixed point: the scene keeps (1 - M) in 1/255 steps (exactly 1 where M == 0), the
+        # premultiplied colour is upsampled like the mask (exact zeros where M == 0), saturating add
+        C8 = cv2.convertScaleAbs(C)
+        color = C8 if C8.shape[:2] == (H, W) else cv2.resize(C8, (W, H), interpolation=cv2.INTER_LINEAR, dst=scratch("occ.color", (H, W, 3), np.uint8))
+        m = mask[r0:r1, c0:c1]
+        keep = scratch("occ.keep", m.shape, np.float32)
+        np.subtract(1.0, m, out=keep)
+        keep8 = gray3(cv2.convertScaleAbs(keep, alpha=255.0, dst=scratch("occ.keep8", m.shape, np.uint8)), slot="occ.keep3")
+        sub = image[r0:r1, c0:c1]
+        scene = cv2.multiply(sub, keep8, scale=1.0 / 255.0, dst=scratch("occ.scene", sub.shape, np.uint8))
+        cv2.add(scene, color[r0:r1, c0:c1], dst=out[r0:r1, c0:c1])
+        return out, mask
         r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
         color = C if C.shape[:2] == (H, W) else cv2.resize(C, (W, H), interpolation=cv2.INTER_LINEAR)
         sub = image[r0:r1, c0:c1]

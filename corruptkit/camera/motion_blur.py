@@ -24,6 +24,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from corruptkit.camera._ops import scratch
 from corruptkit.registry import register_mode
 from corruptkit.severity import draw_target
 
@@ -118,14 +119,18 @@ def directional_blur(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
         return cv2.filter2D(image, -1, kernel, borderType=cv2.BORDER_REFLECT_101)
     H, W, _ = image.shape
     R = kernel.shape[0] // 2
-    padded = cv2.copyMakeBorder(image, R, R, R, R, cv2.BORDER_REFLECT_101)
-    acc = None
-    for r0, c0, sub in _pieces(kernel):
+    padded = cv2.copyMakeBorder(image, R, R, R, R, cv2.BORDER_REFLECT_101, dst=scratch("blur.pad", (H + 2 * R, W + 2 * R, 3), np.uint8))
+    part = scratch("blur.part", padded.shape, np.int16)
+    acc = scratch("blur.acc", image.shape, np.int16)
+    for i, (r0, c0, sub) in enumerate(_pieces(kernel)):
         # anchor (0, 0): dst(p) = sum sub(i, j) * padded(p + (i, j)); kernel tap (r0 + i, c0 + j)
         # reads image(p + (r0 + i - R, c0 + j - R)) = padded(p + (r0 + i, c0 + j))
-        part = cv2.filter2D(padded, cv2.CV_16S, sub * np.float32(_FIX), anchor=(0, 0), borderType=cv2.BORDER_CONSTANT)
+        cv2.filter2D(padded, cv2.CV_16S, sub * np.float32(_FIX), dst=part, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT)
         view = part[r0 : r0 + H, c0 : c0 + W]
-        acc = view.copy() if acc is None else cv2.add(acc, view, dst=acc)
+        if i == 0:
+            np.copyto(acc, view)
+        else:
+            cv2.add(acc, view, dst=acc)
     return cv2.convertScaleAbs(acc, alpha=1.0 / _FIX)
 
 

@@ -10,9 +10,10 @@ from __future__ import annotations
 
 from typing import Any
 
+import cv2
 import numpy as np
 
-from corruptkit.camera._ops import blend, luminance, new_noise_seed, uniform_field
+from corruptkit.camera._ops import luminance, new_noise_seed, uniform_field
 from corruptkit.registry import register_mode
 from corruptkit.severity import draw_target
 
@@ -20,16 +21,25 @@ VARIANTS = ("blackout", "whiteout", "snow")
 
 
 def failure_field(image: np.ndarray, variant: str, noise_seed: int) -> np.ndarray:
-    """The fully failed appearance of the frame, float32 (H, W, 3) in [0, 255]."""
+    """The fully failed appearance of the frame, uint8 (H, W, 3).
+
+    Snow is ``clip(255 (0.35 + 0.65 L) (0.55 + 0.45 u) + 60 (u - 0.5))`` with L the luminance and u a
+    uniform draw per channel, evaluated in 8-bit fixed point as ``(140.25 a - 30) + u (114.75 a + 60)``
+    with ``a = 0.35 + 0.65 L`` (the saturating add is the clip at 255; the low end never clips).
+    """
     h, w, _ = image.shape
     if variant == "blackout":
-        return np.zeros((h, w, 3), np.float32)
+        return np.zeros((h, w, 3), np.uint8)
     if variant == "whiteout":
-        return np.full((h, w, 3), 255.0, np.float32)
-    # snow: bright speckle whose density follows luminance, each channel jittered independently
-    u = uniform_field((h, w, 3), noise_seed).astype(np.float32) * np.float32(1.0 / 255.0)
-    lum = luminance(image)[..., None]
-    return np.clip(255.0 * (0.35 + 0.65 * lum) * (0.55 + 0.45 * u) + 60.0 * (u - 0.5), 0, 255).astype(np.float32)
+        return np.full((h, w, 3), 255, np.uint8)
+    a = luminance(image)
+    a *= np.float32(0.65)
+    a += np.float32(0.35)
+    base = cv2.convertScaleAbs(a, alpha=140.25, beta=-30.0)
+    slope = cv2.convertScaleAbs(a, alpha=114.75, beta=60.0)
+    u = uniform_field((h, w, 3), noise_seed)
+    speckle = cv2.multiply(u, cv2.cvtColor(slope, cv2.COLOR_GRAY2RGB), scale=1.0 / 255.0)
+    return cv2.add(speckle, cv2.cvtColor(base, cv2.COLOR_GRAY2RGB), dst=speckle)
 
 
 @register_mode("camera/signal_drop")
@@ -52,4 +62,11 @@ class SignalDrop:
         mask = np.full((h, w), s, np.float32)
         if s == 0.0:
             return image.copy(), mask
-        return blend(image, failure_field(image, variant, int(params["noise_seed"])), mask), mask
+        if variant == "blackout":
+            return cv2.convertScaleAbs(image, alpha=1.0 - s), mask
+        if variant == "whiteout":
+            return cv2.convertScaleAbs(image, alpha=1.0 - s, beta=255.0 * s), mask
+        failed = failure_field(image, variant, int(params["noise_seed"]))
+        if s == 1.0:
+            return failed, mask
+        return cv2.addWeighted(image, 1.0 - s, failed, s, 0.0), mask

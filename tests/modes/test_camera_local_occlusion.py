@@ -12,14 +12,15 @@ MODE = "camera/local_occlusion"
 
 def test_mask_is_the_alpha_of_the_composite():
     # out = I (1 - M) + C with C independent of the scene: two scenes under the same debris differ
-    # by (I1 - I2)(1 - M), up to rounding
+    # by (I1 - I2)(1 - M), up to 8-bit rounding
     x1, x2 = camera_frame(4), camera_frame(5)
     r1 = ck.corrupt(x1, MODE, K=25.0, seed=3)
     r2 = ck.replay(x2, r1.params)
     assert np.array_equal(r1.mask, r2.mask)
     lhs = r1.data.astype(float) - r2.data
     rhs = (x1.astype(float) - x2) * (1.0 - r1.mask[..., None])
-    assert np.abs(lhs - rhs).max() <= 1.0 + 1e-6
+    assert np.abs(lhs - rhs).max() <= 2.0 + 1e-6
+    assert np.abs(lhs - rhs).mean() < 0.5
     assert N_OCCLUDERS[0] <= len(r1.params["blobs"]) <= N_OCCLUDERS[1]
 
 
