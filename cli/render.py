@@ -26,9 +26,9 @@ def _load_frame(path: str | None) -> Any:
         from corruptkit.datasets.synthetic import default_frame
 
         return default_frame()
-    from corruptkit.datasets import load
+    from corruptkit.datasets import load_frame
 
-    return load(path)
+    return load_frame(path)
 
 
 def _input_for(frame: Any, modality: str, source: str) -> np.ndarray:

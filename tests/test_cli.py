@@ -92,7 +92,7 @@ def test_runtime_errors_exit_1(runner, image_path, tmp_path):
     # an unreachable target is a runtime error with the feasible range
     tiny = tmp_path / "tiny.png"
     cv2.imwrite(str(tiny), np.zeros((4, 4, 3), np.uint8))
-    r = runner.invoke(main, ["render", "--mode", "camera/color_shift", "--K", "0.99", "--input", str(tiny), "--out", str(tmp_path / "t")])
+    r = runner.invoke(main, ["render", "--mode", "camera/ghosting", "--K", "0.99", "--input", str(tiny), "--out", str(tmp_path / "t")])
     assert r.exit_code == 1 and "feasible range" in r.output
 
 
