@@ -97,7 +97,7 @@ def test_shard_rows_are_tensors_and_collate():
     assert batch["mode_id"].tolist() == [0, mode_id("lidar/range_dropout")]
     assert batch["fault"].tolist() == [False, True]
     assert batch["K"].dtype == torch.float32 and batch["K"].tolist() == [0.0, 1.0]
-    assert len(ds) == sum(SIZES)
+    assert ds.total_rows == sum(SIZES)
 
 
 def test_shard_dataset_arguments():
@@ -225,3 +225,44 @@ def test_rank_comes_from_torch_distributed(monkeypatch):
     assert ds.assigned_row_groups() == [1, 3, 5, 7, 9]
     explicit = ShardDataset(FakeShards(SIZES), rank=1, world_size=2)
     assert [r["sample_id"] for r in ds] == [r["sample_id"] for r in explicit]
+
+
+# ----------------------------------------------------------------------------- real shards
+@pytest.fixture(scope="module")
+def shards(tmp_path_factory):
+    shards_api = pytest.importorskip("corruptkit.shards")
+    out = tmp_path_factory.mktemp("shards")
+    # 4 synthetic frames x 2 modalities = 8 rows, one row per row group, over 2 files
+    cfg = shards_api.GenerateConfig(source="synthetic", split="train", n=4, seed=11, phase=2, rows_per_shard=4, row_group_rows=1)
+    shards_api.generate(cfg, out, progress=False)
+    reader = shards_api.open_dataset(out)
+    ids = sorted(r["sample_id"] for g in range(len(reader.row_groups)) for r in reader.read_row_group(g))
+    return out, ids
+
+
+def test_real_shards_ranks_times_workers(shards):
+    out, ids = shards
+    assert len(ids) == 8 == len(set(ids))
+    seen = []
+    for rank in range(2):
+        for modality in ("camera", "lidar"):
+            ds = ShardDataset(out, rank=rank, world_size=2, modality=modality)
+            seen += read_ids(ds, workers=3)
+    assert sorted(seen) == ids
+
+
+def test_real_shards_collate_and_spawn(shards):
+    out, _ = shards
+    cam = ShardDataset(out, rank=0, world_size=1, modality="camera")
+    batch = next(iter(DataLoader(cam, batch_size=4, num_workers=1, collate_fn=collate, multiprocessing_context="spawn")))
+    assert batch["image"].shape == (4, 3, 160, 704) and batch["image"].is_contiguous()
+    assert batch["mask"].shape == (4, 160, 704)
+    K = 100 * batch["mask"].double().mean((1, 2))
+    assert torch.allclose(batch["K"].double(), K, atol=1e-4)  # K as stored equals 100 mean(M)
+    assert bool((batch["mode_id"] > 0).all()) and bool(batch["fault"].all())  # phase 2: all corrupted
+    lid = ShardDataset(out, rank=0, world_size=1, modality="lidar")
+    b = collate(list(lid))
+    assert b["bev"].shape == (4, 2, 256, 256) and b["bev"].dtype == torch.float32
+    assert all(m.startswith("lidar/") for m in b["mode"])
+    with pytest.raises(ValueError, match="one modality"):
+        collate(list(ShardDataset(out, rank=0, world_size=1))[:2])

@@ -94,6 +94,10 @@ class ShardDataset(IterableDataset):
             ``torch.distributed`` group, else 0 and 1.
         shuffle: permute the row-group order (and the rows inside each group) per epoch from ``seed``.
         seed: seed of the shuffle; the permutation of epoch ``e`` depends on (seed, e) only.
+        modality: keep only rows of this modality (a generated dataset interleaves one row per
+            modality and frame, and :func:`collate` batches one modality at a time).
+        columns: read only these columns (passed to ``open_dataset``; ``modality`` must be among
+            them when filtering).
 
     Rows are dealt by row group: the k-th row group of the (possibly permuted) order goes to reader
     ``k % (world_size * num_workers)``. Every rank must use the same ``seed`` and epoch.
@@ -107,8 +111,14 @@ class ShardDataset(IterableDataset):
         world_size: int | None = None,
         shuffle: bool = False,
         seed: int = 0,
+        modality: str | None = None,
+        columns: list[str] | None = None,
     ) -> None:
         super().__init__()
+        if modality is not None and modality not in ("camera", "lidar"):
+            raise ValueError(f"modality must be 'camera', 'lidar' or None; got {modality!r}")
+        self.modality = modality
+        self.columns = None if columns is None else list(columns)
         self._source = path
         self._reader: Any = None if isinstance(path, (str, bytes)) or hasattr(path, "__fspath__") else path
         if self._reader is not None and not (hasattr(path, "row_groups") and hasattr(path, "read_row_group")):
@@ -140,11 +150,15 @@ class ShardDataset(IterableDataset):
         if self._reader is None:
             from corruptkit.shards import open_dataset
 
-            self._reader = open_dataset(self._source)
+            self._reader = open_dataset(self._source, columns=self.columns)
         return self._reader
 
-    def __len__(self) -> int:
-        """Rows in the whole shard set (all ranks and workers together)."""
+    @property
+    def total_rows(self) -> int:
+        """Rows in the whole shard set (all ranks and workers together, before any ``modality`` filter).
+
+        Deliberately not ``__len__``: a DataLoader would take it for the length of this rank's share.
+        """
         return sum(int(n) for _, _, n in self.reader.row_groups)
 
     def _order(self) -> list[int]:
@@ -166,6 +180,8 @@ class ShardDataset(IterableDataset):
             if self.shuffle:
                 order = make_rng([self.seed, self.epoch, 1, g]).permutation(len(rows)).tolist()
             for i in order:
+                if self.modality is not None and rows[i].get("modality") != self.modality:
+                    continue
                 yield {k: _to_tensor(v) for k, v in rows[i].items()}
 
 
@@ -295,7 +311,9 @@ def collate(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
         raise ValueError("samples must be a non-empty sequence of dicts; got an empty batch")
     modalities = {s["modality"] for s in samples}
     if len(modalities) != 1:
-        raise ValueError(f"a batch must hold one modality; got {sorted(modalities)}")
+        raise ValueError(
+            f"a batch must hold one modality; got {sorted(modalities)} (read with ShardDataset(..., modality=...))"
+        )
     modality = modalities.pop()
     name = "image" if modality == "camera" else "bev"
 
