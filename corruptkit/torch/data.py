@@ -204,6 +204,10 @@ class OnlineCorruption(Dataset):
         keep_clean: also return the uncorrupted frame as ``clean`` (default: when the augmentor's
             phase uses [clean | noisy] batches).
 
+    Under the spawn start method a factory must pickle (a module-level function or a
+    ``functools.partial``, not a lambda). Call :meth:`set_epoch` before a DataLoader starts its
+    iterator: ``persistent_workers=True`` keeps the workers' copies at the epoch they were made with.
+
     Each item is a dict: ``index``, ``aug_index``, ``sample_id`` (the base's, else ``str(index)``),
     ``modality``, ``data`` (tensor, the input's layout), ``mask`` (H, W) float32 tensor, ``K``,
     ``mode``, ``mode_id``, ``fault``, ``params`` (JSON-ready dict), ``seed``, and the passed-through
