@@ -32,7 +32,7 @@ __all__ = ["LATTICE_POINTS", "Lattice", "draw_blobs", "unit_rho2", "plateau", "b
 LATTICE_POINTS = 2000
 #: Solver tolerance on the lattice K, percentage points (the contract allows 0.25, we aim for 0.05).
 LATTICE_TOL = 0.02
-#: Profile values below this are set to 0 (see :func:`_flush`).
+#: Lattice values below this are set to 0 before upsampling (see :meth:`Lattice.upsample`).
 _TINY = np.float32(1e-6)
 
 
@@ -67,11 +67,17 @@ class Lattice:
         return float(100.0 * (self.wy @ field.astype(np.float64) @ self.wx) / (self.H * self.W))
 
     def upsample(self, field: np.ndarray) -> np.ndarray:
-        """(gh, gw) -> (H, W) float32, bilinear, clipped to [0, 1] (exact zeros stay zeros)."""
+        """(gh, gw) -> (H, W) float32, bilinear, clipped to [0, 1] (exact zeros stay zeros).
+
+        Lattice values below 1e-6 become 0 first: they change K by < 1e-4 pp, but as float32
+        denormals downstream they would make every multiply on them ~100x slower.
+        """
+        field = np.array(field, np.float32)
+        field[field < _TINY] = 0.0
         if field.shape == (self.H, self.W):
-            out = field.astype(np.float32, copy=True)
+            out = field
         else:
-            out = cv2.resize(np.ascontiguousarray(field, np.float32), (self.W, self.H), interpolation=cv2.INTER_LINEAR)
+            out = cv2.resize(field, (self.W, self.H), interpolation=cv2.INTER_LINEAR)
         return np.clip(out, 0.0, 1.0, out=out)
 
 
@@ -163,7 +169,7 @@ def plateau(rho2: np.ndarray, scale: float, edge: float) -> np.ndarray:
     u = np.float32(3.0) - np.float32(2.0) * t
     t *= t
     t *= u
-    return _flush(t)
+    return t
 
 
 def bump(rho2: np.ndarray, scale: float) -> np.ndarray:
@@ -175,14 +181,7 @@ def bump(rho2: np.ndarray, scale: float) -> np.ndarray:
     np.maximum(t, 0.0, out=t)
     u = t * t
     u *= t
-    return _flush(u)
-
-
-def _flush(f: np.ndarray) -> np.ndarray:
-    # values this small change K by < 1e-4 pp but would turn into float32 denormals downstream,
-    # which make every multiply on them ~100x slower
-    f[f < _TINY] = 0.0
-    return f
+    return u
 
 
 def solve_scale(

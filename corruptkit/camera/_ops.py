@@ -15,7 +15,7 @@ from scipy.special import ndtri
 
 from corruptkit.rng import make_rng
 
-__all__ = ["blend", "gaussian_field", "normal_field8", "uniform_field", "luminance", "new_noise_seed", "gray3", "to_uint8", "scratch"]
+__all__ = ["blend", "gaussian_field", "normal_field8", "uniform_field", "luminance", "new_noise_seed", "gray3", "to_uint8", "scratch", "random_bytes", "noise_field8"]
 
 
 _SCRATCH = threading.local()
@@ -80,6 +80,24 @@ def normal_field8(shape: tuple[int, int, int], noise_seed: int, slot: str | None
     return cv2.LUT(bits, _normal_lut8(), dst=scratch(slot, shape, np.float32))
 
 
+def random_bytes(n: int, noise_seed: int) -> np.ndarray:
+    """n uniform random bytes (uint8, read-only) from the seed's PCG64 stream.
+
+    Drawn as raw 64-bit words: 4.5x faster than ``Generator.bytes`` (0.08 ms against 0.38 ms for
+    160 x 704 x 3), which is most of the cost of a frame-sized noise field.
+    """
+    words = make_rng(noise_seed).bit_generator.random_raw((n + 7) // 8)
+    return words.view(np.uint8)[:n]
+
+
+def noise_field8(shape: tuple[int, int, int], noise_seed: int, slot: str | None = None) -> np.ndarray:
+    """Like :func:`normal_field8` (256 inverse-CDF levels, unit variance), from :func:`random_bytes`."""
+    bits = random_bytes(int(np.prod(shape)), noise_seed).reshape(shape)
+    if slot is None:
+        return cv2.LUT(bits, _normal_lut8())
+    return cv2.LUT(bits, _normal_lut8(), dst=scratch(slot, shape, np.float32))
+
+
 def gray3(mask: np.ndarray, slot: str | None = None) -> np.ndarray:
     """(H, W) -> (H, W, 3) copy, same dtype (cv2 arithmetic is far faster than numpy broadcasting).
 
@@ -96,9 +114,8 @@ def to_uint8(x: np.ndarray) -> np.ndarray:
 
 
 def uniform_field(shape: tuple[int, ...], noise_seed: int) -> np.ndarray:
-    """uint8 uniform field of ``shape``, from the same seed scheme."""
-    n = int(np.prod(shape))
-    return np.frombuffer(make_rng(noise_seed).bytes(n), dtype=np.uint8).reshape(shape)
+    """uint8 uniform field of ``shape`` (read-only), from :func:`random_bytes`."""
+    return random_bytes(int(np.prod(shape)), noise_seed).reshape(shape)
 
 
 def luminance(image: np.ndarray) -> np.ndarray:

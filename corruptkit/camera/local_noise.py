@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from corruptkit.camera._blobs import Lattice, check_blobs, draw_blobs, plateau, solve_scale, unit_rho2
-from corruptkit.camera._ops import gray3, new_noise_seed, normal_field8, scratch
+from corruptkit.camera._ops import gray3, new_noise_seed, noise_field8, scratch
 from corruptkit.registry import register_mode
 
 #: Number of patches (inclusive), sizes (semi-axes, fraction of the frame diagonal at scale 1),
@@ -89,7 +89,7 @@ class LocalNoise:
         # noise only where the patches are: the bounding box of the support
         r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
         sub = image[r0:r1, c0:c1]
-        z = normal_field8(sub.shape, int(params["noise_seed"]), slot="noise.z")
+        z = noise_field8(sub.shape, int(params["noise_seed"]), slot="noise.z")
         sigma = cv2.LUT(sub, sigma_lut(shot, read), dst=scratch("noise.sigma", sub.shape, np.float32))
         cv2.multiply(z, sigma, dst=z)
         cv2.multiply(z, gray3(mask[r0:r1, c0:c1], slot="noise.m3"), dst=z)
