@@ -12,7 +12,7 @@ from corruptkit.cli._common import echo_json, runtime_errors
 @click.command("inspect")
 @click.argument("path", type=click.Path(exists=True, file_okay=False))
 @click.option("--plots", "plots", type=click.Path(file_okay=False), default=None,
-              help="Folder for the K histograms (default: PATH/inspect).")
+              help="Folder for the K histograms (default: PATH/_inspect, which Parquet readers skip).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @runtime_errors
 def inspect_cmd(path: str, plots: str | None, as_json: bool) -> None:
@@ -20,7 +20,7 @@ def inspect_cmd(path: str, plots: str | None, as_json: bool) -> None:
     from corruptkit.shards.inspect import summarise, write_histograms
 
     summary = summarise(path)
-    pngs = write_histograms(path, plots or Path(path) / "inspect")
+    pngs = write_histograms(path, plots or Path(path) / "_inspect")
     summary["histograms"] = [str(p) for p in pngs]
     if as_json:
         echo_json(summary)

@@ -1,4 +1,4 @@
-"""The manifest beside the shards (``manifest.json``): config, versions, and each finished shard.
+"""The manifest beside the shards (``_manifest.json``): config, versions, and each finished shard.
 
 It is rewritten atomically after every finished shard, so after a kill it lists exactly the shards
 that were complete when it was last written (a shard renamed into place after that is picked up
@@ -17,7 +17,8 @@ from corruptkit.shards.writer import atomic_write
 
 __all__ = ["MANIFEST", "FORMAT", "versions", "new_manifest", "read_manifest", "write_manifest", "find_manifests"]
 
-MANIFEST = "manifest.json"
+# the leading underscore keeps pyarrow.dataset / pandas folder discovery from reading it as a shard
+MANIFEST = "_manifest.json"
 FORMAT = "corruptkit-shards/1"
 
 

@@ -94,7 +94,7 @@ def verify_dataset(path: str | Path, *, sample: int | None = None, seed: int = 0
     """Verify every dataset folder at ``path``; see the module docstring.
 
     Args:
-        path: a dataset folder (with ``manifest.json``) or a folder of them.
+        path: a dataset folder (with ``_manifest.json``) or a folder of them.
         sample: re-render this many rows per folder (a deterministic choice from ``seed``); None: all.
     """
     return [_verify_folder(folder, sample, seed, progress) for folder in find_manifests(path)]
