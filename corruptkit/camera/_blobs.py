@@ -211,8 +211,6 @@ def solve_scale(
         return 0.0
     if K > K_max + LATTICE_TOL:
         raise SeverityError(mode, K, (0.0, K_max), why="the blobs cover the frame at their largest scale")
-    # blob area grows with scale^2, so K is close to linear in q = (scale / scale_max)^2
-    q = solve_strength(
-        lambda q: K_at(scale_max * math.sqrt(q)), K, 0.0, 1.0, mode=mode, tol=LATTICE_TOL, K_lo=0.0, K_hi=K_max
-    )
-    return scale_max * math.sqrt(q)
+    # regula falsi straight in the scale: K(scale) is smooth and saturates, which it handles in
+    # ~7 lattice evaluations (solving in scale^2, the blob area, took ~8.5)
+    return solve_strength(K_at, K, 0.0, scale_max, mode=mode, tol=LATTICE_TOL, K_lo=0.0, K_hi=K_max)
