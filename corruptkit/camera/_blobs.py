@@ -66,6 +66,27 @@ class Lattice:
         """K (percent) of the mask that :meth:`upsample` would make from a lattice field (gh, gw)."""
         return float(100.0 * (self.wy @ field.astype(np.float64) @ self.wx) / (self.H * self.W))
 
+    def support(self, field: np.ndarray) -> tuple[int, int, int, int] | None:
+        """A (r0, r1, c0, c1) pixel box holding every non-zero of ``upsample(field)``, or None.
+
+        Found on the lattice (cheap): pixel y interpolates lattice rows floor(u), floor(u) + 1 with
+        u = (y + 0.5) gh / H - 0.5, so rows outside the box read only zero lattice values. The box
+        may be slightly larger than the support; pixels with M == 0 in it stay untouched anyway.
+        """
+        live = field >= _TINY
+        rows, cols = np.flatnonzero(live.any(axis=1)), np.flatnonzero(live.any(axis=0))
+        if rows.size == 0:
+            return None
+        return (*self._span(rows[0], rows[-1], self.H, field.shape[0]), *self._span(cols[0], cols[-1], self.W, field.shape[1]))
+
+    @staticmethod
+    def _span(i0: int, i1: int, n: int, g: int) -> tuple[int, int]:
+        if g == n:
+            return int(i0), int(i1) + 1
+        lo = math.floor((i0 - 0.5) * n / g - 0.5) - 1
+        hi = math.ceil((i1 + 1.5) * n / g - 0.5) + 1
+        return max(0, lo), min(n, hi + 1)
+
     def upsample(self, field: np.ndarray) -> np.ndarray:
         """(gh, gw) -> (H, W) float32, bilinear, clipped to [0, 1] (exact zeros stay zeros).
 

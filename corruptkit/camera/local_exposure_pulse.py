@@ -113,12 +113,13 @@ class LocalExposurePulse:
             raise ValueError(f"params need gamma > 0, gain > 0 and a positive 3-entry tint; got {gamma}, {gain}, {tint}")
         lattice = Lattice.for_frame(H, W)
         peaks = np.array([b["peak"] for b in blobs], np.float32)[:, None, None]
-        mask = lattice.upsample(flare_field(unit_rho2(blobs, lattice, H, W), scale, peaks))
+        field = flare_field(unit_rho2(blobs, lattice, H, W), scale, peaks)
+        mask = lattice.upsample(field)
         out = image.copy()
-        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-        if rows.size == 0:
+        box = lattice.support(field)
+        if box is None:
             return out, mask
-        r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+        r0, r1, c0, c1 = box
         sub, m = image[r0:r1, c0:c1], mask[r0:r1, c0:c1]
         # out = I + 2 M (1 - M) t_c (A(I) - I) + M^2 (255 - I), in 8-bit fixed point (weights in 1/255
         # steps, each product rounded): every term is >= 0, so saturating adds are the clip to 255

@@ -81,13 +81,14 @@ class LocalNoise:
             raise ValueError(f"params['shot'] and params['read'] must be >= 0; got {shot}, {read}")
         lattice = Lattice.for_frame(H, W)
         peaks = np.array([b["peak"] for b in blobs], np.float32)[:, None, None]
-        mask = lattice.upsample(noise_mask_field(unit_rho2(blobs, lattice, H, W), scale, peaks))
+        field = noise_mask_field(unit_rho2(blobs, lattice, H, W), scale, peaks)
+        mask = lattice.upsample(field)
         out = image.copy()
-        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-        if rows.size == 0:
+        box = lattice.support(field)
+        if box is None:
             return out, mask
         # noise only where the patches are: the bounding box of the support
-        r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+        r0, r1, c0, c1 = box
         sub = image[r0:r1, c0:c1]
         z = noise_field8(sub.shape, int(params["noise_seed"]), slot="noise.z")
         sigma = cv2.LUT(sub, sigma_lut(shot, read), dst=scratch("noise.sigma", sub.shape, np.float32))

@@ -91,12 +91,13 @@ class LocalOcclusion:
             C *= (1.0 - alpha)[..., None]
             C += shade[..., None] * np.asarray(b["color"], np.float32)
             T *= 1.0 - alpha
-        mask = lattice.upsample(1.0 - T)
+        field = 1.0 - T
+        mask = lattice.upsample(field)
         out = image.copy()
-        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-        if rows.size == 0:
+        box = lattice.support(field)
+        if box is None:
             return out, mask
-        r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+        r0, r1, c0, c1 = box
         # 8-bit fixed point: the scene keeps (1 - M) in 1/255 steps (exactly 1 where M == 0), the
         # premultiplied colour is upsampled like the mask (exact zeros where M == 0), saturating add
         C8 = cv2.convertScaleAbs(C)
