@@ -15,7 +15,7 @@ from scipy.special import ndtri
 
 from corruptkit.rng import make_rng
 
-__all__ = ["blend", "gaussian_field", "normal_field8", "uniform_field", "luminance", "new_noise_seed", "gray3", "to_uint8", "scratch", "random_bytes", "noise_field8"]
+__all__ = ["blend", "gaussian_field", "normal_field8", "uniform_field", "luminance", "new_noise_seed", "gray3", "scratch", "random_bytes", "noise_field8"]
 
 
 _SCRATCH = threading.local()
@@ -106,11 +106,6 @@ def gray3(mask: np.ndarray, slot: str | None = None) -> np.ndarray:
     if slot is None:
         return cv2.cvtColor(mask, cv2.COLOR_GRAY2RGB)
     return cv2.cvtColor(mask, cv2.COLOR_GRAY2RGB, dst=scratch(slot, (*mask.shape, 3), mask.dtype))
-
-
-def to_uint8(x: np.ndarray) -> np.ndarray:
-    """float (H, W, 3) -> uint8, rounded to nearest and saturated (integer values pass unchanged)."""
-    return cv2.convertScaleAbs(np.maximum(x, 0.0, out=x))
 
 
 def uniform_field(shape: tuple[int, ...], noise_seed: int) -> np.ndarray:
