@@ -89,18 +89,19 @@ def bench_synthetic(repeat: int = 10) -> dict[str, Any]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=200, help="timed runs of the BEV encoders")
-    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--json", dest="json_path", default=None, help="also write the results to this JSON file")
     ap.add_argument("--skip-synthetic", action="store_true")
     args = ap.parse_args()
     res: dict[str, Any] = {"bev": bench_bev(args.repeat)}
     if not args.skip_synthetic:
         res["synthetic"] = bench_synthetic(max(5, args.repeat // 20))
-    if args.json:
-        print(json.dumps(res, indent=2))
-        return
+    if args.json_path:
+        with open(args.json_path, "w") as fh:
+            json.dump(res, fh, indent=2)
+    print("| group | figure | value |\n|---|---|---:|")
     for group, vals in res.items():
         for k, v in vals.items():
-            print(f"{group:10s} {k:38s} {v}")
+            print(f"| {group} | {k} | {v:.3f} |" if isinstance(v, float) else f"| {group} | {k} | {v} |")
 
 
 if __name__ == "__main__":
