@@ -101,7 +101,11 @@ def main() -> None:
     print("| group | figure | value |\n|---|---|---:|")
     for group, vals in res.items():
         for k, v in vals.items():
-            print(f"| {group} | {k} | {v:.3f} |" if isinstance(v, float) else f"| {group} | {k} | {v} |")
+            if isinstance(v, dict) and "median_ms" in v:
+                v = f"{v['median_ms']:.2f} ms median (min {v['min_ms']:.2f}, {v['runs']} runs)"
+            elif isinstance(v, float):
+                v = f"{v:.2f} ms" if k.endswith("_ms") else f"{v:.3f}"
+            print(f"| {group} | {k} | {v} |")
 
 
 if __name__ == "__main__":
