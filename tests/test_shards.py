@@ -152,7 +152,7 @@ def test_full_disk_leaves_no_partial_file(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="cannot write shard .*train-00000-of-00001.parquet: No space left on device"):
         generate(cfg, tmp_path, progress=False)
     names = sorted(p.name for p in tmp_path.iterdir())
-    assert names == ["_manifest.json"], names  # no shard under its final name, no temporary left
+    assert names == ["_generate.lock", "_manifest.json"], names  # no shard under its final name, no temporary left
     monkeypatch.undo()
     summary = generate(cfg, tmp_path, progress=False)  # the same command finishes it
     assert summary["rows"] == 4 and summary["resumed_shards"] == 0
@@ -193,3 +193,16 @@ def test_config_validation():
     assert c.rows == 10 and c.shard_count == 4 and list(c.shard_rows(3)) == [9]
     assert GenerateConfig.from_dict(json.loads(json.dumps(c.to_dict()))) == c
     assert Path(c.shard_names()[0]).name == "eval-00000-of-00004.parquet"
+
+
+def test_two_generations_never_share_a_folder(tmp_path):
+    import fcntl
+
+    from corruptkit.shards.generate import LOCK
+
+    cfg = GenerateConfig(source="synthetic", split="eval", n=1, seed=0, modalities=("lidar",))
+    with open(tmp_path / LOCK, "a") as f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(ValueError, match="another corruptkit generate is writing to"):
+            generate(cfg, tmp_path, progress=False)
+    assert generate(cfg, tmp_path, progress=False)["rows"] == 1  # lock released with its holder

@@ -76,6 +76,25 @@ def _worker_init() -> None:
     cv2.setNumThreads(1)
 
 
+#: Lock file of a running generation (readers skip names starting with "_").
+LOCK = "_generate.lock"
+
+
+def _lock(out: Path) -> Any:
+    """An exclusive lock on ``out``, so two generations never write one folder at once."""
+    f = open(out / LOCK, "a")
+    try:
+        import fcntl
+
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except ImportError:  # no flock on this platform: run without the guard
+        pass
+    except OSError:
+        f.close()
+        raise ValueError(f"another corruptkit generate is writing to {out}; wait for it or use another --out") from None
+    return f
+
+
 def _differences(manifest: dict[str, Any], config: GenerateConfig) -> list[str]:
     old = manifest.get("config", {})
     new = config.to_dict()
@@ -148,6 +167,14 @@ def generate(
     out.mkdir(parents=True, exist_ok=True)
     if not os.access(out, os.W_OK):
         raise PermissionError(13, f"output folder {out} is not writable")
+    lock = _lock(out)  # held until this call returns; the OS drops it if the process dies
+    try:
+        return _generate_locked(config, out, workers, engine, progress)
+    finally:
+        lock.close()
+
+
+def _generate_locked(config: GenerateConfig, out: Path, workers: int, engine: str, progress: bool) -> dict[str, Any]:
     remove_stale_temporaries(out)
     if (out / MANIFEST).exists():
         manifest = read_manifest(out)
@@ -155,7 +182,7 @@ def generate(
         if diff:
             raise ValueError(f"{out} holds a different dataset ({'; '.join(diff)}); use an empty --out folder or the original command")
     else:
-        foreign = sorted(p.name for p in out.iterdir())
+        foreign = sorted(p.name for p in out.iterdir() if p.name != LOCK)
         if foreign:
             raise ValueError(f"{out} is not empty ({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''}) and holds no corruptkit manifest; use an empty --out folder")
         manifest = new_manifest(config.to_dict(), config.shard_names(), config.rows, list(shard_schema(config, 0).names))

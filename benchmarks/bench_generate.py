@@ -1,0 +1,91 @@
+"""End-to-end dataset generation throughput: synthetic source -> corruptions -> zstd Parquet shards.
+
+One sample is one row: a 160 x 704 camera frame or a 2 x 256 x 256 LiDAR BEV (each frame gives one
+of each). Reports, for 1 and 2 workers, the median wall-clock samples/s of ``generate`` (process
+start-up included), the speed-up, the bytes per sample on disk, and where a single core spends its
+time (rendering the scene, corrupting, encoding + writing), so the end-to-end figure can be read.
+
+    .venv/bin/python benchmarks/bench_generate.py --frames 32 --repeat 3 [--phase 3] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+
+def _run(frames: int, workers: int, phase: int, rows_per_shard: int) -> tuple[float, int, int]:
+    from corruptkit.shards import GenerateConfig, generate
+
+    cfg = GenerateConfig(source="synthetic", split="train", n=frames, seed=123, phase=phase, rows_per_shard=rows_per_shard)
+    with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        s = generate(cfg, Path(d) / "out", workers=workers, progress=False)
+        dt = time.perf_counter() - t
+    return dt, s["rows"], s["bytes"]
+
+
+def _stages(frames: int, phase: int) -> dict[str, float]:
+    """Per-sample milliseconds of each stage on one core, on the same frames."""
+    from corruptkit.shards.generate import shard_schema
+    from corruptkit.shards.plan import GenerateConfig, RowMaker, open_frames
+    from corruptkit.shards.writer import write_shard
+
+    cfg = GenerateConfig(source="synthetic", split="train", n=frames, seed=123, phase=phase, rows_per_shard=2 * frames)
+    src = open_frames(cfg)
+    t = time.perf_counter()
+    cache = [src[i] for i in range(frames)]
+    for f in cache:
+        f.bev()
+    render = time.perf_counter() - t
+    maker = RowMaker(cfg, source=cache)
+    t = time.perf_counter()
+    rows = [maker.row(r) for r in range(cfg.rows)]
+    corrupt = time.perf_counter() - t
+    with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        write_shard(Path(d) / "s.parquet", shard_schema(cfg, 0), rows, cfg.row_group_rows)
+        write = time.perf_counter() - t
+    n = cfg.rows
+    return {"render_ms": 1e3 * render / n, "corrupt_ms": 1e3 * corrupt / n, "encode_write_ms": 1e3 * write / n,
+            "samples_per_s_without_render": n / (corrupt + write)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=32, help="frames per run (2 samples each)")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--phase", type=int, default=3, help="curriculum phase (3: uniform mode mix)")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+
+    import cv2
+
+    cv2.setNumThreads(1)  # one worker = one core, as in the spawned workers
+    rows_per_shard = max(2, args.frames // 2)  # >= 4 shards, so 2 workers have work to share
+    _run(2, 1, args.phase, rows_per_shard)  # warm-up: imports, scene caches
+    result: dict[str, object] = {"frames": args.frames, "samples": 2 * args.frames, "repeat": args.repeat}
+    for w in (1, 2):
+        runs = [_run(args.frames, w, args.phase, rows_per_shard) for _ in range(args.repeat)]
+        rates = [rows / dt for dt, rows, _ in runs]
+        result[f"samples_per_s_{w}w"] = statistics.median(rates)
+        result["bytes_per_sample"] = runs[0][2] / runs[0][1]
+    result["speedup_2w"] = result["samples_per_s_2w"] / result["samples_per_s_1w"]  # type: ignore[operator]
+    result["stages_1core"] = _stages(min(args.frames, 16), args.phase)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return
+    st = result["stages_1core"]
+    print(f"samples/s, 1 worker : {result['samples_per_s_1w']:.1f}")
+    print(f"samples/s, 2 workers: {result['samples_per_s_2w']:.1f}  (x{result['speedup_2w']:.2f})")
+    print(f"bytes per sample    : {result['bytes_per_sample'] / 1e3:.1f} kB")
+    print(f"one core, per sample: render {st['render_ms']:.1f} ms, corrupt {st['corrupt_ms']:.1f} ms, "  # type: ignore[index]
+          f"encode+write {st['encode_write_ms']:.1f} ms; without rendering {st['samples_per_s_without_render']:.1f} samples/s")  # type: ignore[index]
+
+
+if __name__ == "__main__":
+    main()
