@@ -210,3 +210,20 @@ def test_cli_usage_errors(tmp_path) -> None:
     assert r.exit_code == 1 and "no checkpoint here" in r.output
     r = runner.invoke(main, ["train", "--stage", "perception", "--modality", "lidar", "--out", str(tmp_path / "y"), "--resume"])
     assert r.exit_code == 1 and "no checkpoint here" in r.output
+
+
+def test_training_from_shards(tmp_path) -> None:
+    from corruptkit.shards.generate import generate
+    from corruptkit.shards.plan import GenerateConfig
+    from corruptkit.torch.train_shards import ShardViews
+
+    generate(GenerateConfig(source="synthetic", split="train", n=3, seed=1, phase=2, with_clean=True), tmp_path / "shards", progress=False)
+    views = ShardViews(tmp_path / "shards", "lidar", CFG, limit=2)
+    assert len(views) == 2 and views[0]["data"].shape == (2, 256, 256) and views[0]["heatmap"].shape == (1, 64, 64)
+    assert views[0]["K"] == pytest.approx(100.0 * float(views[0]["mask"].double().mean()), abs=1e-6)
+    s = TrainSettings(stage="perception", modality="lidar", out=str(tmp_path / "lidar"), epochs=2, samples=2, val_samples=1, batch_size=2, shards=str(tmp_path / "shards"))
+    result = train(s, progress=False)
+    assert (result["epoch"], result["step"]) == (2, 2) and all(math.isfinite(x) for x in result["losses"])
+    records = [json.loads(x) for x in (tmp_path / "lidar" / "metrics.jsonl").read_text().splitlines() if '"step"' in x]
+    # the stored corruptions are the noisy views: their K is what the shard rows recorded
+    assert {round(r["K_mean"], 4) for r in records if r["kind"] == "step"} == {round((views[0]["K"] + views[1]["K"]) / 2, 4)}

@@ -104,10 +104,17 @@ def train_perception(
     cfg = get_config(settings.config)
     modality = settings.modality
     epochs = settings.run_epochs
-    if scenes is None:
-        scenes = _scenes(settings, "train", settings.samples, cfg)
-    if val_scenes is None:
-        val_scenes = _scenes(settings, "val", settings.val_samples, cfg)
+    if settings.shards:
+        from corruptkit.torch.train_shards import ShardViews, shard_scenes
+
+        online: Any = ShardViews(settings.shards, modality, cfg, limit=settings.samples)
+        if val_scenes is None:  # the rows after the training rows, clean
+            val_scenes = shard_scenes(settings.shards, cfg, limit=settings.val_samples, skip=settings.samples, modality=modality)
+    else:
+        if scenes is None:
+            scenes = _scenes(settings, "train", settings.samples, cfg)
+        if val_scenes is None:
+            val_scenes = _scenes(settings, "val", settings.val_samples, cfg)
     model = VGSAF(cfg, generator=torch_generator(epoch_seed(settings.seed, 0, "init")))
     expert = model.camera if modality == "camera" else model.lidar
     sched = schedule("perception")
@@ -117,7 +124,8 @@ def train_perception(
     def augmentor(epoch: int) -> Any:
         return ck.Augmentor(modality, epoch=paper_epoch(max(epoch, 1), epochs, "perception"), seed=corrupt_seed, modes=modes)
 
-    online = OnlineCorruption(scenes.view(modality), augmentor)
+    if not settings.shards:
+        online = OnlineCorruption(scenes.view(modality), augmentor)
     key = "image" if modality == "camera" else "bev"
 
     def begin_epoch(epoch: int, pe: float) -> EpochInfo:
@@ -189,12 +197,13 @@ def train_perception(
 
 
 def _scenes(settings: Any, split: str, n: int, cfg: Any) -> SceneSet:
+    """Clean scenes of a split: from the shards' frames with ``settings.shards``, else synthetic."""
     from corruptkit.torch.train import scene_seeds
 
     if settings.shards:
         from corruptkit.torch.train_shards import shard_scenes
 
-        return shard_scenes(settings.shards, split, n, cfg)
+        return shard_scenes(settings.shards, cfg, limit=n)
     return SceneSet(scene_seeds(split, n, settings.scene_seed), cfg)
 
 
