@@ -16,7 +16,7 @@ import numpy as np
 
 from corruptkit.errors import SeverityError
 
-__all__ = ["K_TOLERANCE", "SOLVE_TOLERANCE", "solve_strength", "severity_of", "check_K", "draw_target"]
+__all__ = ["K_TOLERANCE", "SOLVE_TOLERANCE", "solve_strength", "severity_of", "check_K", "draw_target", "unit_strength"]
 
 #: The contract: an achieved K is within this many percentage points of the target.
 K_TOLERANCE = 0.25
@@ -131,3 +131,11 @@ def draw_target(
     if feasible is not None:
         K = min(max(K, feasible[0]), feasible[1])
     return K
+
+
+def unit_strength(params: dict, key: str = "strength") -> float:
+    """Read a mode's scalar strength from replayed params, checking it lies in [0, 1]."""
+    s = float(params[key])
+    if not 0.0 <= s <= 1.0:
+        raise ValueError(f"params[{key!r}] must be in [0, 1]; got {s}")
+    return s

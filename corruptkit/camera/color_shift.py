@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from corruptkit.registry import register_mode
-from corruptkit.severity import draw_target
+from corruptkit.severity import draw_target, unit_strength
 
 #: Log white-balance gain magnitude of red and blue (opposite signs), green tint, per unit s.
 WB, TINT = (2.0, 5.0), (-1.5, 1.5)
@@ -69,9 +69,7 @@ class ColorShift:
     @staticmethod
     def apply(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         H, W, _ = image.shape
-        s = float(params["strength"])
-        if not 0.0 <= s <= 1.0:
-            raise ValueError(f"params['strength'] must be in [0, 1]; got {s}")
+        s = unit_strength(params)
         if len(params["log_wb"]) != 3 or len(params["log_gamma"]) != 3 or len(params["crosstalk"]) != 9:
             raise ValueError("params['log_wb'] and ['log_gamma'] need 3 entries and ['crosstalk'] 9")
         mask = np.full((H, W), s, np.float32)

@@ -24,7 +24,7 @@ import numpy as np
 
 from corruptkit.camera._ops import scratch
 from corruptkit.registry import register_mode
-from corruptkit.severity import draw_target, solve_strength
+from corruptkit.severity import draw_target, unit_strength, solve_strength
 
 #: Number of ghosts (inclusive), largest shift at s = 1 (fraction of the frame diagonal), relative
 #: shift magnitudes, total opacity at s = 1 and relative opacities.
@@ -86,9 +86,7 @@ class Ghosting:
     @staticmethod
     def apply(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         H, W, _ = image.shape
-        s = float(params["strength"])
-        if not 0.0 <= s <= 1.0:
-            raise ValueError(f"params['strength'] must be in [0, 1]; got {s}")
+        s = unit_strength(params)
         ghosts, c, r = ghost_geometry((H, W), params, s)
         A = sum(g[2] for g in ghosts)
         if not 0.0 <= A <= 1.0:

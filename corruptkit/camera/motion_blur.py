@@ -26,7 +26,7 @@ import numpy as np
 
 from corruptkit.camera._ops import scratch
 from corruptkit.registry import register_mode
-from corruptkit.severity import draw_target
+from corruptkit.severity import draw_target, unit_strength
 
 #: Longest blur at full severity, as a fraction of the frame's shorter side.
 LMAX_FRACTION = 0.15
@@ -145,9 +145,7 @@ class MotionBlur:
     @staticmethod
     def apply(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         H, W, _ = image.shape
-        s, angle = float(params["strength"]), float(params["angle"])
-        if not 0.0 <= s <= 1.0:
-            raise ValueError(f"params['strength'] must be in [0, 1]; got {s}")
+        s, angle = unit_strength(params), float(params["angle"])
         if not math.isfinite(angle):
             raise ValueError(f"params['angle'] must be a finite angle in radians; got {angle}")
         mask = np.full((H, W), s, np.float32)

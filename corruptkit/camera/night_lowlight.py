@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from corruptkit.registry import register_mode
-from corruptkit.severity import draw_target
+from corruptkit.severity import draw_target, unit_strength
 
 #: Remaining light fraction at s = 1 (the exposure loss is floor ** s), gamma slope G,
 #: warm shift of red / green / blue at s = 1, contrast loss at s = 1 and black-level lift at s = 1.
@@ -55,9 +55,7 @@ class NightLowlight:
     @staticmethod
     def apply(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         H, W, _ = image.shape
-        s = float(params["strength"])
-        if not 0.0 <= s <= 1.0:
-            raise ValueError(f"params['strength'] must be in [0, 1]; got {s}")
+        s = unit_strength(params)
         if not 0.0 < float(params["floor"]) <= 1.0:
             raise ValueError(f"params['floor'] must be in (0, 1]; got {params['floor']}")
         mask = np.full((H, W), s, np.float32)

@@ -15,7 +15,7 @@ import numpy as np
 
 from corruptkit.camera._ops import luminance, new_noise_seed, uniform_field
 from corruptkit.registry import register_mode
-from corruptkit.severity import draw_target
+from corruptkit.severity import draw_target, unit_strength
 
 VARIANTS = ("blackout", "whiteout", "snow")
 
@@ -53,9 +53,7 @@ class SignalDrop:
     @staticmethod
     def apply(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         h, w, _ = image.shape
-        s = float(params["strength"])
-        if not 0.0 <= s <= 1.0:
-            raise ValueError(f"params['strength'] must be in [0, 1]; got {s}")
+        s = unit_strength(params)
         variant = params["variant"]
         if variant not in VARIANTS:
             raise ValueError(f"params['variant'] must be one of {VARIANTS}; got {variant!r}")

@@ -25,7 +25,7 @@ from corruptkit.datasets.bev import occupancy_of
 from corruptkit.inputs import is_points
 from corruptkit.lidar._grid import GRID_SIZE
 from corruptkit.registry import register_mode
-from corruptkit.severity import draw_target
+from corruptkit.severity import draw_target, unit_strength
 
 #: Largest noise standard deviations: height (metres), intensity.
 SIGMA_MAX = (1.0, 0.5)
@@ -54,9 +54,7 @@ class FeatureNoise:
     @staticmethod
     def apply(x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         _no_points(x)
-        s = float(params["strength"])
-        if not 0.0 <= s <= 1.0:
-            raise ValueError(f"params['strength'] must be in [0, 1]; got {s}")
+        s = unit_strength(params)
         c_h, c_i = (float(v) for v in params["channel_scale"])
         mask = np.full((GRID_SIZE, GRID_SIZE), s, np.float32)
         out = x.copy()

@@ -28,17 +28,10 @@ from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
 from corruptkit.lidar._grid import GRID_SIZE, grid
 from corruptkit.registry import register_mode
-from corruptkit.severity import draw_target
+from corruptkit.severity import draw_target, unit_strength
 
 # sub-streams of params["noise_seed"]
 _DROP, _CELLS, _LOOK = 1, 2, 3
-
-
-def _strength(params: dict[str, Any]) -> float:
-    s = float(params["strength"])
-    if not 0.0 <= s <= 1.0:
-        raise ValueError(f"params['strength'] must be in [0, 1]; got {s}")
-    return s
 
 
 def _spurious_cells(params: dict[str, Any], s: float) -> np.ndarray:
@@ -62,7 +55,7 @@ class SignalDrop:
 
     @staticmethod
     def apply(x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, ...]:
-        s = _strength(params)
+        s = unit_strength(params)
         seed = int(params["noise_seed"])
         mask = np.full((GRID_SIZE, GRID_SIZE), s, np.float32)
         if is_points(x):
