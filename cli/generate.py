@@ -26,11 +26,13 @@ from corruptkit.cli._common import echo_json, runtime_errors
 @click.option("--frames-per-route", type=click.IntRange(min=1), default=8, show_default=True,
               help="Frames per route (synthetic streets; an eval route shares one corruption).")
 @click.option("--hard-weight", type=click.FloatRange(0, 1), default=None, help="Phase 4 hard-mode mass (default from the catalog).")
+@click.option("--eval-K", "eval_K", type=click.Choice(["table", "beyond"]), default="table", show_default=True,
+              help="Eval split severities: Table II per mode, or drawn above each training range.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @click.option("--no-progress", is_flag=True, help="No progress bar on stderr.")
 @runtime_errors
 def generate(source, split, n, phase, epoch, seed, out, rows_per_shard, workers, engine, recipe_only, with_clean,
-             modalities, frames_per_route, hard_weight, as_json, no_progress) -> None:
+             modalities, frames_per_route, hard_weight, eval_K, as_json, no_progress) -> None:
     """Generate a corrupted dataset as Parquet shards.
 
     Run the same command again after a crash or kill to finish the dataset: finished shards are
@@ -48,7 +50,7 @@ def generate(source, split, n, phase, epoch, seed, out, rows_per_shard, workers,
         epoch=None if epoch is None else float(epoch), rows_per_shard=rows_per_shard,
         recipe_only=recipe_only, with_clean=with_clean,
         modalities=tuple(modalities) if modalities else ("camera", "lidar"),
-        frames_per_route=frames_per_route, hard_weight=hard_weight,
+        frames_per_route=frames_per_route, hard_weight=hard_weight, eval_K=eval_K,
     )
     summary = run(config, out, workers=workers, engine=engine, progress=not no_progress)
     if as_json:

@@ -189,6 +189,8 @@ def test_config_validation():
         GenerateConfig(source="synthetic", split="eval", n=0, seed=0)
     with pytest.raises(ValueError, match="modalities"):
         GenerateConfig(source="synthetic", split="eval", n=1, seed=0, modalities=("radar",))
+    with pytest.raises(ValueError, match="eval_K must be 'table' or 'beyond'"):
+        GenerateConfig(source="synthetic", split="eval", n=1, seed=0, eval_K="high")
     c = GenerateConfig(source="synthetic", split="eval", n=5, seed=0, rows_per_shard=3)
     assert c.rows == 10 and c.shard_count == 4 and list(c.shard_rows(3)) == [9]
     assert GenerateConfig.from_dict(json.loads(json.dumps(c.to_dict()))) == c

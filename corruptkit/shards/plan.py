@@ -47,6 +47,9 @@ class GenerateConfig:
         modalities: which modalities to corrupt, each frame gives one row per modality.
         frames_per_route: frames of one route (synthetic streets; eval routes share their corruption).
         hard_weight: Phase 4 hard-mode mass override (None: the catalog's default).
+        eval_K: eval split severities: ``"table"`` (Table II ``eval_K`` of each mode) or ``"beyond"``
+            (drawn above each mode's training range); see :class:`~corruptkit.protocol.HeldoutProtocol`.
+        row_group_rows: rows per Parquet row group.
     """
 
     source: str
@@ -61,6 +64,7 @@ class GenerateConfig:
     modalities: tuple[str, ...] = MODALITIES
     frames_per_route: int = FRAMES_PER_ROUTE
     hard_weight: float | None = None
+    eval_K: str = "table"
     row_group_rows: int = ROW_GROUP_ROWS
 
     def __post_init__(self) -> None:
@@ -72,6 +76,8 @@ class GenerateConfig:
                 raise ValueError(f"{name} must be an int >= 1; got {v!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative int; got {self.seed!r}")
+        if self.eval_K not in ("table", "beyond"):
+            raise ValueError(f"eval_K must be 'table' or 'beyond'; got {self.eval_K!r}")
         if self.split == "train" and (self.phase is None) == (self.epoch is None):
             raise ValueError("a train split needs exactly one of --phase or --epoch")
         bad = [m for m in self.modalities if m not in MODALITIES] or (not self.modalities and ["(none)"])
@@ -161,7 +167,7 @@ class RowMaker:
             }
             self.phase: int | None = next(iter(self.augs.values())).phase
         else:
-            self.protocol = HeldoutProtocol()
+            self.protocol = HeldoutProtocol(K_policy=config.eval_K)
             self.phase = None
 
     def frame(self, i: int) -> Any:
