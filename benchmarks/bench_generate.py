@@ -12,21 +12,29 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import statistics
 import tempfile
 import time
 from pathlib import Path
 
 
-def _run(frames: int, workers: int, phase: int, rows_per_shard: int) -> tuple[float, int, int]:
+def _cpu() -> float:
+    # this process plus every finished (joined) worker process
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def _run(frames: int, workers: int, phase: int, rows_per_shard: int) -> tuple[float, int, int, float]:
     from corruptkit.shards import GenerateConfig, generate
 
     cfg = GenerateConfig(source="synthetic", split="train", n=frames, seed=123, phase=phase, rows_per_shard=rows_per_shard)
     with tempfile.TemporaryDirectory() as d:
-        t = time.perf_counter()
+        c, t = _cpu(), time.perf_counter()
         s = generate(cfg, Path(d) / "out", workers=workers, progress=False)
-        dt = time.perf_counter() - t
-    return dt, s["rows"], s["bytes"]
+        dt, dc = time.perf_counter() - t, _cpu() - c
+    return dt, s["rows"], s["bytes"], dc
 
 
 def _stages(frames: int, phase: int) -> dict[str, float]:
@@ -68,11 +76,14 @@ def main() -> None:
     cv2.setNumThreads(1)  # one worker = one core, as in the spawned workers
     rows_per_shard = max(2, args.frames // 2)  # >= 4 shards, so 2 workers have work to share
     _run(2, 1, args.phase, rows_per_shard)  # warm-up: imports, scene caches
-    result: dict[str, object] = {"frames": args.frames, "samples": 2 * args.frames, "repeat": args.repeat}
+    result: dict[str, object] = {"frames": args.frames, "samples": 2 * args.frames, "repeat": args.repeat,
+                                 "cpus": os.cpu_count(), "loadavg_1min": os.getloadavg()[0]}
     for w in (1, 2):
         runs = [_run(args.frames, w, args.phase, rows_per_shard) for _ in range(args.repeat)]
-        rates = [rows / dt for dt, rows, _ in runs]
+        rates = [rows / dt for dt, rows, _, _ in runs]
         result[f"samples_per_s_{w}w"] = statistics.median(rates)
+        # CPU seconds per sample over all processes: equal for 1 and 2 workers means no parallel overhead
+        result[f"cpu_ms_per_sample_{w}w"] = statistics.median(1e3 * dc / rows for _, rows, _, dc in runs)
         result["bytes_per_sample"] = runs[0][2] / runs[0][1]
     result["speedup_2w"] = result["samples_per_s_2w"] / result["samples_per_s_1w"]  # type: ignore[operator]
     result["stages_1core"] = _stages(min(args.frames, 16), args.phase)
@@ -82,6 +93,8 @@ def main() -> None:
     st = result["stages_1core"]
     print(f"samples/s, 1 worker : {result['samples_per_s_1w']:.1f}")
     print(f"samples/s, 2 workers: {result['samples_per_s_2w']:.1f}  (x{result['speedup_2w']:.2f})")
+    print(f"CPU ms per sample   : {result['cpu_ms_per_sample_1w']:.1f} (1 worker), {result['cpu_ms_per_sample_2w']:.1f} (2 workers)"
+          f"  [{result['cpus']} CPUs, load average {result['loadavg_1min']:.1f} at start]")
     print(f"bytes per sample    : {result['bytes_per_sample'] / 1e3:.1f} kB")
     print(f"one core, per sample: render {st['render_ms']:.1f} ms, corrupt {st['corrupt_ms']:.1f} ms, "  # type: ignore[index]
           f"encode+write {st['encode_write_ms']:.1f} ms; without rendering {st['samples_per_s_without_render']:.1f} samples/s")  # type: ignore[index]

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from corruptkit.catalog import MODALITIES
-from corruptkit.protocol import SPLITS, HeldoutProtocol, SeedPool, corrupt_any, replay
+from corruptkit.protocol import SPLITS, HeldoutProtocol, SeedPool, replay
 from corruptkit.shards.schema import array_columns, encode_array, labels_json
 
 __all__ = ["GenerateConfig", "shard_name", "frame_input", "open_frames", "RowMaker"]
