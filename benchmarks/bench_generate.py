@@ -68,7 +68,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=32, help="frames per run (2 samples each)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--phase", type=int, default=3, help="curriculum phase (3: uniform mode mix)")
-    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--json", dest="json_path", default=None, help="also write the results to this JSON file")
     args = ap.parse_args()
 
     import cv2
@@ -87,9 +87,9 @@ def main() -> None:
         result["bytes_per_sample"] = runs[0][2] / runs[0][1]
     result["speedup_2w"] = result["samples_per_s_2w"] / result["samples_per_s_1w"]  # type: ignore[operator]
     result["stages_1core"] = _stages(min(args.frames, 16), args.phase)
-    if args.json:
-        print(json.dumps(result, indent=2))
-        return
+    if args.json_path:
+        with open(args.json_path, "w") as fh:
+            json.dump(result, fh, indent=2)
     st = result["stages_1core"]
     print(f"samples/s, 1 worker : {result['samples_per_s_1w']:.1f}")
     print(f"samples/s, 2 workers: {result['samples_per_s_2w']:.1f}  (x{result['speedup_2w']:.2f})")
