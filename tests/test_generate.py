@@ -165,29 +165,25 @@ def test_verify_ok_then_lists_the_bad_sample(reference, tmp_path):
     assert "sha256 differs" in res.stdout
 
 
-RECIPES = textwrap.dedent(
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def _readme_reader_block() -> str:
+    """The README's Python block that reads shards without corruptkit (polars, DuckDB, HF datasets)."""
+    blocks = README.read_text().split("```python\n")[1:]
+    for block in blocks:
+        code = block.split("```", 1)[0]
+        if "import polars" in code and "load_dataset" in code and "duckdb" in code:
+            return code
+    raise AssertionError("README has no reader recipe block")
+
+
+CHECKS = textwrap.dedent(
     """
-    import numpy as np
-
-    # polars
-    import polars as pl
-    df = pl.read_parquet("DIR/*.parquet")
-    r = df.row(0, named=True)
-    mask = np.frombuffer(r["mask"], dtype=r["mask_dtype"]).reshape(r["mask_shape"])
+    assert len(rows) > 0 and rows[0]["mask"].dtype == np.float32
     assert abs(100 * mask.mean(dtype=np.float64) - r["K"]) <= 1e-9
-
-    # DuckDB
-    import duckdb
-    duckdb.sql("SELECT modality, mode, count(*) AS rows, avg(K) AS mean_K FROM 'DIR/*.parquet' GROUP BY ALL ORDER BY ALL").show()
-    data, shape, dtype = duckdb.sql("SELECT data, data_shape, data_dtype FROM 'DIR/*.parquet' LIMIT 1").fetchall()[0]
-    frame = np.frombuffer(data, dtype=dtype).reshape(shape)
-
-    # Hugging Face datasets
-    from datasets import load_dataset
-    hf = load_dataset("parquet", data_files="DIR/*.parquet", split="train")
-    ex = hf[0]
-    data = np.frombuffer(ex["data"], dtype=ex["data_dtype"]).reshape(ex["data_shape"])
-    print("OK", len(df), len(hf), data.shape, frame.shape)
+    assert data.dtype == np.dtype(ex["data_dtype"]) and list(data.shape) == list(ex["data_shape"])
+    print("OK", len(hf))
     """
 )
 
@@ -195,9 +191,9 @@ RECIPES = textwrap.dedent(
 def test_readme_reader_recipes_work_as_written(reference, tmp_path):
     out, _ = reference
     script = tmp_path / "recipes.py"
-    script.write_text(RECIPES.replace("DIR", str(out)))
+    script.write_text(_readme_reader_block().replace("out/train", str(out)) + CHECKS)
     env = dict(os.environ, HF_HOME=str(tmp_path / "hf"), HF_DATASETS_OFFLINE="1")
     # run outside the repository, so `datasets` is Hugging Face's and not the repo's datasets/ folder
     res = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
-    assert "OK 12 12" in res.stdout
+    assert "OK 12" in res.stdout
