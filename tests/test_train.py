@@ -173,9 +173,15 @@ def test_resume_after_a_kill_gives_the_same_next_step_loss(scenes: SceneSet, val
         train(TrainSettings(out=str(tmp_path / "b"), **{**kw, "epochs": 5}), scenes=scenes, val_scenes=val_scenes, progress=False, resume=True)
 
 
-def test_progress_bar_goes_to_stderr(scenes: SceneSet, val_scenes: SceneSet, tmp_path, capsys: pytest.CaptureFixture) -> None:
+def test_progress_bar_on_stderr_and_no_global_rng(scenes: SceneSet, val_scenes: SceneSet, tmp_path, capsys: pytest.CaptureFixture) -> None:
+    import numpy as np
+
+    torch_state, np_state = torch.random.get_rng_state(), np.random.get_state()[1].copy()
     s = TrainSettings(stage="perception", modality="lidar", out=str(tmp_path / "p"), epochs=1, samples=2, batch_size=2)
     train(s, scenes=SceneSet(scenes.seeds[:2], CFG, frame_fn=scenes.frame_fn), val_scenes=val_scenes, progress=True)
+    # every draw came from explicit generators: the global streams never moved
+    assert torch.equal(torch.random.get_rng_state(), torch_state)
+    assert np.array_equal(np.random.get_state()[1], np_state)
     captured = capsys.readouterr()
     assert "perception lidar epoch 1/1" in captured.err and "it/s" in captured.err
     assert captured.out == ""

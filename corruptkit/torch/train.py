@@ -15,7 +15,7 @@ fusion stage freezes into the model (eq. vsum).
 
 Scenes: by default the synthetic scene (``corruptkit.datasets.synthetic``) at the training seed pool
 of :mod:`corruptkit.protocol`, rendered once and corrupted on the fly every epoch; ``shards=DIR``
-reads clean frames and labels from Parquet shards instead.
+trains on the corruptions stored in Parquet shards instead (:mod:`corruptkit.torch.train_shards`).
 """
 
 from __future__ import annotations

@@ -4,8 +4,8 @@
   synthetic scene, ``corruptkit.datasets.synthetic.render``) at a list of seeds. Each frame is rendered
   once and kept in memory with its targets (:mod:`corruptkit.torch.train_targets`), so an epoch costs
   only the corruption draws.
-- :class:`ShardScenes`: the same items read from Parquet shards (rows carrying ``clean`` and the
-  label columns); a row's stored corruption is used as the noisy view.
+- Shards: :mod:`corruptkit.torch.train_shards` gives the same items from Parquet shards, the stored
+  corruption of each row being the noisy view.
 - Perception batches come from ``corruptkit.torch.OnlineCorruption`` over a :class:`SceneSet` and
   :func:`corruptkit.torch.data.collate`; fusion batches from :class:`FusionViews`, which applies the
   fusion curriculum's :class:`~corruptkit.curriculum.FusionAugmentor` to both sensors of a scene.
