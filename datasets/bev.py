@@ -28,8 +28,10 @@ returns sit on or below the ground with intensity 0 is occupied yet all-zero, wh
 
 Speed: one pass computes the flat cell index of the in-grid points; ``np.maximum.at`` on the flat
 (1-D) height channel (numpy >= 2 runs 1-D ``ufunc.at`` through a fast indexed loop) gives the maxima
-and two ``np.bincount`` calls the counts and intensity sums. 1.4-2.5 ms for a 120k-point KITTI scan
-on one (shared) core, see benchmarks/bench_scene.py.
+and two ``np.bincount`` calls the counts and intensity sums. Every per-point temporary lives in a
+per-thread work buffer reused across calls: fresh cloud-sized arrays cost ~1,000 page faults per
+encoding (more than the arithmetic). ~1.3 ms for a 120k-point KITTI scan on one core, see
+benchmarks/bench_scene.py.
 
 Ground plane
 ------------
@@ -42,6 +44,7 @@ global state, which corruptkit never touches.)
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 import numpy as np
@@ -58,6 +61,7 @@ __all__ = [
     "normalised_range",
     "point_range",
     "encode_bev",
+    "point_occupancy",
     "encode_transfuser",
     "occupancy_of",
     "estimate_ground_z",
@@ -79,6 +83,17 @@ TRANSFUSER_MAX_COUNT = 5
 
 _N_CELLS = GRID_SIZE * GRID_SIZE
 _HALF = GRID_SIZE // 2
+_WORK = threading.local()
+
+
+def _work(slot: str, n: int, dtype: type) -> np.ndarray:
+    """A reusable per-thread 1-D work array of ``n`` elements (contents undefined); never returned."""
+    dt = np.dtype(dtype)
+    pool = _WORK.__dict__
+    buf = pool.get(slot)
+    if buf is None or buf.size < n * dt.itemsize:
+        buf = pool[slot] = np.empty(max(n * dt.itemsize, 1), np.uint8)
+    return buf[: n * dt.itemsize].view(dt)
 
 
 def check_points(points: Any, name: str = "points") -> np.ndarray:
@@ -114,19 +129,49 @@ def check_points(points: Any, name: str = "points") -> np.ndarray:
 
 def _flat_cells(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Flat cell index (row * 256 + col, int32) of the points inside the grid, and their positions."""
-    v = pts[:, 0] * np.float32(PX_PER_M)  # 8 x; rows count down from 255
-    u = pts[:, 1] * np.float32(-PX_PER_M)
+    flat, keep = _work_cells(pts)
+    return flat.astype(np.int32), keep
+
+
+def _work_cells(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_flat_cells` with the index as intp in a work array (valid until the next call on
+    this thread; what ``ufunc.at`` and ``bincount`` take without a conversion). ``keep`` is fresh."""
+    n = pts.shape[0]
+    v = np.multiply(pts[:, 0], np.float32(PX_PER_M), out=_work("v", n, np.float32))  # 8 x; rows count down from 255
+    u = np.multiply(pts[:, 1], np.float32(-PX_PER_M), out=_work("u", n, np.float32))
     u += np.float32(_HALF)  # 128 - 8 y
-    inside = v >= 0
-    inside &= v < GRID_SIZE
-    inside &= u >= 0
-    inside &= u < GRID_SIZE
+    inside = np.greater_equal(v, 0, out=_work("inside", n, np.bool_))
+    test = _work("test", n, np.bool_)
+    inside &= np.less(v, GRID_SIZE, out=test)
+    inside &= np.greater_equal(u, 0, out=test)
+    inside &= np.less(u, GRID_SIZE, out=test)
     keep = np.flatnonzero(inside)
-    # Inside the grid both are non-negative, where truncation is floor.
-    flat = (GRID_SIZE - 1) - v[keep].astype(np.int32)
+    m = keep.size
+    # Inside the grid both are non-negative, where truncation is floor. (mode="clip": np.take with
+    # out= is buffered, hence slow, in the default mode="raise"; the indices are in range anyway.)
+    flat = _work("flat", m, np.intp)
+    col = _work("col", m, np.intp)
+    np.copyto(flat, np.take(v, keep, out=_work("vk", m, np.float32), mode="clip"), casting="unsafe")
+    np.copyto(col, np.take(u, keep, out=_work("uk", m, np.float32), mode="clip"), casting="unsafe")
+    np.subtract(GRID_SIZE - 1, flat, out=flat)
     flat *= GRID_SIZE
-    flat += u[keep].astype(np.int32)
+    flat += col
     return flat, keep
+
+
+def point_occupancy(points: np.ndarray) -> np.ndarray:
+    """bool (256, 256): cells holding at least one of the points, i.e. :func:`encode_bev`'s
+    occupancy without encoding heights and intensities.
+
+    Args:
+        points: (N, 2+) float32 x, y (further columns ignored), sensor frame.
+    """
+    pts = np.asarray(points, dtype=np.float32)
+    if pts.ndim != 2 or pts.shape[1] < 2:
+        raise ValueError(f"points must be (N, 2+) with x, y in the first columns; got {pts.dtype} {pts.shape}")
+    occ = np.zeros(_N_CELLS, bool)
+    occ[_work_cells(pts)[0]] = True
+    return occ.reshape(GRID_SIZE, GRID_SIZE)
 
 
 def cell_index(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -172,21 +217,31 @@ def point_range(points: np.ndarray) -> np.ndarray:
     return (np.hypot(pts[:, 0], pts[:, 1]) / np.float32(MAX_RANGE_M)).astype(np.float32)
 
 
-def _heights(pts: np.ndarray, sel: np.ndarray, ground_z: float | None) -> np.ndarray:
-    """float32 heights above the ground of the rows ``sel`` (a subset of ``pts``)."""
+def _ground(pts: np.ndarray, ground_z: float | None) -> float:
+    """The ground plane z: ``ground_z`` checked finite, or estimated from ``pts`` when None."""
     g = estimate_ground_z(pts) if ground_z is None else float(ground_z)
     if not np.isfinite(g):
         raise ValueError(f"ground_z must be a finite number (z of the ground in the sensor frame); got {ground_z!r}")
-    return sel[:, 2] - np.float32(g)
+    return g
 
 
-def encode_bev(points: np.ndarray, *, ground_z: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def _heights(pts: np.ndarray, sel: np.ndarray, ground_z: float | None) -> np.ndarray:
+    """float32 heights above the ground of the rows ``sel`` (a subset of ``pts``)."""
+    return sel[:, 2] - np.float32(_ground(pts, ground_z))
+
+
+def encode_bev(
+    points: np.ndarray, *, ground_z: float | None = None, checked: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """The paper's BEV: max height above ground and mean intensity per cell, plus occupancy.
 
     Args:
         points: (N, 4+) float32 x, y, z, intensity in [0, 1], sensor frame (x forward, y left, z up).
         ground_z: z of the ground plane in the sensor frame (KITTI: -1.73). None estimates it with
             :func:`estimate_ground_z`.
+        checked: True when ``points`` already is what :func:`check_points` returns (C-contiguous
+            float32, finite, intensity in [0, 1]): skips that validation pass (~0.3 ms at 120k
+            points). The corruption kernels use it on clouds they built from checked ones.
 
     Returns:
         bev: float32 (2, 256, 256); channel 0 max height above ground in metres (>= 0; returns below
@@ -196,19 +251,25 @@ def encode_bev(points: np.ndarray, *, ground_z: float | None = None) -> tuple[np
     Raises:
         TypeError, ValueError: see :func:`check_points`; a non-finite ``ground_z``.
     """
-    pts = check_points(points)
+    pts = points if checked else check_points(points)
     bev = np.zeros((2, _N_CELLS), np.float32)
     if pts.shape[0] == 0:
         return bev.reshape(2, GRID_SIZE, GRID_SIZE), np.zeros((GRID_SIZE, GRID_SIZE), bool)
-    flat, keep = _flat_cells(pts)
-    sel = np.take(pts, keep, axis=0)  # one gather of the in-grid rows (np.take: ~8x faster than pts[keep])
-    h = _heights(pts, sel, ground_z)
+    flat, keep = _work_cells(pts)
+    m = keep.size
+    g = _ground(pts, ground_z)
+    # one gather of the in-grid rows (whole rows: faster than two strided column gathers)
+    sel = np.take(pts, keep, axis=0, out=_work("rows", m * pts.shape[1], np.float32).reshape(m, -1), mode="clip")
+    h = np.subtract(sel[:, 2], np.float32(g), out=_work("h", m, np.float32))
     np.maximum(h, np.float32(0.0), out=h)
+    # bincount sums its weights in float64; converting them here (exactly) spares it a fresh copy
+    weights = _work("weights", m, np.float64)
+    np.copyto(weights, sel[:, 3])
     top, mean = bev[0], bev[1]
     # numpy >= 2 runs ufunc.at on a 1-D target with 1-D indices through a fast indexed loop.
     np.maximum.at(top, flat, h)
     counts = np.bincount(flat, minlength=_N_CELLS)
-    sums = np.bincount(flat, weights=sel[:, 3], minlength=_N_CELLS)
+    sums = np.bincount(flat, weights=weights, minlength=_N_CELLS)
     np.divide(sums, np.maximum(counts, 1), out=mean, casting="unsafe")
     occupied = counts > 0
     return bev.reshape(2, GRID_SIZE, GRID_SIZE), occupied.reshape(GRID_SIZE, GRID_SIZE)

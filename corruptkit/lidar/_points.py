@@ -14,6 +14,7 @@ A point-level mode drops some of the cloud's points, appends false returns, and 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -27,6 +28,7 @@ __all__ = ["ground_of", "uniform16", "finish", "checked_points"]
 #: Points used to fit the ground plane (a strided subset: a plane is pinned by 2k returns; on the
 #: KITTI scan the fit moves by 0.5 mm against the full cloud).
 _GROUND_SAMPLE = 2048
+_ONE_BITS = int(np.float32(1.0).view(np.uint32))
 
 
 def checked_points(points: np.ndarray) -> np.ndarray:
@@ -36,9 +38,9 @@ def checked_points(points: np.ndarray) -> np.ndarray:
     Raises:
         ValueError: intensity (column 3) outside [0, 1], e.g. nuScenes' raw 0-255.
     """
-    inten = points[:, 3]
-    lo, hi = float(inten.min()), float(inten.max())
-    if lo < 0.0 or hi > 1.0:
+    # One pass instead of min and max: a finite float32 lies in [+0, 1] iff its bit pattern is at
+    # most 1.0's (negative values have the sign bit set); -0.0 takes the slow path, which accepts it.
+    if int(points[:, 3].view(np.uint32).max()) > _ONE_BITS:
         check_points(points, name="lidar")  # raises its one-line message with the fix
     return points
 
@@ -65,7 +67,7 @@ def uniform16(n: int, seed: Any) -> np.ndarray:
 def finish(
     points: np.ndarray,
     keep: np.ndarray,
-    damage: np.ndarray | float,
+    damage: np.ndarray | float | Callable[[np.ndarray, np.ndarray, np.ndarray], Any],
     false_cells: np.ndarray,
     look_seed: Any,
     look: Appearance,
@@ -75,19 +77,36 @@ def finish(
     """Assemble a point-level result.
 
     Args:
-        points: the clean cloud (N, C) float32.
+        points: the clean cloud (N, C) float32, checked (:func:`checked_points`).
         keep: bool (N,), input points that survive.
-        damage: the fault's damage at every input point, (N,) or a scalar.
+        damage: the fault's damage at every input point, (N,) or a scalar; or a function
+            ``damage(kept_idx, kept_points, out)`` writing it for the kept points only (their input
+            indices and rows) into ``out`` (k,) float32, for damage that only survivors need.
         false_cells: flat BEV cell indices that receive one false return each.
         look_seed, look: seed and appearance of the false returns.
         ground_z: ground plane z used for the false returns' height and for the encoding.
         mask: the (256, 256) float32 grid mask.
+
+    Raises:
+        ValueError: ``ground_z`` not finite in float32.
     """
+    if not np.isfinite(np.float32(ground_z)):
+        raise ValueError(f"params['ground_z'] must be a finite number (z of the ground in the sensor frame); got {ground_z!r}")
     kept_idx = np.flatnonzero(keep)
+    k = kept_idx.size
     fake = false_points(false_cells, look_seed, look, ground_z, points.shape[1])
-    data = np.concatenate([np.take(points, kept_idx, axis=0), fake])  # take(out=...) is 10x slower
+    data = np.empty((k + fake.shape[0], points.shape[1]), np.float32)
+    # np.take with out= is buffered (slow) in its default mode="raise"; the indices are in range
+    np.take(points, kept_idx, axis=0, out=data[:k], mode="clip")
+    data[k:] = fake
     dmg = np.empty(data.shape[0], np.float32)
-    dmg[: kept_idx.size] = damage[kept_idx] if isinstance(damage, np.ndarray) else damage
-    dmg[kept_idx.size :] = 1.0
-    bev, occupancy = encode_bev(data, ground_z=ground_z)
+    if callable(damage):
+        damage(kept_idx, data[:k], dmg[:k])
+    elif isinstance(damage, np.ndarray):
+        np.take(damage, kept_idx, out=dmg[:k], mode="clip")
+    else:
+        dmg[:k] = damage
+    dmg[k:] = 1.0
+    # data is a checked cloud plus false returns that are finite and in range by construction
+    bev, occupancy = encode_bev(data, ground_z=ground_z, checked=True)
     return data, mask, {"bev": bev, "occupancy": occupancy, "point_damage": dmg, "kept": keep}

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit.camera._ops import new_noise_seed
+from corruptkit.camera._ops import new_noise_seed, scratch
 from corruptkit.datasets.bev import PX_PER_M
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
@@ -124,20 +124,28 @@ class FrustumOcclusion:
         look_seed = [int(params["noise_seed"]), _LOOK]
         if is_points(x):
             pts = _points.checked_points(x)
-            az = np.arctan2(pts[:, 1], pts[:, 0])
-            d = np.abs(az - np.float32(params["azimuth"]))
-            d = np.minimum(d, np.float32(2.0 * math.pi) - d)  # points behind the sensor wrap round
-            keep = d >= np.float32(params["half_width"])
-            # coverage at the point, ramped over the angle one cell subtends there (as in the mask)
-            dist = pts[:, 0] * pts[:, 0]
-            dist += pts[:, 1] * pts[:, 1]
-            np.sqrt(dist, out=dist)
-            dist *= np.float32(PX_PER_M)  # 1 / angular width of a cell at this range (cells)
-            np.maximum(dist, np.float32(1.0 / math.pi), out=dist)
-            dmg = (np.float32(params["half_width"]) - d) * dist
-            dmg += np.float32(0.5)
-            np.clip(dmg, 0.0, 1.0, out=dmg)
-            return _points.finish(pts, keep, dmg, cells, look_seed, _returns.MUD, float(params["ground_z"]), mask)
+            n, hw = pts.shape[0], np.float32(params["half_width"])
+            d = np.arctan2(pts[:, 1], pts[:, 0], out=scratch("frustum_occlusion.d", (n,), np.float32))
+            d -= np.float32(params["azimuth"])
+            np.abs(d, out=d)
+            wrapped = np.subtract(np.float32(2.0 * math.pi), d, out=scratch("frustum_occlusion.w", (n,), np.float32))
+            np.minimum(d, wrapped, out=d)  # points behind the sensor wrap round
+            keep = d >= hw
+
+            def damage(kept_idx: np.ndarray, kept: np.ndarray, out: np.ndarray) -> None:
+                # coverage at the point, ramped over the angle one cell subtends there (as in the
+                # mask); survivors only: dropped points carry no damage record
+                dist = np.multiply(kept[:, 0], kept[:, 0], out=scratch("frustum_occlusion.r", (kept_idx.size,), np.float32))
+                dist += np.multiply(kept[:, 1], kept[:, 1], out=out)
+                np.sqrt(dist, out=dist)
+                dist *= np.float32(PX_PER_M)  # 1 / angular width of a cell at this range (cells)
+                np.maximum(dist, np.float32(1.0 / math.pi), out=dist)
+                np.subtract(hw, np.take(d, kept_idx, out=out, mode="clip"), out=out)
+                out *= dist
+                out += np.float32(0.5)
+                np.clip(out, 0.0, 1.0, out=out)
+
+            return _points.finish(pts, keep, damage, cells, look_seed, _returns.MUD, float(params["ground_z"]), mask)
         out = x * ~blocked  # exact copy outside the wedge (x * 1), zeros inside
         _returns.write_cells(out, cells, look_seed, _returns.MUD)
         return out, mask

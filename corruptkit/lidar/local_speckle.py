@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 
 from corruptkit.camera._ops import new_noise_seed
-from corruptkit.datasets.bev import _flat_cells, encode_bev, occupancy_of
+from corruptkit.datasets.bev import encode_bev, occupancy_of, point_occupancy
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
 from corruptkit.lidar._grid import GRID_SIZE, grid
@@ -143,10 +143,7 @@ def _solve(blobs: list[list[float]], empty: np.ndarray, K: float) -> float:
 def _empty(x: np.ndarray) -> np.ndarray:
     if is_points(x):
         # the encoder's authoritative occupancy (a cell with >= 1 return), without encoding heights
-        flat, _ = _flat_cells(x)
-        empty = np.ones(GRID_SIZE * GRID_SIZE, bool)
-        empty[flat] = False
-        return empty.reshape(GRID_SIZE, GRID_SIZE)
+        return ~point_occupancy(x)
     return ~occupancy_of(x)
 
 
@@ -190,7 +187,7 @@ class LocalSpeckle:
             # corrupted cloud is the clean encoding with the dust cells written in (bit-identical).
             pts = _points.checked_points(x)
             g = float(params["ground_z"])
-            bev, occ = encode_bev(pts, ground_z=g)
+            bev, occ = encode_bev(pts, ground_z=g, checked=True)
             mask = speckle_mask(params["blobs"], scale, ~occ)
             cells = np.flatnonzero(bernoulli.draw(grid().r, params["peak"], [seed, _CELLS], weight=mask))
             fake = _returns.false_points(cells, [seed, _LOOK], _returns.DUST, g, pts.shape[1])

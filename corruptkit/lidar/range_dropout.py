@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit.camera._ops import new_noise_seed
+from corruptkit.camera._ops import new_noise_seed, scratch
 from corruptkit.datasets.bev import MAX_RANGE_M, occupancy_of
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
@@ -52,13 +52,15 @@ def drop_probability(r: np.ndarray, beta: float, gamma: float) -> np.ndarray:
 
 
 def _point_drop_probability(pts: np.ndarray, beta: float, gamma: float) -> np.ndarray:
-    """p of every point's own planar range (r > 1 beyond the grid's corners), float32 (N,).
+    """p of every point's own planar range (r > 1 beyond the grid's corners), float32 (N,), in a
+    per-thread work array (valid until the next call on this thread).
 
     Same as ``drop_probability(point_range(pts), ...)`` up to rounding, from the squared range
     (no square root: (beta r)^gamma = (beta^2 r^2)^(gamma / 2)).
     """
-    t = pts[:, 0] * pts[:, 0]
-    t += pts[:, 1] * pts[:, 1]
+    n = pts.shape[0]
+    t = np.multiply(pts[:, 0], pts[:, 0], out=scratch("range_dropout.p", (n,), np.float32))
+    t += np.multiply(pts[:, 1], pts[:, 1], out=scratch("range_dropout.y2", (n,), np.float32))
     t *= np.float32((beta / MAX_RANGE_M) ** 2)
     np.power(t, np.float32(0.5 * gamma), out=t)
     np.negative(t, out=t)
@@ -113,7 +115,8 @@ class RangeDropout:
         if is_points(x):
             pts = _points.checked_points(x)
             p = _point_drop_probability(pts, beta, gamma)
-            keep = _points.uniform16(pts.shape[0], [seed, _DROP]) >= p * np.float32(65536.0)
+            threshold = np.multiply(p, np.float32(65536.0), out=scratch("range_dropout.t", p.shape, np.float32))
+            keep = _points.uniform16(pts.shape[0], [seed, _DROP]) >= threshold
             cells = _backscatter_cells(params, beta, gamma, mask) if beta > 0 else np.zeros(0, np.int64)
             return _points.finish(pts, keep, p, cells, [seed, _LOOK], _returns.BACKSCATTER, float(params["ground_z"]), mask)
         if beta == 0.0:
