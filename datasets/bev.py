@@ -28,7 +28,7 @@ returns sit on or below the ground with intensity 0 is occupied yet all-zero, wh
 
 Speed: one pass computes the flat cell index of the in-grid points; ``np.maximum.at`` on the flat
 (1-D) height channel (numpy >= 2 runs 1-D ``ufunc.at`` through a fast indexed loop) gives the maxima
-and two ``np.bincount`` calls the counts and intensity sums. Every per-point temporary lives in a
+and ``np.add.at`` the counts and intensity sums. Every per-point temporary lives in a
 per-thread work buffer reused across calls: fresh cloud-sized arrays cost ~1,000 page faults per
 encoding (more than the arithmetic). ~1.3 ms for a 120k-point KITTI scan on one core, see
 benchmarks/bench_scene.py.
@@ -147,15 +147,16 @@ def _work_cells(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     inside &= np.less(u, GRID_SIZE, out=test)
     keep = np.flatnonzero(inside)
     m = keep.size
-    # Inside the grid both are non-negative, where truncation is floor. (mode="clip": np.take with
-    # out= is buffered, hence slow, in the default mode="raise"; the indices are in range anyway.)
+    # Inside the grid both are non-negative, where truncation is floor; (255 - v) * 256 + u is then
+    # computed exactly in float32 (integers below 2^24) and converted once. (mode="clip": np.take
+    # with out= is buffered, hence slow, in the default mode="raise"; the indices are in range.)
+    row = np.trunc(np.take(v, keep, out=_work("vk", m, np.float32), mode="clip"), out=_work("vk", m, np.float32))
+    col = np.trunc(np.take(u, keep, out=_work("uk", m, np.float32), mode="clip"), out=_work("uk", m, np.float32))
+    row *= np.float32(-GRID_SIZE)
+    row += col
+    row += np.float32((GRID_SIZE - 1) * GRID_SIZE)
     flat = _work("flat", m, np.intp)
-    col = _work("col", m, np.intp)
-    np.copyto(flat, np.take(v, keep, out=_work("vk", m, np.float32), mode="clip"), casting="unsafe")
-    np.copyto(col, np.take(u, keep, out=_work("uk", m, np.float32), mode="clip"), casting="unsafe")
-    np.subtract(GRID_SIZE - 1, flat, out=flat)
-    flat *= GRID_SIZE
-    flat += col
+    np.copyto(flat, row, casting="unsafe")
     return flat, keep
 
 
@@ -268,10 +269,17 @@ def encode_bev(
     top, mean = bev[0], bev[1]
     # numpy >= 2 runs ufunc.at on a 1-D target with 1-D indices through a fast indexed loop.
     np.maximum.at(top, flat, h)
-    counts = np.bincount(flat, minlength=_N_CELLS)
-    sums = np.bincount(flat, weights=weights, minlength=_N_CELLS)
-    np.divide(sums, np.maximum(counts, 1), out=mean, casting="unsafe")
+    # np.add.at accumulates in input order like np.bincount (same float64 sums, bit for bit) but
+    # into reused arrays: three fresh grid-sized arrays a call were enough to make the allocator
+    # hand memory back to the OS and fault it in again on the next call.
+    counts = _work("counts", _N_CELLS, np.int64)
+    counts[:] = 0
+    np.add.at(counts, flat, 1)
+    sums = _work("sums", _N_CELLS, np.float64)
+    sums[:] = 0.0
+    np.add.at(sums, flat, weights)
     occupied = counts > 0
+    np.divide(sums, np.maximum(counts, 1, out=counts), out=mean, casting="unsafe")
     return bev.reshape(2, GRID_SIZE, GRID_SIZE), occupied.reshape(GRID_SIZE, GRID_SIZE)
 
 
