@@ -260,7 +260,8 @@ def encode_bev(
     m = keep.size
     g = _ground(pts, ground_z)
     # one gather of the in-grid rows (whole rows: faster than two strided column gathers)
-    sel = np.take(pts, keep, axis=0, out=_work("rows", m * pts.shape[1], np.float32).reshape(m, -1), mode="clip")
+    rows = _work("rows", m * pts.shape[1], np.float32).reshape(m, pts.shape[1])
+    sel = np.take(pts, keep, axis=0, out=rows, mode="clip")
     h = np.subtract(sel[:, 2], np.float32(g), out=_work("h", m, np.float32))
     np.maximum(h, np.float32(0.0), out=h)
     # bincount sums its weights in float64; converting them here (exactly) spares it a fresh copy
