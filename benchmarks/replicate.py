@@ -48,10 +48,10 @@ CLAIM_TEXT = {
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--samples", type=int, default=128, help="training scenes (default 128)")
+    p.add_argument("--samples", type=int, default=160, help="training scenes (default 160)")
     p.add_argument("--val-samples", type=int, default=16, help="clean validation scenes for the normalisers")
-    p.add_argument("--perception-epochs", type=int, default=20, help="epochs per expert (paper: 140)")
-    p.add_argument("--fusion-epochs", type=int, default=16, help="fusion epochs (paper: 100)")
+    p.add_argument("--perception-epochs", type=int, default=40, help="epochs per expert (default 40; paper: 140)")
+    p.add_argument("--fusion-epochs", type=int, default=24, help="fusion epochs (default 24; paper: 100)")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--routes", type=int, default=12, help="held-out routes")
     p.add_argument("--frames", type=int, default=4, help="frames per held-out route")

@@ -124,11 +124,12 @@ def line_plot(
     elif ys:
         y0, y1 = min(ys), max(ys)
         pad = 0.05 * (y1 - y0 or abs(y1) or 1.0)
-        y0, y1 = y0 - pad, y1 + pad
+        # non-negative data keep a zero floor (no ticks below 0 for an attention or an error)
+        y0, y1 = (y0 - pad if log_y or y0 - pad >= 0 or y0 < 0 else 0.0), y1 + pad
     else:
         y0, y1 = 0.0, 1.0
     xt = nice_ticks(x0, x1, 6)
-    yt = nice_ticks(y0, y1, 5)
+    yt = [t for t in nice_ticks(y0, y1, 5) if log_y or not (t < 0 <= y0)]
     x0, x1 = min(x0, xt[0]), max(x1, xt[-1])
     y0, y1 = min(y0, yt[0]), max(y1, yt[-1])
     pw, ph = width - left - right, height - top - bottom
@@ -160,9 +161,11 @@ def line_plot(
         h_fit = min(strip.shape[0], height - y_top)
         img[y_top : y_top + h_fit, 2 : 2 + strip.shape[1]] = strip[:h_fit]
 
+    all_pts = []
     for i, s in enumerate(series):
         color = s.color or PALETTE[i % len(PALETTE)]
         pts = []
+        all_pts.append(pts)
         for x, y in zip(s.x, s.y):
             y = float(y)
             ok = math.isfinite(y) and (not log_y or y > 0)
@@ -173,12 +176,15 @@ def line_plot(
         for p in pts:
             if p is not None:
                 cv2.circle(img, p, 3, color, -1, cv2.LINE_AA)
-    # legend, top-right inside the axes
+    # legend inside the axes, in the corner that covers the fewest data points
     labels = [s.label for s in series]
     lw = max(cv2.getTextSize(lab, _FONT, 0.38, 1)[0][0] for lab in labels) + 34
-    lx, ly = left + pw - lw - 6, top + 6
-    cv2.rectangle(img, (lx, ly), (lx + lw, ly + 16 * len(labels) + 4), (255, 255, 255), -1)
-    cv2.rectangle(img, (lx, ly), (lx + lw, ly + 16 * len(labels) + 4), (150, 150, 150), 1)
+    lh = 16 * len(labels) + 4
+    drawn = [p for pts_ in all_pts for p in pts_ if p is not None]
+    corners = [(left + pw - lw - 6, top + 6), (left + 6, top + 6), (left + pw - lw - 6, top + ph - lh - 6), (left + 6, top + ph - lh - 6)]
+    lx, ly = min(corners, key=lambda c: sum(c[0] - 4 <= u <= c[0] + lw + 4 and c[1] - 4 <= v <= c[1] + lh + 4 for u, v in drawn))
+    cv2.rectangle(img, (lx, ly), (lx + lw, ly + lh), (255, 255, 255), -1)
+    cv2.rectangle(img, (lx, ly), (lx + lw, ly + lh), (150, 150, 150), 1)
     for i, s in enumerate(series):
         color = s.color or PALETTE[i % len(PALETTE)]
         yy = ly + 11 + 16 * i

@@ -86,7 +86,7 @@ def l1_plot(sweep: dict[str, Any]) -> np.ndarray:
     panels = []
     for scenario, curves in sweep.items():
         series = [Series(c, curves[f"l1_{c}"]["K"], curves[f"l1_{c}"]["median"], PALETTE[i]) for i, c in enumerate(ATTENTION_CONFIGS)]
-        panels.append(line_plot(series, title=SCENARIO_TITLES[scenario], xlabel="K (%)", ylabel="median waypoint L1 (m)", size=(420, 340)))
+        panels.append(line_plot(series, title=SCENARIO_TITLES[scenario], xlabel="K (%)", ylabel="median waypoint L1 (m), log scale", size=(420, 340), log_y=True))
     return side_by_side(panels)
 
 
