@@ -110,3 +110,41 @@ def test_render_catalog(runner, tmp_path):
     for name in ("catalog_camera.png", "catalog_lidar.png", "catalog_camera_masks.png", "catalog.json"):
         assert (tmp_path / name).exists()
     assert len(json.loads((tmp_path / "catalog.json").read_text())) == 13
+
+
+@pytest.fixture()
+def cloud_path(tmp_path):
+    from _frames import point_cloud
+
+    path = tmp_path / "scan.bin"
+    point_cloud(3, 30000).tofile(path)  # KITTI layout: 4 float32 per point
+    return str(path)
+
+
+def test_render_point_cloud_writes_the_corrupted_cloud(runner, cloud_path, tmp_path):
+    import open3d as o3d
+
+    out = tmp_path / "pc"
+    r = runner.invoke(main, ["render", "--mode", "range_dropout", "--K", "0.4", "--input", cloud_path, "--seed", "2", "--out", str(out), "--json"])
+    assert r.exit_code == 0, r.output
+    rec = json.loads(r.output)
+    cloud = o3d.io.read_point_cloud(rec["files"]["cloud"])
+    n_in = np.fromfile(cloud_path, np.float32).size // 4
+    assert 0 < len(cloud.points) < n_in  # points were dropped (and a few false returns added)
+    assert abs(rec["K"] - 40.0) <= 0.25 and (out / "lidar_range_dropout_panel.png").exists()
+
+
+def test_render_point_cloud_bev_only_mode(runner, cloud_path, tmp_path):
+    r = runner.invoke(main, ["render", "--mode", "feature_noise", "--input", cloud_path, "--seed", "2", "--out", str(tmp_path), "--json"])
+    assert r.exit_code == 0, r.output
+    rec = json.loads(r.output)
+    assert "cloud" not in rec["files"]  # feature_noise acts on the cloud's BEV
+    import corruptkit as ck
+
+    lo, hi = ck.get_mode("lidar/feature_noise").spec.train_K
+    assert lo - 0.25 <= rec["K"] <= hi + 0.25
+
+
+def test_camera_mode_on_a_point_cloud_is_a_runtime_error(runner, cloud_path, tmp_path):
+    r = runner.invoke(main, ["render", "--mode", "camera/ghosting", "--input", cloud_path, "--out", str(tmp_path)])
+    assert r.exit_code == 1 and "no camera image" in r.output and "Traceback" not in r.output
