@@ -12,6 +12,8 @@ training pool, then runs the whole evaluation suite on R x T held-out scenes. Wr
   from the measurements), ``wall_minutes``, the settings, per-stage times and final losses, and the
   raw curves;
 - ``DIR/report.md`` with the tables and plots (``DIR/*.png``), next to the paper's Table II;
+- ``DIR/head_calibration.json``: per mode and variance head, mean log(V_noisy / V_clean) inside and
+  outside the damage at head resolution (what Table II's pooled ratio compresses);
 - ``DIR/runs/`` the three run folders (checkpoints, metrics logs) and ``DIR/eval/`` the suite's files.
 
 The defaults fit the issue's budget (at most 40 minutes on 2 cores; about 15 on an idle pair).
@@ -58,7 +60,51 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--diagnose-only", action="store_true", help="only (re)write DIR/head_calibration.json from the experts in DIR/runs")
     return p.parse_args(argv)
+
+
+def head_calibration(runs: Path, scenes: Any, seed: int = 0) -> dict[str, Any]:
+    """Head-level calibration of both experts: per mode, the mean of log(V_noisy / V_clean) over head
+    cells inside the damage (M > 0.5 at head resolution) and outside it (M < 0.05), at the middle of
+    the mode's training range, for every variance head. Explains Table II's pooled ratios."""
+    import numpy as np
+    import torch
+
+    import corruptkit as ck
+    from corruptkit.torch.losses import resize_mask
+    from corruptkit.torch.model import VGSAF
+    from corruptkit.torch.train_state import load_checkpoint
+
+    heads = {"camera": ("V_seg", "V_dep"), "lidar": ("V_bev", "V_det")}
+    out: dict[str, Any] = {}
+    for modality, names in heads.items():
+        expert = getattr(VGSAF("tiny"), modality)
+        expert.load_state_dict(load_checkpoint(runs / modality)["model"])
+        expert.eval()
+        key = "image" if modality == "camera" else "bev"
+
+        def tensor(a: Any) -> Any:
+            t = torch.from_numpy(np.ascontiguousarray(a))
+            return (t.permute(2, 0, 1)[None].float() / 255.0).contiguous() if modality == "camera" else t[None]
+
+        for spec in ck.catalog(modality):
+            acc: dict[str, dict[str, list[float]]] = {n: {"inside": [], "outside": []} for n in names}
+            for i in range(len(scenes)):
+                x = scenes[i][key]
+                r = ck.corrupt(x, spec.qualified, K=sum(spec.train_K) / 2, seed=seed + i)
+                with torch.no_grad():
+                    clean, noisy = expert(tensor(x)), expert(tensor(r.data))
+                M = resize_mask(torch.from_numpy(r.mask)[None], tuple(getattr(clean, names[0]).shape[-2:]))[0]
+                for n in names:
+                    log_ratio = (getattr(noisy, n)[0] / getattr(clean, n)[0]).log()
+                    for where, sel in (("inside", M > 0.5), ("outside", M < 0.05)):
+                        if bool(sel.any()):
+                            acc[n][where].append(float(log_ratio[sel].mean()))
+            out[spec.qualified] = {
+                n: {w: (float(np.mean(v)) if v else None) for w, v in acc[n].items()} for n in names
+            }
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -75,6 +121,11 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     out = Path(args.out)
     runs = out / "runs"
+    if args.diagnose_only:
+        diag = head_calibration(runs, SceneSet(scene_seeds("val", 4), configs["tiny"]), args.seed)
+        (out / "head_calibration.json").write_text(json.dumps(diag, indent=2) + "\n", "utf-8")
+        log(f"head calibration of {runs} -> {out / 'head_calibration.json'}")
+        return 0
     runs.mkdir(parents=True, exist_ok=True)
     cfg = configs["tiny"]
     progress = not args.quiet
@@ -111,6 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     times["evaluate"] = time.perf_counter() - t
     log(f"evaluation of {result['scenes']} held-out scenes in {times['evaluate']:.0f}s")
 
+    diag = head_calibration(runs, SceneSet(scene_seeds("val", 4), cfg), args.seed)
+    (out / "head_calibration.json").write_text(json.dumps(diag, indent=2) + "\n", "utf-8")
     for name in ("modes", "attention", "l1", "vwp"):
         shutil.copyfile(out / "eval" / f"{name}.png", out / f"{name}.png")
     wall = (time.perf_counter() - t0) / 60.0

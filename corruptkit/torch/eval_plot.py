@@ -229,7 +229,13 @@ def bar_plot(
     tr = (lambda v: math.log10(v)) if log_x else (lambda v: v)
     hi = max([tr(v) for v in finite] + ([tr(reference)] if reference else []) + [tr(1.0) if log_x else 0.0])
     lo = min([0.0] if not log_x else [min(tr(v) for v in finite) if finite else 0.0, 0.0])
-    ticks = nice_ticks(lo, hi, 5)
+    if log_x and reference is not None and reference > 0:
+        lo = min(lo, tr(reference))
+    if log_x:  # 1-2-5 ticks, which read better than powers of 10**0.2
+        ticks = [math.log10(m * 10.0**e) for e in range(math.floor(lo) - 1, math.ceil(hi) + 1) for m in (1, 2, 5)]
+        ticks = [t for t in ticks if lo - 0.31 <= t <= hi + 0.31]
+    else:
+        ticks = nice_ticks(lo, hi, 5)
     lo, hi = ticks[0], ticks[-1]
     pw, ph = width - left - right, height - top - bottom
 
@@ -247,9 +253,12 @@ def bar_plot(
         v = float(v)
         if math.isfinite(v) and (not log_x or v > 0):
             color = colors[i] if colors else PALETTE[0]
-            x0 = ux(10**lo) if log_x else ux(0.0)
-            cv2.rectangle(img, (x0, int(yc - 0.35 * row)), (ux(v), int(yc + 0.35 * row)), color, -1)
-            _text(img, _fmt(v), (ux(v) + 4, yc), scale=0.36)
+            x0 = ux(1.0) if log_x else ux(0.0)  # a log-axis bar grows from 1 (a ratio below 1 points left)
+            cv2.rectangle(img, (min(x0, ux(v)), int(yc - 0.35 * row)), (max(x0, ux(v)), int(yc + 0.35 * row)), color, -1)
+            if ux(v) < x0:  # a bar pointing left carries its value on its left
+                _text(img, _fmt(v), (ux(v) - 4, yc), scale=0.36, anchor="right")
+            else:
+                _text(img, _fmt(v), (ux(v) + 4, yc), scale=0.36)
         else:
             _text(img, "n/a", (left + 4, yc), scale=0.36)
     if reference is not None:
