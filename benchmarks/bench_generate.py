@@ -5,7 +5,11 @@ of each). Reports, for 1 and 2 workers, the median wall-clock samples/s of ``gen
 start-up included), the speed-up, the bytes per sample on disk, and where a single core spends its
 time (rendering the scene, corrupting, encoding + writing), so the end-to-end figure can be read.
 
-    .venv/bin/python benchmarks/bench_generate.py --frames 32 --repeat 3 [--phase 3] [--json]
+    .venv/bin/python benchmarks/bench_generate.py [--frames 400] [--repeat 1] [--phase 3] [--json PATH]
+
+Spawned workers each pay ~2 s of imports before their first row, so the 2-worker speed-up is only
+meaningful for a run long enough to amortise it: the default of 400 frames (800 samples) takes
+about 75 s in all on two cores.
 """
 
 from __future__ import annotations
@@ -65,8 +69,8 @@ def _stages(frames: int, phase: int) -> dict[str, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=32, help="frames per run (2 samples each)")
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--frames", type=int, default=400, help="frames per run (2 samples each)")
+    ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--phase", type=int, default=3, help="curriculum phase (3: uniform mode mix)")
     ap.add_argument("--json", dest="json_path", default=None, help="also write the results to this JSON file")
     args = ap.parse_args()
