@@ -10,6 +10,8 @@ from typing import Any
 
 import click
 
+from corruptkit.fileio import atomic_write, png_bytes
+
 __all__ = ["KType", "runtime_errors", "echo_json", "atomic_write", "png_bytes"]
 
 
@@ -62,34 +64,3 @@ def runtime_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
 def echo_json(obj: Any) -> None:
     click.echo(json.dumps(obj, indent=2, sort_keys=False))
 
-
-def atomic_write(path: "os.PathLike[str] | str", payload: bytes) -> None:
-    """Write ``payload`` to a temporary file beside ``path`` and rename it into place, so a reader
-    never sees a half-written file under the final name."""
-    import os
-    import tempfile
-
-    path = os.fspath(path)
-    directory = os.path.dirname(path) or "."
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(payload)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def png_bytes(rgb: "Any") -> bytes:
-    """Encode a uint8 RGB array as PNG bytes."""
-    import cv2
-
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise RuntimeError("PNG encoding failed")
-    return buf.tobytes()

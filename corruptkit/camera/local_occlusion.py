@@ -110,10 +110,3 @@ class LocalOcclusion:
         scene = cv2.multiply(sub, keep8, scale=1.0 / 255.0, dst=scratch("occ.scene", sub.shape, np.uint8))
         cv2.add(scene, color[r0:r1, c0:c1], dst=out[r0:r1, c0:c1])
         return out, mask
-        r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
-        color = C if C.shape[:2] == (H, W) else cv2.resize(C, (W, H), interpolation=cv2.INTER_LINEAR)
-        sub = image[r0:r1, c0:c1]
-        scene = cv2.multiply(sub, gray3(1.0 - mask[r0:r1, c0:c1]), dtype=cv2.CV_32F)
-        # where M == 0 the colour is an exact zero too (it is premultiplied by alpha on the lattice)
-        cv2.add(scene, color[r0:r1, c0:c1], dst=out[r0:r1, c0:c1], dtype=cv2.CV_8U)
-        return out, mask

@@ -16,7 +16,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -25,6 +24,7 @@ from typing import Any, TextIO, TypeVar
 import numpy as np
 import torch
 
+from corruptkit.fileio import atomic_write, png_bytes
 from corruptkit.rng import make_rng
 
 __all__ = [
@@ -67,39 +67,8 @@ def torch_generator(seed: int) -> torch.Generator:
 
 
 def atomic_torch_save(obj: Any, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix="tmp-", suffix=".partial", dir=path.parent)  # torch.save rejects names that start with "."
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write(path: str | os.PathLike[str], payload: bytes) -> None:
-    """Write ``payload`` to a temporary file beside ``path`` and rename it into place."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix="tmp-", suffix=".partial", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(payload)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def png_bytes(rgb: np.ndarray) -> bytes:
-    """Encode a uint8 RGB array (H, W, 3) as PNG."""
-    import cv2
-
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
-    if not ok:
-        raise RuntimeError("PNG encoding failed")
-    return buf.tobytes()
+    """``torch.save`` through :func:`corruptkit.fileio.atomic_write` (temporary sibling, fsync, rename)."""
+    atomic_write(path, lambda f: torch.save(obj, f))
 
 
 def save_checkpoint(
