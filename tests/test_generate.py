@@ -197,3 +197,11 @@ def test_readme_reader_recipes_work_as_written(reference, tmp_path):
     res = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     assert "OK 12" in res.stdout
+
+
+@pytest.mark.parametrize("source", ["bogus", "kitti:/no/such/folder"])
+def test_bad_source_writes_nothing(tmp_path, source):
+    out = tmp_path / "never"
+    res = CliRunner().invoke(main, ["generate", "--source", source, "--split", "train", "--n", "2", "--phase", "1", "--seed", "0", "--out", str(out)])
+    assert res.exit_code == 1 and len(res.output.strip().splitlines()) == 1 and "Traceback" not in res.output
+    assert not out.exists()

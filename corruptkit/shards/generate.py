@@ -28,7 +28,7 @@ from corruptkit.shards.manifest import (
     versions,
     write_manifest,
 )
-from corruptkit.shards.plan import GenerateConfig, RowMaker
+from corruptkit.shards.plan import GenerateConfig, RowMaker, open_frames
 from corruptkit.shards.progress import Progress
 from corruptkit.shards.schema import LAYOUT, arrow_schema
 from corruptkit.shards.writer import remove_stale_temporaries, sha256_of, write_shard
@@ -163,6 +163,8 @@ def generate(
         raise ValueError(f"engine must be one of {list(ENGINES)}; got {engine!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an int >= 1; got {workers!r}")
+    if len(open_frames(config)) == 0:  # a bad --source fails here, before anything is written
+        raise ValueError(f"source {config.source!r} holds no frames")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if not os.access(out, os.W_OK):
