@@ -139,7 +139,8 @@ def replay(x: np.ndarray, params: dict[str, Any]) -> Corruption:
         params: ``Corruption.params`` (or its JSON form, as stored in a shard).
 
     Raises:
-        TypeError / ValueError: ``params`` is not a dict with a ``"mode"`` entry, or bad input.
+        TypeError / ValueError: ``params`` is not a dict with a ``"mode"`` entry or lacks a parameter
+            of that mode, or bad input.
     """
     if isinstance(params, str):
         params = json.loads(params)
@@ -148,7 +149,10 @@ def replay(x: np.ndarray, params: dict[str, Any]) -> Corruption:
     cls = get_mode(params["mode"])
     x = validator(cls.spec.modality)(x)
     params = normalise_params(params)
-    data, mask, extras = _run(cls, x, params)
+    try:
+        data, mask, extras = _run(cls, x, params)
+    except KeyError as exc:
+        raise ValueError(f"params for {cls.qualified} are incomplete: missing {exc.args[0]!r} (pass Corruption.params as returned)") from None
     return Corruption(
         data=data,
         mask=mask,

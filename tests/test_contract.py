@@ -232,3 +232,15 @@ def test_registering_twice_raises():
 
 def test_points_input_kind():
     assert is_points(point_cloud(0, 10))
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_replay_with_incomplete_params_names_the_missing_key(mode):
+    x = frame_for(mode, 0)
+    params = dict(ck.corrupt(x, mode, seed=1).params)
+    key = sorted(k for k in params if k != "mode")[0]
+    del params[key]
+    with pytest.raises(ValueError, match=f"missing '{key}'"):
+        ck.replay(x, params)
+    with pytest.raises(TypeError, match="params must be a dict"):
+        ck.replay(x, [1, 2])
