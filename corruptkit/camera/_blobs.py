@@ -26,7 +26,7 @@ import numpy as np
 from corruptkit.errors import SeverityError
 from corruptkit.severity import draw_target, solve_strength
 
-__all__ = ["LATTICE_POINTS", "Lattice", "draw_blobs", "unit_rho2", "plateau", "bump", "solve_scale", "check_blobs"]
+__all__ = ["LATTICE_POINTS", "Lattice", "draw_blobs", "unit_rho2", "blob_geometry", "plateau", "bump", "solve_scale", "check_blobs"]
 
 #: About how many lattice points the coarse field has (fewer on frames with fewer pixels).
 LATTICE_POINTS = 2000
@@ -177,6 +177,14 @@ def unit_rho2(blobs: list[dict[str, float]], lattice: Lattice, H: int, W: int) -
         out[i] += np.float32(P) * dx * dx
         out[i] += (np.float32(R) * dy * dy)[:, None]
     return out
+
+
+def blob_geometry(blobs: list[dict[str, float]], H: int, W: int) -> tuple[Lattice, np.ndarray, np.ndarray]:
+    """Everything a blob field needs on an H x W frame: the lattice, the blobs' squared radii at
+    scale 1 on it (n, gh, gw), and their peaks as (n, 1, 1) float32."""
+    lattice = Lattice.for_frame(H, W)
+    peaks = np.array([b["peak"] for b in blobs], np.float32)[:, None, None]
+    return lattice, unit_rho2(blobs, lattice, H, W), peaks
 
 
 def plateau(rho2: np.ndarray, scale: float, edge: float) -> np.ndarray:

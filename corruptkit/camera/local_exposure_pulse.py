@@ -23,7 +23,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from corruptkit.camera._blobs import Lattice, bump, check_blobs, draw_blobs, solve_scale, unit_rho2
+from corruptkit.camera._blobs import blob_geometry, bump, check_blobs, draw_blobs, solve_scale
 from corruptkit.camera._ops import gray3, scratch
 from corruptkit.registry import register_mode
 
@@ -85,9 +85,7 @@ class LocalExposurePulse:
         H, W, _ = image.shape
         blobs = draw_spots(rng)
         gamma, gain, tg, tb = rng.uniform(size=4)
-        lattice = Lattice.for_frame(H, W)
-        rho2 = unit_rho2(blobs, lattice, H, W)
-        peaks = np.array([b["peak"] for b in blobs], np.float32)[:, None, None]
+        lattice, rho2, peaks = blob_geometry(blobs, H, W)
         scale = solve_scale(
             lambda s: lattice.K(flare_field(rho2, s, peaks)),
             rng=rng,
@@ -111,9 +109,8 @@ class LocalExposurePulse:
         gamma, gain, tint = float(params["gamma"]), float(params["gain"]), [float(t) for t in params["tint"]]
         if not (gamma > 0 and gain > 0 and len(tint) == 3 and min(tint) > 0):
             raise ValueError(f"params need gamma > 0, gain > 0 and a positive 3-entry tint; got {gamma}, {gain}, {tint}")
-        lattice = Lattice.for_frame(H, W)
-        peaks = np.array([b["peak"] for b in blobs], np.float32)[:, None, None]
-        field = flare_field(unit_rho2(blobs, lattice, H, W), scale, peaks)
+        lattice, rho2, peaks = blob_geometry(blobs, H, W)
+        field = flare_field(rho2, scale, peaks)
         mask = lattice.upsample(field)
         out = image.copy()
         box = lattice.support(field)

@@ -19,7 +19,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from corruptkit.camera._blobs import Lattice, check_blobs, draw_blobs, plateau, solve_scale, unit_rho2
+from corruptkit.camera._blobs import blob_geometry, check_blobs, draw_blobs, plateau, solve_scale
 from corruptkit.camera._ops import gray3, new_noise_seed, noise_field8, scratch
 from corruptkit.registry import register_mode
 
@@ -59,9 +59,7 @@ class LocalNoise:
         blobs = draw_blobs(rng, n, size=SIZE, aspect=ASPECT, peak=PEAK)
         shot = float(rng.uniform(*SHOT))
         read = float(rng.uniform(*READ))
-        lattice = Lattice.for_frame(H, W)
-        rho2 = unit_rho2(blobs, lattice, H, W)
-        peaks = np.array([b["peak"] for b in blobs], np.float32)[:, None, None]
+        lattice, rho2, peaks = blob_geometry(blobs, H, W)
         scale = solve_scale(
             lambda s: lattice.K(noise_mask_field(rho2, s, peaks)),
             rng=rng,
@@ -79,9 +77,8 @@ class LocalNoise:
         shot, read = float(params["shot"]), float(params["read"])
         if not (shot >= 0 and read >= 0):
             raise ValueError(f"params['shot'] and params['read'] must be >= 0; got {shot}, {read}")
-        lattice = Lattice.for_frame(H, W)
-        peaks = np.array([b["peak"] for b in blobs], np.float32)[:, None, None]
-        field = noise_mask_field(unit_rho2(blobs, lattice, H, W), scale, peaks)
+        lattice, rho2, peaks = blob_geometry(blobs, H, W)
+        field = noise_mask_field(rho2, scale, peaks)
         mask = lattice.upsample(field)
         out = image.copy()
         box = lattice.support(field)

@@ -18,7 +18,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from corruptkit.camera._blobs import Lattice, check_blobs, draw_blobs, plateau, solve_scale, unit_rho2
+from corruptkit.camera._blobs import blob_geometry, check_blobs, draw_blobs, plateau, solve_scale
 from corruptkit.camera._ops import gray3, new_noise_seed, scratch, uniform_field
 from corruptkit.registry import register_mode
 
@@ -60,9 +60,7 @@ class LocalOcclusion:
             k = BRIGHTNESS[0] + value * (BRIGHTNESS[1] - BRIGHTNESS[0])
             b["color"] = [float(k * (g + hue * (m - g))) for g, m in zip(GREY, BROWN)]
             b["darkening"] = float(DARKENING[0] + dark * (DARKENING[1] - DARKENING[0]))
-        lattice = Lattice.for_frame(H, W)
-        rho2 = unit_rho2(blobs, lattice, H, W)
-        peaks = np.array([b["peak"] for b in blobs], np.float32)[:, None, None]
+        lattice, rho2, peaks = blob_geometry(blobs, H, W)
         scale = solve_scale(
             lambda s: lattice.K(occlusion_mask_field(rho2, s, peaks)),
             rng=rng,
@@ -77,9 +75,8 @@ class LocalOcclusion:
     def apply(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         H, W, _ = image.shape
         blobs, scale = check_blobs(params, 1.0)
-        lattice = Lattice.for_frame(H, W)
-        peaks = np.array([b["peak"] for b in blobs], np.float32)[:, None, None]
-        profile = plateau(unit_rho2(blobs, lattice, H, W), scale, EDGE)
+        lattice, rho2, peaks = blob_geometry(blobs, H, W)
+        profile = plateau(rho2, scale, EDGE)
         gh, gw = lattice.shape
         # composite on the lattice: T = prod(1 - alpha_i), C = premultiplied colour, back to front
         T = np.ones((gh, gw), np.float32)
