@@ -16,8 +16,8 @@ __all__ = ["VGSAF", "VGSAFOutput"]
 
 
 @dataclass
-class VGSAFOutput:
-    """Everything one forward pass produces (Algorithm S2).
+class VGSAFOutput(FusionOutput):
+    """Everything one forward pass produces (Algorithm S2): the fusion outputs plus the experts' predictions.
 
     Attributes:
         waypoints: (B, T, 2). V_wp: (B,). trust: (B, 2) softmax trust (rgb, lid) before the floor.
@@ -27,17 +27,6 @@ class VGSAFOutput:
         lidar: :class:`LidarOutput` (bev_logits, V_bev, heatmap, V_det, boxes, V_box, features).
     """
 
-    waypoints: torch.Tensor
-    V_wp: torch.Tensor
-    trust: torch.Tensor
-    trust_floored: torch.Tensor
-    A_rgb: torch.Tensor
-    A_lid: torch.Tensor
-    Vbar_rgb: torch.Tensor
-    Vbar_lid: torch.Tensor
-    V_rgb: torch.Tensor
-    V_lid: torch.Tensor
-    z_fuse: torch.Tensor
     camera: CameraOutput
     lidar: LidarOutput
 
