@@ -11,7 +11,7 @@ from corruptkit.cli._common import echo_json, runtime_errors
 @click.option("--source", required=True, help="synthetic | kitti:DIR | nuscenes:DIR | transfuser:DIR")
 @click.option("--split", type=click.Choice(["train", "eval"]), required=True,
               help="train: curriculum sampling; eval: the held-out protocol (disjoint seeds, persistent routes).")
-@click.option("--n", "n", type=click.IntRange(min=1), required=True, help="Number of frames (one row per frame and modality).")
+@click.option("--n", "n", type=click.IntRange(min=1), required=True, help="Samples per modality (one row per sample and modality).")
 @click.option("--phase", type=click.IntRange(1, 4), default=None, help="Curriculum phase 1-4 (train split).")
 @click.option("--epoch", type=click.FloatRange(min=1), default=None, help="Curriculum epoch, mapped to its phase (train split).")
 @click.option("--seed", type=click.IntRange(min=0), required=True, help="Dataset seed.")
@@ -25,6 +25,8 @@ from corruptkit.cli._common import echo_json, runtime_errors
               help="Modalities to corrupt (repeatable; default both).")
 @click.option("--frames-per-route", type=click.IntRange(min=1), default=8, show_default=True,
               help="Frames per route (synthetic streets; an eval route shares one corruption).")
+@click.option("--corruptions-per-frame", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Train split: consecutive samples sharing one clean frame, each with its own corruption.")
 @click.option("--hard-weight", type=click.FloatRange(0, 1), default=None, help="Phase 4 hard-mode mass (default from the catalog).")
 @click.option("--eval-K", "eval_K", type=click.Choice(["table", "beyond"]), default="table", show_default=True,
               help="Eval split severities: Table II per mode, or drawn above each training range.")
@@ -32,7 +34,7 @@ from corruptkit.cli._common import echo_json, runtime_errors
 @click.option("--no-progress", is_flag=True, help="No progress bar on stderr.")
 @runtime_errors
 def generate(source, split, n, phase, epoch, seed, out, rows_per_shard, workers, engine, recipe_only, with_clean,
-             modalities, frames_per_route, hard_weight, eval_K, as_json, no_progress) -> None:
+             modalities, frames_per_route, corruptions_per_frame, hard_weight, eval_K, as_json, no_progress) -> None:
     """Generate a corrupted dataset as Parquet shards.
 
     Run the same command again after a crash or kill to finish the dataset: finished shards are
@@ -45,12 +47,15 @@ def generate(source, split, n, phase, epoch, seed, out, rows_per_shard, workers,
         raise click.UsageError("a train split needs exactly one of --phase or --epoch")
     if split == "eval" and (phase is not None or epoch is not None):
         raise click.UsageError("--phase/--epoch apply to the train split; the eval split follows the held-out protocol")
+    if split == "eval" and corruptions_per_frame != 1:
+        raise click.UsageError("--corruptions-per-frame applies to the train split; an eval route gives every frame one corruption")
     config = GenerateConfig(
         source=source, split=split, n=n, seed=seed, phase=phase,
         epoch=None if epoch is None else float(epoch), rows_per_shard=rows_per_shard,
         recipe_only=recipe_only, with_clean=with_clean,
         modalities=tuple(modalities) if modalities else ("camera", "lidar"),
-        frames_per_route=frames_per_route, hard_weight=hard_weight, eval_K=eval_K,
+        frames_per_route=frames_per_route, corruptions_per_frame=corruptions_per_frame,
+        hard_weight=hard_weight, eval_K=eval_K,
     )
     summary = run(config, out, workers=workers, engine=engine, progress=not no_progress)
     if as_json:

@@ -208,3 +208,29 @@ def test_two_generations_never_share_a_folder(tmp_path):
         with pytest.raises(ValueError, match="another corruptkit generate is writing to"):
             generate(cfg, tmp_path, progress=False)
     assert generate(cfg, tmp_path, progress=False)["rows"] == 1  # lock released with its holder
+
+
+def test_corruptions_per_frame_share_clean_frames_with_independent_draws(tmp_path):
+    cfg = GenerateConfig(source="synthetic", split="train", n=5, seed=4, phase=3, rows_per_shard=4, with_clean=True,
+                         corruptions_per_frame=3)
+    assert cfg.frames == 2 and [cfg.frame_of(i) for i in range(5)] == [0, 0, 0, 1, 1]
+    generate(cfg, tmp_path, progress=False)
+    rows = pads.dataset(str(tmp_path), format="parquet").to_table().to_pylist()
+    assert len(rows) == 10 and len({r["sample_id"] for r in rows}) == 10
+    for modality in ("camera", "lidar"):
+        mine = sorted((r for r in rows if r["modality"] == modality), key=lambda r: r["sample_index"])
+        assert [r["sample_index"] for r in mine] == [0, 1, 2, 3, 4]
+        assert [r["frame_index"] for r in mine] == [0, 0, 0, 1, 1]
+        # the three samples of frame 0 corrupt the same clean frame with their own draws
+        cleans = {_arr(r, "clean").tobytes() for r in mine[:3]}
+        assert len(cleans) == 1 and _arr(mine[3], "clean").tobytes() not in cleans
+        assert len({r["seed"] for r in mine}) == 5
+    (rep,) = verify_dataset(tmp_path, progress=False)
+    assert rep.ok and rep.rerendered == 10
+
+
+def test_corruptions_per_frame_is_a_train_option():
+    with pytest.raises(ValueError, match="train split"):
+        GenerateConfig(source="synthetic", split="eval", n=4, seed=0, corruptions_per_frame=2)
+    with pytest.raises(ValueError, match="corruptions_per_frame must be an int >= 1"):
+        GenerateConfig(source="synthetic", split="train", n=4, seed=0, phase=1, corruptions_per_frame=0)

@@ -38,7 +38,10 @@ class GenerateConfig:
         source: ``"synthetic"``, ``"kitti:DIR"``, ``"nuscenes:DIR"``, ``"transfuser:DIR"`` (any spec of
             :func:`corruptkit.datasets.open_source`).
         split: ``"train"`` (curriculum sampling) or ``"eval"`` (held-out protocol).
-        n: number of frames; the dataset has ``n * len(modalities)`` rows.
+        n: samples per modality; the dataset has ``n * len(modalities)`` rows.
+        corruptions_per_frame: how many consecutive samples share one clean frame (train split):
+            the source supplies ``ceil(n / corruptions_per_frame)`` frames, each corrupted that many
+            times with independent draws. 1 (the default) gives every sample its own frame.
         seed: dataset seed; the split's :class:`~corruptkit.protocol.SeedPool` is derived from it.
         phase, epoch: curriculum phase or epoch (train: exactly one; eval: neither is used).
         rows_per_shard: rows per Parquet file.
@@ -63,6 +66,7 @@ class GenerateConfig:
     with_clean: bool = False
     modalities: tuple[str, ...] = MODALITIES
     frames_per_route: int = FRAMES_PER_ROUTE
+    corruptions_per_frame: int = 1
     hard_weight: float | None = None
     eval_K: str = "table"
     row_group_rows: int = ROW_GROUP_ROWS
@@ -70,7 +74,7 @@ class GenerateConfig:
     def __post_init__(self) -> None:
         if self.split not in SPLITS:
             raise ValueError(f"split must be one of {list(SPLITS)}; got {self.split!r}")
-        for name in ("n", "rows_per_shard", "frames_per_route", "row_group_rows"):
+        for name in ("n", "rows_per_shard", "frames_per_route", "corruptions_per_frame", "row_group_rows"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an int >= 1; got {v!r}")
@@ -80,6 +84,8 @@ class GenerateConfig:
             raise ValueError(f"eval_K must be 'table' or 'beyond'; got {self.eval_K!r}")
         if self.split == "train" and (self.phase is None) == (self.epoch is None):
             raise ValueError("a train split needs exactly one of --phase or --epoch")
+        if self.split == "eval" and self.corruptions_per_frame != 1:
+            raise ValueError("corruptions_per_frame applies to the train split; eval routes give every frame one corruption")
         bad = [m for m in self.modalities if m not in MODALITIES] or (not self.modalities and ["(none)"])
         if bad or len(set(self.modalities)) != len(self.modalities):
             raise ValueError(f"modalities must be distinct values of {list(MODALITIES)}; got {list(self.modalities)}")
@@ -89,6 +95,15 @@ class GenerateConfig:
     @property
     def rows(self) -> int:
         return self.n * len(self.modalities)
+
+    @property
+    def frames(self) -> int:
+        """Distinct clean frames the source supplies."""
+        return -(-self.n // self.corruptions_per_frame)
+
+    def frame_of(self, i: int) -> int:
+        """The source frame of sample ``i``."""
+        return i // self.corruptions_per_frame
 
     @property
     def shard_count(self) -> int:
@@ -130,7 +145,7 @@ def open_frames(config: GenerateConfig) -> Any:
     from corruptkit.datasets import open_source
 
     if config.source == "synthetic":
-        routes = -(-config.n // config.frames_per_route)
+        routes = -(-config.frames // config.frames_per_route)
         if routes >= 100_000:
             raise ValueError(f"the synthetic source holds at most 99,999 routes; n={config.n} needs {routes}")
         return open_source("synthetic", seed=SeedPool(config.split, config.seed).root, routes=routes,
@@ -171,8 +186,10 @@ class RowMaker:
             self.phase = None
 
     def frame(self, i: int) -> Any:
-        if self._frame is None or self._frame[0] != i:
-            self._frame = (i, self.source[i % self.n_source])
+        """The clean frame of sample ``i`` (consecutive samples that share it reuse one render)."""
+        f = self.config.frame_of(i)
+        if self._frame is None or self._frame[0] != f:
+            self._frame = (f, self.source[f % self.n_source])
         return self._frame[1]
 
     def position(self, r: int) -> tuple[int, str]:
@@ -211,7 +228,8 @@ class RowMaker:
             "sample_id": self.sample_id(i, modality),
             "split": self.config.split,
             "source": self.config.source,
-            "frame_index": i,
+            "sample_index": i,
+            "frame_index": self.config.frame_of(i),
             "frame_id": str(frame.frame_id),
             "modality": modality,
             "mode": c.mode,

@@ -33,6 +33,7 @@ LAYOUT = "corruptkit-binary-shape-dtype/1"
 #: (name, arrow type name, nullable) of the columns every shard has, in order.
 SCALAR_COLUMNS: tuple[tuple[str, str, bool], ...] = (
     ("sample_id", "string", False),
+    ("sample_index", "int64", False),
     ("split", "string", False),
     ("source", "string", False),
     ("frame_index", "int64", False),

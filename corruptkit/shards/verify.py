@@ -148,7 +148,9 @@ def _check_row(maker: RowMaker, config: GenerateConfig, row: dict[str, Any], rep
 
     try:
         params = json.loads(row["params"])
-        i, modality = int(row["frame_index"]), row["modality"]
+        i, modality = int(row["sample_index"]), row["modality"]
+        if int(row["frame_index"]) != config.frame_of(i):
+            return bad(f"frame_index {row['frame_index']} but sample {i} uses source frame {config.frame_of(i)}")
         if params.get("mode") != row["mode"]:
             return bad(f"mode {row['mode']!r} but params say {params.get('mode')!r}")
         # the recipe: mode and seed are what the sampler draws for this index

@@ -16,7 +16,7 @@ __all__ = ["TMP_SUFFIX", "atomic_write", "write_shard", "sha256_of", "remove_sta
 #: Columns whose values repeat (dictionary-encode them); the binary payloads are never dictionary-encoded.
 _DICT_COLUMNS = ["split", "source", "modality", "mode", "scope"]
 #: Columns with min/max statistics in the footer (cheap scalars only, never the multi-MB payloads).
-_STAT_COLUMNS = ["sample_id", "frame_index", "modality", "mode", "K", "K_target", "phase", "seed"]
+_STAT_COLUMNS = ["sample_id", "sample_index", "frame_index", "modality", "mode", "K", "K_target", "phase", "seed"]
 ZSTD_LEVEL = 1
 
 
