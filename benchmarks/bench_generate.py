@@ -30,10 +30,11 @@ def _cpu() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def _run(frames: int, workers: int, phase: int, rows_per_shard: int) -> tuple[float, int, int, float]:
+def _run(frames: int, workers: int, phase: int, rows_per_shard: int, per_frame: int = 1) -> tuple[float, int, int, float]:
     from corruptkit.shards import GenerateConfig, generate
 
-    cfg = GenerateConfig(source="synthetic", split="train", n=frames, seed=123, phase=phase, rows_per_shard=rows_per_shard)
+    cfg = GenerateConfig(source="synthetic", split="train", n=frames, seed=123, phase=phase, rows_per_shard=rows_per_shard,
+                         corruptions_per_frame=per_frame)
     with tempfile.TemporaryDirectory() as d:
         c, t = _cpu(), time.perf_counter()
         s = generate(cfg, Path(d) / "out", workers=workers, progress=False)
@@ -72,6 +73,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=400, help="frames per run (2 samples each)")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--phase", type=int, default=3, help="curriculum phase (3: uniform mode mix)")
+    ap.add_argument("--per-frame", type=int, default=8,
+                    help="also time --corruptions-per-frame K on one worker (0: skip)")
     ap.add_argument("--json", dest="json_path", default=None, help="also write the results to this JSON file")
     args = ap.parse_args()
 
@@ -91,6 +94,10 @@ def main() -> None:
         result["bytes_per_sample"] = runs[0][2] / runs[0][1]
     result["speedup_2w"] = result["samples_per_s_2w"] / result["samples_per_s_1w"]  # type: ignore[operator]
     result["stages_1core"] = _stages(min(args.frames, 16), args.phase)
+    if args.per_frame:
+        dt, rows, size, dc = _run(args.frames, 1, args.phase, rows_per_shard, args.per_frame)
+        result["corruptions_per_frame"] = args.per_frame
+        result[f"samples_per_s_1w_{args.per_frame}_per_frame"] = rows / dt
     if args.json_path:
         with open(args.json_path, "w") as fh:
             json.dump(result, fh, indent=2)
@@ -100,6 +107,8 @@ def main() -> None:
     print(f"CPU ms per sample   : {result['cpu_ms_per_sample_1w']:.1f} (1 worker), {result['cpu_ms_per_sample_2w']:.1f} (2 workers)"
           f"  [{result['cpus']} CPUs, load average {result['loadavg_1min']:.1f} at start]")
     print(f"bytes per sample    : {result['bytes_per_sample'] / 1e3:.1f} kB")
+    if args.per_frame:
+        print(f"samples/s, 1 worker, --corruptions-per-frame {args.per_frame}: {result[f'samples_per_s_1w_{args.per_frame}_per_frame']:.1f}")
     print(f"one core, per sample: render {st['render_ms']:.1f} ms, corrupt {st['corrupt_ms']:.1f} ms, "  # type: ignore[index]
           f"encode+write {st['encode_write_ms']:.1f} ms; without rendering {st['samples_per_s_without_render']:.1f} samples/s")  # type: ignore[index]
 
