@@ -2,10 +2,13 @@
 
     .venv/bin/python benchmarks/replicate.py --out benchmarks/results/replication [--samples N]
         [--perception-epochs E] [--fusion-epochs F] [--routes R] [--frames T] [--threads 2]
+        [--heatmap-het-reduction mean|num_pos]
 
 Trains the tiny config's camera and LiDAR experts (Stage 1, perception curriculum mapped onto E
 epochs) and the fusion stage (Stage 2, fusion curriculum on F epochs) on N synthetic scenes of the
-training pool, then runs the whole evaluation suite on R x T held-out scenes. Writes:
+training pool, then runs the whole evaluation suite on R x T held-out scenes. The LiDAR heatmap's
+heteroscedastic term is reduced as ``--heatmap-het-reduction`` says (default ``mean``; ``num_pos`` is
+the paper's literal sum / af, see :func:`corruptkit.torch.losses.heatmap_het_loss`). Writes:
 
 - ``DIR/replication.json``: ``v_ratio`` (mode -> Vbar / Vbar_clean, 13 entries), ``claims``
   (``v_ratio_3x_in_10_of_13``, ``attention_monotone``, ``l1_ordering``, ``vwp_rises``, computed
@@ -30,6 +33,8 @@ import sys
 import time
 from pathlib import Path
 from typing import Any
+
+from corruptkit.torch.losses import DEFAULT_HEATMAP_HET_REDUCTION, HEATMAP_HET_REDUCTIONS
 
 #: The paper's Table II ratios Vbar / Vbar_clean (36 Longest6 routes, 3 runs, the paper config).
 PAPER_V_RATIO = {
@@ -60,14 +65,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--heatmap-het-reduction", choices=HEATMAP_HET_REDUCTIONS, default=DEFAULT_HEATMAP_HET_REDUCTION,
+        help=f"reduction of the LiDAR heatmap's L_het (default {DEFAULT_HEATMAP_HET_REDUCTION}; num_pos = the paper's literal sum / af)",
+    )
     p.add_argument("--diagnose-only", action="store_true", help="only (re)write DIR/head_calibration.json from the experts in DIR/runs")
     return p.parse_args(argv)
 
 
-def head_calibration(runs: Path, scenes: Any, seed: int = 0) -> dict[str, Any]:
-    """Head-level calibration of both experts: per mode, the mean of log(V_noisy / V_clean) over head
-    cells inside the damage (M > 0.5 at head resolution) and outside it (M < 0.05), at the middle of
-    the mode's training range, for every variance head. Explains Table II's pooled ratios."""
+def head_calibration(runs: Path, scenes: Any, seed: int = 0, modalities: tuple[str, ...] = ("camera", "lidar")) -> dict[str, Any]:
+    """Head-level calibration of the experts in ``runs/<modality>``: per mode, the mean of
+    log(V_noisy / V_clean) over head cells inside the damage (M > 0.5 at head resolution) and outside
+    it (M < 0.05), at the middle of the mode's training range, for every variance head. Explains
+    Table II's pooled ratios."""
     import numpy as np
     import torch
 
@@ -78,7 +88,8 @@ def head_calibration(runs: Path, scenes: Any, seed: int = 0) -> dict[str, Any]:
 
     heads = {"camera": ("V_seg", "V_dep"), "lidar": ("V_bev", "V_det")}
     out: dict[str, Any] = {}
-    for modality, names in heads.items():
+    for modality in modalities:
+        names = heads[modality]
         expert = getattr(VGSAF("tiny"), modality)
         expert.load_state_dict(load_checkpoint(runs / modality)["model"])
         expert.eval()
@@ -143,7 +154,10 @@ def main(argv: list[str] | None = None) -> int:
     common = {"samples": args.samples, "val_samples": args.val_samples, "batch_size": args.batch_size, "seed": args.seed, "config": "tiny"}
     for modality in ("camera", "lidar"):
         t = time.perf_counter()
-        s = TrainSettings(stage="perception", modality=modality, out=str(runs / modality), epochs=args.perception_epochs, **common)
+        s = TrainSettings(
+            stage="perception", modality=modality, out=str(runs / modality), epochs=args.perception_epochs,
+            heatmap_het_reduction=args.heatmap_het_reduction, **common,
+        )
         r = train(s, scenes=scenes, val_scenes=val, progress=progress)
         times[f"perception_{modality}"] = time.perf_counter() - t
         stages[modality] = _stage_summary(r, runs / modality)
@@ -220,7 +234,7 @@ def report(rep: dict[str, Any], eval_dir: Path) -> str:
         f"Command: `.venv/bin/python benchmarks/replicate.py --out {s['out']}` "
         f"(samples {s['samples']}, perception epochs {s['perception_epochs']} of the paper's 140, fusion epochs "
         f"{s['fusion_epochs']} of 100, batch {s['batch_size']}, {s['eval_scenes']} held-out scenes = {s['routes']} routes x "
-        f"{s['frames']} frames, torch threads {rep['machine']['torch_threads']}). Wall time **{rep['wall_minutes']:.1f} min**.",
+        f"{s['frames']} frames, heatmap L_het reduction {s['heatmap_het_reduction']}, torch threads {rep['machine']['torch_threads']}). Wall time **{rep['wall_minutes']:.1f} min**.",
         "",
         "## The paper's claims on this run",
         "",

@@ -173,7 +173,7 @@ def test_lidar_centernet_normalisation_by_hand():
         heatmap=torch.tensor([[[[1.0, 0.5, 1.0]]]]),
         boxes=torch.tensor([[[[3.0, 9.0, 2.0]]]]),
     )
-    out = L.lidar_perception_loss(lid, targets)
+    out = L.lidar_perception_loss(lid, targets, heatmap_het_reduction="num_pos")
     pos = 0.25 * LOG2
     neg = 0.0625 * 0.25 * LOG2
     focal_het = 0.5 * (2 * pos + neg)  # V_det = 1: log V = 0
@@ -181,6 +181,45 @@ def test_lidar_centernet_normalisation_by_hand():
     assert float(out["sup_det"]) == approx((focal_het + box) / 2)  # sum / num_pos, num_pos = 2
     assert float(out["sup_bev"]) == approx(0.5 * LOG3)
     assert float(out["total"]) == approx(0.5 * LOG3 + (focal_het + box) / 2)
+    # the default reduction: focal supervision / num_pos plus the attenuation's mean over the 3 cells
+    assert L.DEFAULT_HEATMAP_HET_REDUCTION == "mean"
+    dflt = L.lidar_perception_loss(lid, targets)
+    assert float(dflt["sup_det"]) == approx(focal_het / 2 + focal_het / 3 + box / 2)
+    with pytest.raises(ValueError, match="heatmap_het_reduction must be one of"):
+        L.lidar_perception_loss(lid, targets, heatmap_het_reduction="sum")
+
+
+def test_heatmap_het_reductions_by_hand():
+    # 4 cells, 2 object centres: focal per cell and V_det
+    focal = t(0.2, 0.0, 0.4, 0.1, grad=True)
+    V = t(0.5, 1.0, 2.0, 1.0, grad=True)
+    ratio = focal.detach() / V.detach()  # 0.4, 0, 0.2, 0.1 (sum 0.7)
+    lit = L.heatmap_het_loss(focal, V, 2.0, reduction="num_pos")
+    assert lit.item() == approx(0.5 * 0.7 / 2)  # log 0.5 + log 2 cancel: 0.5 * sum(focal / V) / 2
+    mean = L.heatmap_het_loss(focal, V, 2.0, reduction="mean")
+    assert mean.item() == approx(0.5 * 0.7 / 2 + 0.5 * 0.7 / 4)
+    g_lit = torch.autograd.grad(lit, [focal, V])
+    g_mean = torch.autograd.grad(mean, [focal, V])
+    # the logits' supervision is the literal one: d/d focal = a / (V num_pos) = 0.5, 0.25, 0.125, 0.25
+    assert g_mean[0].tolist() == [approx(v) for v in (0.5, 0.25, 0.125, 0.25)]
+    assert torch.allclose(g_mean[0], g_lit[0])
+    # d/dV = a (1 / V - focal / V**2) / 4 cells = 0.125 * (1.2, 1, 0.4, 0.9); the literal one / num_pos
+    assert g_mean[1].tolist() == [approx(v) for v in (0.15, 0.125, 0.05, 0.1125)]
+    assert g_lit[1].tolist() == [approx(2 * v) for v in (0.15, 0.125, 0.05, 0.1125)]
+    # the same stationary point V* = focal in both readings
+    for red in L.HEATMAP_HET_REDUCTIONS:
+        V_star = torch.tensor([0.2, 0.4], requires_grad=True)
+        g = torch.autograd.grad(L.heatmap_het_loss(t(0.2, 0.4), V_star, 1.0, reduction=red), V_star)[0]
+        assert g.abs().max().item() < 1e-6
+    # W = 1 - M weights both parts cell by cell
+    W = t(1.0, 0.5, 0.0, 1.0)
+    got = L.heatmap_het_loss(focal, V, 2.0, W, reduction="mean")
+    weighted_ratio = float((W * ratio).sum())  # 0.5
+    weighted_log = float((W * torch.log(V.detach())).sum())  # log 0.5
+    assert got.item() == approx(0.5 * weighted_ratio / 2 + 0.5 * (weighted_ratio + weighted_log) / 4)
+    assert L.heatmap_het_loss(focal, V, 2.0, W, reduction="num_pos").item() == approx(0.5 * (weighted_ratio + weighted_log) / 2)
+    with pytest.raises(ValueError, match="heatmap_het_reduction must be one of"):
+        L.heatmap_het_loss(focal, V, 2.0, reduction="sum")
 
 
 # ----------------------------------------------------------------------------- stop-gradients

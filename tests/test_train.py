@@ -173,6 +173,22 @@ def test_resume_after_a_kill_gives_the_same_next_step_loss(scenes: SceneSet, val
         train(TrainSettings(out=str(tmp_path / "b"), **{**kw, "epochs": 5}), scenes=scenes, val_scenes=val_scenes, progress=False, resume=True)
 
 
+def test_heatmap_het_reduction_reaches_the_loss_and_is_part_of_the_run(scenes: SceneSet, val_scenes: SceneSet, tmp_path) -> None:
+    kw = {"stage": "perception", "modality": "lidar", "epochs": 2, "samples": 2, "batch_size": 2}
+    assert TrainSettings(out="x", **kw).heatmap_het_reduction == "mean"
+    with pytest.raises(ValueError, match="heatmap_het_reduction must be one of"):
+        TrainSettings(out="x", heatmap_het_reduction="sum", **kw)
+    losses = {}
+    for red in ("num_pos", "mean"):
+        s = TrainSettings(out=str(tmp_path / red), heatmap_het_reduction=red, **kw)
+        losses[red] = train(s, scenes=scenes, val_scenes=val_scenes, progress=False)["losses"]
+    # same weights, same batch: only the heatmap term's reduction differs (sum of log V over 4096
+    # cells / num_pos against a mean), so the literal reading's first loss is far more negative
+    assert losses["num_pos"][0] < losses["mean"][0] - 10
+    with pytest.raises(ValueError, match="cannot resume: the checkpoint has heatmap_het_reduction='mean'"):
+        train(TrainSettings(out=str(tmp_path / "mean"), heatmap_het_reduction="num_pos", **kw), scenes=scenes, val_scenes=val_scenes, progress=False, resume=True)
+
+
 def test_progress_bar_on_stderr_and_no_global_rng(scenes: SceneSet, val_scenes: SceneSet, tmp_path, capsys: pytest.CaptureFixture) -> None:
     import numpy as np
 

@@ -13,8 +13,25 @@ Perception (per expert, tasks T_rgb = {seg, dep}, T_lid = {bev, det}):
 - L_percep = sum L_sup + lambda_con(e) sum L_con + lambda_cal(e) sum L_cal.
 
 Reductions: dense terms are means over all head cells (a W-weighted mean still divides by the number of
-cells, so supervision shrinks as damage grows); the CenterNet supervised terms (heatmap and boxes) use
-CenterNet's sum / num_pos, num_pos the number of object-centre cells (at least 1).
+cells, so supervision shrinks as damage grows); the sparse box regression uses CenterNet's
+sum / num_pos, num_pos the number of object-centre cells (at least 1). The heatmap's L_het is dense
+supervision of a sparse target and has two readings (``heatmap_het_reduction``, see
+:func:`heatmap_het_loss`):
+
+- ``"num_pos"``: the paper's literal sum(.) / af (Supplementary S4) over the whole term, focal / V and
+  log V alike.
+- ``"mean"`` (the default here, a deliberate departure from the literal reading): the focal
+  supervision keeps sum / num_pos, the dense variance attenuation is a mean over cells like every
+  other dense term. The literal reading weights the per-cell log V gradient by cells / num_pos
+  against L_cal's 1 / cells (the tiny config's 64 x 64 heatmap holds about 11 object centres a
+  frame: ~370x), so -log V summed over the empty cells swamps L_cal and pins V_det at its floor
+  eps: in a 40-epoch LiDAR run on 160 synthetic scenes (the replication's setting) the last-epoch
+  means were sup_det = -1542 against cal_det = 1.41, V_det's clean mean stayed at 0.0113
+  (eps = 0.01), and its log(V_noisy / V_clean) inside the damage was 0.05 / 0.02 / -0.002 / 0.006
+  for signal_drop / range_dropout / frustum_occlusion / local_speckle; with ``"mean"`` the same run
+  gave 0.35 / 0.05 / 0.16 / 0.15, a clean mean of 0.048, and the same peak probability at object
+  centres (0.35); see benchmarks/results/replication/FINDINGS.md. Both readings have the same
+  stationary point V* = focal loss of the cell and the same gradient on the heatmap logits.
 
 Masks: M arrives at input resolution (N, H, W) and the heads sit at (H/4, W/4). :func:`resize_mask`
 brings it there by area averaging: a head cell's M is the mean damage of the input pixels it covers,
@@ -38,6 +55,8 @@ __all__ = [
     "ALPHA_CE",
     "ALPHA_FOCAL",
     "CameraTargets",
+    "DEFAULT_HEATMAP_HET_REDUCTION",
+    "HEATMAP_HET_REDUCTIONS",
     "LidarTargets",
     "calibration_loss",
     "camera_perception_loss",
@@ -46,6 +65,7 @@ __all__ = [
     "consistency_kl",
     "consistency_sq",
     "fusion_loss",
+    "heatmap_het_loss",
     "het_map",
     "laplace_nll",
     "lidar_perception_loss",
@@ -60,6 +80,10 @@ ALPHA_CE = 3.0
 #: alpha of L_cal for the focal-loss CenterNet heatmap: a 100x ratio at M = 1.
 ALPHA_FOCAL = 4.6
 HET_SCALE = 0.5
+#: How the CenterNet heatmap's L_het is reduced (:func:`heatmap_het_loss`).
+HEATMAP_HET_REDUCTIONS: tuple[str, ...] = ("num_pos", "mean")
+#: The reference model's choice; ``"num_pos"`` is the paper's literal sum / af (see the module docstring).
+DEFAULT_HEATMAP_HET_REDUCTION = "mean"
 
 
 # ----------------------------------------------------------------------------- masks and labels
@@ -162,6 +186,50 @@ def calibration_loss(V_n: torch.Tensor, V_c: torch.Tensor, M: torch.Tensor, alph
     """Cross-branch dense distillation SmoothL1(log V_n, sg(log V_c) + alpha M), mean (eq. calloss)."""
     target = torch.log(V_c).detach() + alpha * M.to(V_n.dtype)
     return F.smooth_l1_loss(torch.log(V_n), target)
+
+
+def heatmap_het_loss(
+    focal: torch.Tensor,
+    V: torch.Tensor,
+    num_pos: float | torch.Tensor,
+    W: torch.Tensor | None = None,
+    reduction: str = DEFAULT_HEATMAP_HET_REDUCTION,
+    a: float = HET_SCALE,
+) -> torch.Tensor:
+    """The CenterNet heatmap's heteroscedastic term a (focal / V + log V), W-weighted, as a scalar.
+
+    ``reduction="num_pos"`` is the paper's literal CenterNet normalisation (Supplementary S4)::
+
+        sum_cells W a (focal / V + log V) / num_pos
+
+    ``reduction="mean"`` keeps that normalisation for the focal supervision of the logits and reduces
+    the variance attenuation as the dense term it is, a mean over the C cells::
+
+        sum_cells W a focal / sg(V) / num_pos  +  mean_cells W a (sg(focal) / V + log V)
+
+    Its gradient on the logits (through ``focal``) is exactly the literal one, and its gradient on V
+    is the literal one times num_pos / C, so the stationary point V* = focal of each cell is the same;
+    only the weight of the V gradient against the other dense terms (L_cal above all, itself a mean
+    over cells) changes, from C / num_pos times theirs to equal.
+
+    Args:
+        focal: (N, h, w) focal loss per cell (:func:`centernet_focal_map`).
+        V: (N, h, w) positive heatmap variance V_det.
+        num_pos: number of object-centre cells (already clamped to >= 1).
+        W: (N, h, w) trust weights 1 - M of a noisy branch; None for the clean branch.
+        reduction: one of :data:`HEATMAP_HET_REDUCTIONS`.
+
+    Raises:
+        ValueError: unknown ``reduction``.
+    """
+    if reduction not in HEATMAP_HET_REDUCTIONS:
+        raise ValueError(f"heatmap_het_reduction must be one of {list(HEATMAP_HET_REDUCTIONS)}; got {reduction!r}")
+    w = _weights(W, focal)
+    if reduction == "num_pos":
+        return (w * het_map(focal, V, a)).sum() / num_pos
+    supervision = (w * (a * focal / V.detach())).sum() / num_pos
+    attenuation = (w * het_map(focal.detach(), V, a)).mean()
+    return supervision + attenuation
 
 
 def _sup(het_c: torch.Tensor, het_n: torch.Tensor | None, W: torch.Tensor | None, lambda_sup: float, norm: float | torch.Tensor | None) -> torch.Tensor:
@@ -271,12 +339,15 @@ def lidar_perception_loss(
     lambda_cal: float = 0.0,
     lambda_sup: float = 1.0,
     mask_mode: str = "area",
+    heatmap_het_reduction: str = DEFAULT_HEATMAP_HET_REDUCTION,
 ) -> dict[str, torch.Tensor]:
     """L_percep of the LiDAR expert, T_lid = {bev, det} (eq. totalpercep).
 
-    The detection task is the heatmap (focal L_het with V_det, sum / num_pos) plus the box regression
-    (Laplace NLL with V_box at centre cells, sum / num_pos); its consistency term covers both, its
-    calibration term the dense V_det (alpha = 4.6).
+    The detection task is the heatmap (focal L_het with V_det, reduced by ``heatmap_het_reduction``:
+    ``"mean"`` by default, ``"num_pos"`` for the paper's literal sum / af; see
+    :func:`heatmap_het_loss`) plus the box regression (Laplace NLL with V_box at centre cells,
+    sum / num_pos); its consistency term covers both, its calibration term the dense V_det
+    (alpha = 4.6).
 
     Returns:
         dict with ``total``, ``sup_bev``, ``sup_det``, ``con_bev``, ``con_det``, ``cal_bev``, ``cal_det``.
@@ -284,6 +355,8 @@ def lidar_perception_loss(
     size = tuple(clean.bev_logits.shape[-2:])
     if noisy is not None and M is None:
         raise ValueError("M must be given with a noisy branch (the noisy half's damage masks (N, H, W))")
+    if heatmap_het_reduction not in HEATMAP_HET_REDUCTIONS:
+        raise ValueError(f"heatmap_het_reduction must be one of {list(HEATMAP_HET_REDUCTIONS)}; got {heatmap_het_reduction!r}")
     Mh, W = _branch_masks(M, size, mask_mode)
     centres = targets.heatmap.eq(1).any(1).to(clean.boxes.dtype)  # (N, h, w)
     num_pos = targets.heatmap.eq(1).sum().clamp(min=1).to(clean.boxes.dtype)
@@ -291,14 +364,18 @@ def lidar_perception_loss(
     def het_bev(out: LidarOutput) -> torch.Tensor:
         return het_map(F.cross_entropy(out.bev_logits, targets.bev, reduction="none"), out.V_bev)
 
-    def het_det(out: LidarOutput) -> torch.Tensor:
-        focal = het_map(centernet_focal_map(out.heatmap, targets.heatmap), out.V_det)
-        box = (laplace_nll(out.boxes, targets.boxes, out.V_box).sum(1)) * centres
-        return focal + box
+    def sup_det(out: LidarOutput, W_: torch.Tensor | None) -> torch.Tensor:
+        focal = centernet_focal_map(out.heatmap, targets.heatmap)
+        heat = heatmap_het_loss(focal, out.V_det, num_pos, W_, heatmap_het_reduction)
+        box = laplace_nll(out.boxes, targets.boxes, out.V_box).sum(1) * centres
+        return heat + (_weights(W_, box) * box).sum() / num_pos
 
+    det = sup_det(clean, None)
+    if noisy is not None:
+        det = det + lambda_sup * sup_det(noisy, W)
     terms = {
         "sup_bev": _sup(het_bev(clean), het_bev(noisy) if noisy is not None else None, W, lambda_sup, None),
-        "sup_det": _sup(het_det(clean), het_det(noisy) if noisy is not None else None, W, lambda_sup, num_pos),
+        "sup_det": det,
     }
     zero = clean.V_bev.new_zeros(())
     if noisy is not None:

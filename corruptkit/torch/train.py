@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from corruptkit.torch.config import get_config
+from corruptkit.torch.losses import DEFAULT_HEATMAP_HET_REDUCTION, HEATMAP_HET_REDUCTIONS
 from corruptkit.torch.train_schedule import paper_total
 from corruptkit.torch.train_state import CHECKPOINT, load_checkpoint
 
@@ -54,6 +55,10 @@ class TrainSettings:
         experts: the two perception run folders (fusion only), or one folder holding ``camera/``
             and ``lidar/``.
         lr: learning rate override (default 1e-3 perception, 5e-4 fusion).
+        heatmap_het_reduction: how the LiDAR heatmap's heteroscedastic term is reduced
+            (perception, LiDAR): ``"mean"`` (default: focal supervision over num_pos, the dense
+            variance attenuation a mean over cells) or ``"num_pos"`` (the paper's literal sum / af);
+            see :func:`corruptkit.torch.losses.heatmap_het_loss`.
     """
 
     stage: str
@@ -69,8 +74,11 @@ class TrainSettings:
     shards: str | None = None
     experts: tuple[str, ...] = ()
     lr: float | None = None
+    heatmap_het_reduction: str = DEFAULT_HEATMAP_HET_REDUCTION
 
     def __post_init__(self) -> None:
+        if self.heatmap_het_reduction not in HEATMAP_HET_REDUCTIONS:
+            raise ValueError(f"heatmap_het_reduction must be one of {list(HEATMAP_HET_REDUCTIONS)}; got {self.heatmap_het_reduction!r}")
         if self.stage not in _STAGES:
             raise ValueError(f"stage must be one of {list(_STAGES)}; got {self.stage!r}")
         if self.stage == "perception" and self.modality not in ("camera", "lidar"):

@@ -181,7 +181,7 @@ def run_epochs(
 
 
 # Settings that must agree between a checkpoint and the run resuming it.
-_RUN_KEYS = ("stage", "modality", "epochs", "config", "samples", "seed", "batch_size", "shards")
+_RUN_KEYS = ("stage", "modality", "epochs", "config", "samples", "seed", "batch_size", "shards", "heatmap_het_reduction")
 
 
 def _check_same_run(saved: dict[str, Any], current: dict[str, Any]) -> None:

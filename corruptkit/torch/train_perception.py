@@ -82,13 +82,15 @@ def measure_normalisers(expert: torch.nn.Module, modality: str, scenes: SceneSet
     return dict(zip(EXPERT_NORMALISERS[modality], means, strict=True))
 
 
-def _loss(modality: str, batch: dict[str, Any], clean: Any, noisy: Any, M: torch.Tensor | None, info: EpochInfo) -> dict[str, torch.Tensor]:
+def _loss(
+    modality: str, batch: dict[str, Any], clean: Any, noisy: Any, M: torch.Tensor | None, info: EpochInfo, heatmap_het_reduction: str
+) -> dict[str, torch.Tensor]:
     kw = {"lambda_con": info.values["lambda_con"], "lambda_cal": info.values["lambda_cal"]}
     if modality == "camera":
         targets = CameraTargets(seg=batch["seg"], depth=batch["depth"])
         return camera_perception_loss(clean, targets, noisy, M, **kw)
     targets = LidarTargets(bev=batch["bev_seg"], heatmap=batch["heatmap"], boxes=batch["boxes"])
-    return lidar_perception_loss(clean, targets, noisy, M, **kw)
+    return lidar_perception_loss(clean, targets, noisy, M, heatmap_het_reduction=heatmap_het_reduction, **kw)
 
 
 def train_perception(
@@ -160,9 +162,9 @@ def train_perception(
             n = noisy_x.shape[0]
             out = expert(torch.cat([b[f"clean_{key}"], noisy_x]))
             clean, noisy = split_batch(out, n)
-            terms = _loss(modality, b, clean, noisy, b["mask"], info)
+            terms = _loss(modality, b, clean, noisy, b["mask"], info, settings.heatmap_het_reduction)
         else:
-            terms = _loss(modality, b, expert(noisy_x), None, None, info)
+            terms = _loss(modality, b, expert(noisy_x), None, None, info, settings.heatmap_het_reduction)
         metrics = {k: float(v.detach()) for k, v in terms.items() if k != "total"}
         metrics["K_mean"] = float(b["K"].mean())
         metrics["corrupted"] = float(b["fault"].float().mean())
