@@ -77,13 +77,17 @@ def head_calibration(runs: Path, scenes: Any, seed: int = 0, modalities: tuple[s
     """Head-level calibration of the experts in ``runs/<modality>``: per mode, the mean of
     log(V_noisy / V_clean) over head cells inside the damage (M > 0.5 at head resolution) and outside
     it (M < 0.05), at the middle of the mode's training range, for every variance head. Explains
-    Table II's pooled ratios."""
+    Table II's pooled ratios: each head also gets ``pooled_clean`` / ``pooled_noisy``, the mean over
+    the fusion grid of the worst-case pool of V / n (its normaliser), and each mode ``Vbar`` with the
+    same for the sum of the two normalised heads (the fusion stage's Vbar)."""
     import numpy as np
     import torch
 
     import corruptkit as ck
     from corruptkit.torch.losses import resize_mask
-    from corruptkit.torch.model import VGSAF
+    from corruptkit.torch.config import configs
+    from corruptkit.torch.model import VGSAF, pool_variance
+    from corruptkit.torch.train_perception import EXPERT_NORMALISERS
     from corruptkit.torch.train_state import load_checkpoint
 
     heads = {"camera": ("V_seg", "V_dep"), "lidar": ("V_bev", "V_det")}
@@ -91,8 +95,14 @@ def head_calibration(runs: Path, scenes: Any, seed: int = 0, modalities: tuple[s
     for modality in modalities:
         names = heads[modality]
         expert = getattr(VGSAF("tiny"), modality)
-        expert.load_state_dict(load_checkpoint(runs / modality)["model"])
+        state = load_checkpoint(runs / modality)
+        expert.load_state_dict(state["model"])
         expert.eval()
+        norms = [state["extra"]["normalisers"][k] for k in EXPERT_NORMALISERS[modality]]
+        grid = configs["tiny"].rgb_grid if modality == "camera" else configs["tiny"].bev_grid
+
+        def pooled(v: Any) -> float:
+            return float(pool_variance(v, grid).mean())
         key = "image" if modality == "camera" else "bev"
 
         def tensor(a: Any) -> Any:
@@ -100,20 +110,27 @@ def head_calibration(runs: Path, scenes: Any, seed: int = 0, modalities: tuple[s
             return (t.permute(2, 0, 1)[None].float() / 255.0).contiguous() if modality == "camera" else t[None]
 
         for spec in ck.catalog(modality):
-            acc: dict[str, dict[str, list[float]]] = {n: {"inside": [], "outside": []} for n in names}
+            acc: dict[str, dict[str, list[float]]] = {
+                n: {"inside": [], "outside": [], "pooled_clean": [], "pooled_noisy": []} for n in ("Vbar", *names)
+            }
             for i in range(len(scenes)):
                 x = scenes[i][key]
                 r = ck.corrupt(x, spec.qualified, K=sum(spec.train_K) / 2, seed=seed + i)
                 with torch.no_grad():
                     clean, noisy = expert(tensor(x)), expert(tensor(r.data))
                 M = resize_mask(torch.from_numpy(r.mask)[None], tuple(getattr(clean, names[0]).shape[-2:]))[0]
-                for n in names:
+                for n, norm in zip(names, norms, strict=True):
                     log_ratio = (getattr(noisy, n)[0] / getattr(clean, n)[0]).log()
                     for where, sel in (("inside", M > 0.5), ("outside", M < 0.05)):
                         if bool(sel.any()):
                             acc[n][where].append(float(log_ratio[sel].mean()))
+                    acc[n]["pooled_clean"].append(pooled(getattr(clean, n) / norm))
+                    acc[n]["pooled_noisy"].append(pooled(getattr(noisy, n) / norm))
+                for branch, o in (("pooled_clean", clean), ("pooled_noisy", noisy)):
+                    acc["Vbar"][branch].append(pooled(sum(getattr(o, n) / norm for n, norm in zip(names, norms, strict=True))))
             out[spec.qualified] = {
-                n: {w: (float(np.mean(v)) if v else None) for w, v in acc[n].items()} for n in names
+                n: {w: (float(np.mean(v)) if v else None) for w, v in acc[n].items() if n != "Vbar" or w.startswith("pooled")}
+                for n in ("Vbar", *names)
             }
     return out
 
