@@ -18,20 +18,22 @@ sum / num_pos, num_pos the number of object-centre cells (at least 1). The heatm
 supervision of a sparse target and has two readings (``heatmap_het_reduction``, see
 :func:`heatmap_het_loss`):
 
-- ``"num_pos"``: the paper's literal sum(.) / af (Supplementary S4) over the whole term, focal / V and
-  log V alike.
+- ``"num_pos"``: the paper's literal sum(.) / af (Supplementary S4) over the whole term, focal / V
+  and log V alike.
 - ``"mean"`` (the default here, a deliberate departure from the literal reading): the focal
   supervision keeps sum / num_pos, the dense variance attenuation is a mean over cells like every
   other dense term. The literal reading weights the per-cell log V gradient by cells / num_pos
   against L_cal's 1 / cells (the tiny config's 64 x 64 heatmap holds about 11 object centres a
-  frame: ~370x), so -log V summed over the empty cells swamps L_cal and pins V_det at its floor
+  frame: ~380x), so -log V summed over the empty cells swamps L_cal and pins V_det at its floor
   eps: in a 40-epoch LiDAR run on 160 synthetic scenes (the replication's setting) the last-epoch
   means were sup_det = -1542 against cal_det = 1.41, V_det's clean mean stayed at 0.0113
   (eps = 0.01), and its log(V_noisy / V_clean) inside the damage was 0.05 / 0.02 / -0.002 / 0.006
-  for signal_drop / range_dropout / frustum_occlusion / local_speckle; with ``"mean"`` the same run
-  gave 0.35 / 0.05 / 0.16 / 0.15, a clean mean of 0.048, and the same peak probability at object
-  centres (0.35); see benchmarks/results/replication/FINDINGS.md. Both readings have the same
-  stationary point V* = focal loss of the cell and the same gradient on the heatmap logits.
+  for signal_drop / range_dropout / frustum_occlusion / local_speckle; the same training with
+  ``"mean"`` gave 0.35 / 0.05 / 0.16 / 0.15, a clean mean of 0.048, and the same peak probability at
+  object centres (0.35); see benchmarks/results/replication/FINDINGS.md. Both readings have the same
+  stationary point V* = focal loss of the cell and the same gradient on the heatmap logits. The
+  cost: V* is largest at object peaks, so an informative V_det makes the fusion stage's worst-case
+  pooled LiDAR variance follow the objects (it falls when signal_drop removes them; FINDINGS.md).
 
 Masks: M arrives at input resolution (N, H, W) and the heads sit at (H/4, W/4). :func:`resize_mask`
 brings it there by area averaging: a head cell's M is the mean damage of the input pixels it covers,
