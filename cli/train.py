@@ -29,11 +29,13 @@ from corruptkit.cli._common import echo_json, runtime_errors
 @click.option("--scene-seed", type=click.IntRange(min=0), default=0, show_default=True, help="Base of the scene seed pools.")
 @click.option("--shards", type=click.Path(exists=True, file_okay=False), default=None, help="Read clean scenes and labels from Parquet shards instead of rendering them.")
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=None, help="Learning rate (default 1e-3 perception, 5e-4 fusion).")
+@click.option("--heatmap-het-reduction", type=click.Choice(["mean", "num_pos"]), default="mean", show_default=True,
+              help="LiDAR heatmap variance term: mean over cells, or the paper's literal sum / number of objects.")
 @click.option("--resume", is_flag=True, help="Continue from the checkpoint in --out.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @runtime_errors
-def train(stage: str, modality: str | None, experts: tuple[str, ...], out: str, epochs: int | None, config: str, samples: int, val_samples: int, batch_size: int, seed: int, scene_seed: int, shards: str | None, lr: float | None, resume: bool, as_json: bool, quiet: bool) -> None:
+def train(stage: str, modality: str | None, experts: tuple[str, ...], out: str, epochs: int | None, config: str, samples: int, val_samples: int, batch_size: int, seed: int, scene_seed: int, shards: str | None, lr: float | None, heatmap_het_reduction: str, resume: bool, as_json: bool, quiet: bool) -> None:
     """Train one stage of the VG-SAF reference model."""
     try:
         import torch  # noqa: F401
@@ -53,6 +55,7 @@ def train(stage: str, modality: str | None, experts: tuple[str, ...], out: str, 
     settings = TrainSettings(
         stage=stage, out=out, modality=modality, epochs=epochs, config=config, samples=samples, val_samples=val_samples,
         batch_size=batch_size, seed=seed, scene_seed=scene_seed, shards=shards, experts=tuple(experts), lr=lr,
+        heatmap_het_reduction=heatmap_het_reduction,
     )
     result = run(settings, resume=resume, progress=not quiet)
     summary = {k: v for k, v in result.items() if k != "losses"}

@@ -249,3 +249,11 @@ def test_training_from_shards(tmp_path) -> None:
     records = [json.loads(x) for x in (tmp_path / "lidar" / "metrics.jsonl").read_text().splitlines() if '"step"' in x]
     # the stored corruptions are the noisy views: their K is what the shard rows recorded
     assert {round(r["K_mean"], 4) for r in records if r["kind"] == "step"} == {round((views[0]["K"] + views[1]["K"]) / 2, 4)}
+
+
+def test_cli_heatmap_reduction_choices_match_the_losses():
+    from corruptkit.cli.train import train as train_cmd
+    from corruptkit.torch.losses import DEFAULT_HEATMAP_HET_REDUCTION, HEATMAP_HET_REDUCTIONS
+
+    opt = next(p for p in train_cmd.params if p.name == "heatmap_het_reduction")
+    assert set(opt.type.choices) == set(HEATMAP_HET_REDUCTIONS) and opt.default == DEFAULT_HEATMAP_HET_REDUCTION
