@@ -114,9 +114,13 @@ def _write_cloud(path: str, points: np.ndarray) -> None:
     grey = np.repeat(np.clip(points[:, 3:4], 0, 1), 3, axis=1).astype(np.float64)
     cloud.colors = o3d.utility.Vector3dVector(grey)
     tmp = str(Path(path).with_name(f".tmp-{Path(path).name}"))
-    if not o3d.io.write_point_cloud(tmp, cloud, write_ascii=False):
-        raise OSError(f"{path}: open3d could not write the point cloud")
-    os.replace(tmp, path)
+    try:
+        if not o3d.io.write_point_cloud(tmp, cloud, write_ascii=False):
+            raise OSError(f"{path}: open3d could not write the point cloud")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):  # a failed write leaves nothing behind
+            os.unlink(tmp)
 
 
 def _render_catalog(input_path: str | None, seed: int, out: str, as_json: bool) -> None:
@@ -134,6 +138,7 @@ def _render_catalog(input_path: str | None, seed: int, out: str, as_json: bool) 
         except ValueError:
             continue
         tiles = [x if modality == "camera" else viz.bev_image(x)]
+        masks = [viz.mask_heatmap(np.zeros(x.shape[:2] if modality == "camera" else x.shape[1:], np.float32))]
         labels = ["(a) clean"]
         for i, s in enumerate(specs):
             try:
@@ -141,10 +146,9 @@ def _render_catalog(input_path: str | None, seed: int, out: str, as_json: bool) 
             except ck.SeverityError as exc:  # eval K beyond this frame's reach: show the nearest reachable
                 r = ck.corrupt(x, s.qualified, K=min(max(s.eval_K, exc.feasible[0]), exc.feasible[1]), seed=seed)
             tiles.append(r.data if modality == "camera" else viz.bev_image(r.data))
+            masks.append(viz.mask_heatmap(r.mask))
             labels.append(f"({chr(98 + i)}) {s.name}  K={r.K:.0f}%")
             records.append(r.record())
-        masks = [viz.mask_heatmap(np.zeros(x.shape[:2] if modality == "camera" else x.shape[1:], np.float32))]
-        masks += [viz.mask_heatmap(ck.replay(x, rec["params"]).mask) for rec in records[-len(specs):]]
         fig = viz.grid(tiles, labels, cols)
         mfig = viz.grid(masks, [f"M {lab}" for lab in labels], cols)
         for name, img in ((f"catalog_{modality}.png", fig), (f"catalog_{modality}_masks.png", mfig)):
