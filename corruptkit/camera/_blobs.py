@@ -214,18 +214,22 @@ def bump(rho2: np.ndarray, scale: float) -> np.ndarray:
 
 
 def solve_scale(
-    K_at: Callable[[float], float],
+    mode: type,
+    blobs: list[dict[str, float]],
+    shape: tuple[int, ...],
+    field: Callable[[np.ndarray, float, np.ndarray], np.ndarray],
     *,
     rng: np.random.Generator,
     K_target: float | None,
-    train_K: tuple[float, float],
     scale_max: float,
-    mode: str,
 ) -> float:
     """Draw the target (training range when ``K_target`` is None) and solve the blob scale for it.
 
     Args:
-        K_at: scale -> K (percent) on the lattice, monotone non-decreasing.
+        mode: the registered mode class (its catalog ``spec`` and ``qualified`` name).
+        blobs: the mode's drawn blobs; ``shape`` the frame's (H, W, ...).
+        field: (squared radii at scale 1, scale, peaks) -> the mask field on the lattice; K is
+            monotone non-decreasing in the scale.
         scale_max: the largest scale the mode allows.
 
     Returns:
@@ -234,12 +238,17 @@ def solve_scale(
     Raises:
         SeverityError: the target is beyond what ``scale_max`` reaches on this frame.
     """
+    lattice, rho2, peaks = blob_geometry(blobs, shape[0], shape[1])
+
+    def K_at(scale: float) -> float:
+        return lattice.K(field(rho2, scale, peaks))
+
     K_max = K_at(scale_max)
-    K = draw_target(train_K, rng, K_target, feasible=(0.0, max(0.0, K_max - 0.1)))
+    K = draw_target(mode.spec.train_K, rng, K_target, feasible=(0.0, max(0.0, K_max - 0.1)))
     if K <= 0.0:
         return 0.0
     if K > K_max + LATTICE_TOL:
-        raise SeverityError(mode, K, (0.0, K_max), why="the blobs cover the frame at their largest scale")
+        raise SeverityError(mode.qualified, K, (0.0, K_max), why="the blobs cover the frame at their largest scale")
     # regula falsi straight in the scale: K(scale) is smooth and saturates, which it handles in
     # ~7 lattice evaluations (solving in scale^2, the blob area, took ~8.5)
-    return solve_strength(K_at, K, 0.0, scale_max, mode=mode, tol=LATTICE_TOL, K_lo=0.0, K_hi=K_max)
+    return solve_strength(K_at, K, 0.0, scale_max, mode=mode.qualified, tol=LATTICE_TOL, K_lo=0.0, K_hi=K_max)

@@ -82,18 +82,9 @@ def _weight8(w: np.ndarray, slot: str, tint: list[float] | None = None) -> np.nd
 class LocalExposurePulse:
     @staticmethod
     def sample(image: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
-        H, W, _ = image.shape
         blobs = draw_spots(rng)
         gamma, gain, tg, tb = rng.uniform(size=4)
-        lattice, rho2, peaks = blob_geometry(blobs, H, W)
-        scale = solve_scale(
-            lambda s: lattice.K(flare_field(rho2, s, peaks)),
-            rng=rng,
-            K_target=K_target,
-            train_K=LocalExposurePulse.spec.train_K,
-            scale_max=SCALE_MAX,
-            mode=LocalExposurePulse.qualified,
-        )
+        scale = solve_scale(LocalExposurePulse, blobs, image.shape, flare_field, rng=rng, K_target=K_target, scale_max=SCALE_MAX)
         return {
             "blobs": blobs,
             "scale": scale,

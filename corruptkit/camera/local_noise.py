@@ -54,20 +54,11 @@ def sigma_lut(shot: float, read: float) -> np.ndarray:
 class LocalNoise:
     @staticmethod
     def sample(image: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
-        H, W, _ = image.shape
         n = int(rng.integers(N_PATCHES[0], N_PATCHES[1] + 1))
         blobs = draw_blobs(rng, n, size=SIZE, aspect=ASPECT, peak=PEAK)
         shot = float(rng.uniform(*SHOT))
         read = float(rng.uniform(*READ))
-        lattice, rho2, peaks = blob_geometry(blobs, H, W)
-        scale = solve_scale(
-            lambda s: lattice.K(noise_mask_field(rho2, s, peaks)),
-            rng=rng,
-            K_target=K_target,
-            train_K=LocalNoise.spec.train_K,
-            scale_max=SCALE_MAX,
-            mode=LocalNoise.qualified,
-        )
+        scale = solve_scale(LocalNoise, blobs, image.shape, noise_mask_field, rng=rng, K_target=K_target, scale_max=SCALE_MAX)
         return {"blobs": blobs, "scale": scale, "shot": shot, "read": read, "noise_seed": new_noise_seed(rng)}
 
     @staticmethod

@@ -52,7 +52,6 @@ def occlusion_mask_field(rho2: np.ndarray, scale: float, peaks: np.ndarray) -> n
 class LocalOcclusion:
     @staticmethod
     def sample(image: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
-        H, W, _ = image.shape
         n = int(rng.integers(N_OCCLUDERS[0], N_OCCLUDERS[1] + 1))
         blobs = draw_blobs(rng, n, size=SIZE, aspect=ASPECT, peak=PEAK)
         for b in blobs:
@@ -60,15 +59,7 @@ class LocalOcclusion:
             k = BRIGHTNESS[0] + value * (BRIGHTNESS[1] - BRIGHTNESS[0])
             b["color"] = [float(k * (g + hue * (m - g))) for g, m in zip(GREY, BROWN)]
             b["darkening"] = float(DARKENING[0] + dark * (DARKENING[1] - DARKENING[0]))
-        lattice, rho2, peaks = blob_geometry(blobs, H, W)
-        scale = solve_scale(
-            lambda s: lattice.K(occlusion_mask_field(rho2, s, peaks)),
-            rng=rng,
-            K_target=K_target,
-            train_K=LocalOcclusion.spec.train_K,
-            scale_max=SCALE_MAX,
-            mode=LocalOcclusion.qualified,
-        )
+        scale = solve_scale(LocalOcclusion, blobs, image.shape, occlusion_mask_field, rng=rng, K_target=K_target, scale_max=SCALE_MAX)
         return {"blobs": blobs, "scale": scale, "noise_seed": new_noise_seed(rng)}
 
     @staticmethod
