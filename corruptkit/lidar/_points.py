@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit.datasets.bev import check_points, encode_bev, estimate_ground_z
+from corruptkit.datasets.bev import check_points, encode_bev, estimate_ground_z, occupancy_of
 from corruptkit.lidar._returns import Appearance, false_points
 from corruptkit.rng import make_rng
 
@@ -62,6 +62,18 @@ def uniform16(n: int, seed: Any) -> np.ndarray:
     """n uniform uint16 values from ``seed`` (raw PCG64 output: ~5x faster than ``rng.random``)."""
     raw = make_rng(seed).bit_generator.random_raw((n + 3) // 4)
     return raw.view(np.uint16)[:n]
+
+
+def drop_returns(bev: np.ndarray, p: float | np.ndarray, seed: Any) -> np.ndarray:
+    """The BEV form of losing returns: a copy of ``bev`` with each occupied cell emptied with
+    probability ``p`` (a scalar, or a (256, 256) per-cell map), decided by the same 16-bit uniforms
+    (:func:`uniform16` of ``seed``) the point variants use."""
+    out = bev.copy()
+    occ = np.flatnonzero(occupancy_of(bev))
+    u = uniform16(occ.size, seed)
+    threshold = np.float32(p * 65536.0) if np.isscalar(p) else p.ravel()[occ] * np.float32(65536.0)
+    out.reshape(2, -1)[:, occ[u < threshold]] = 0.0
+    return out
 
 
 def finish(

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from corruptkit.camera._ops import new_noise_seed, scratch
-from corruptkit.datasets.bev import MAX_RANGE_M, occupancy_of
+from corruptkit.datasets.bev import MAX_RANGE_M
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
 from corruptkit.lidar._grid import grid
@@ -121,11 +121,6 @@ class RangeDropout:
             return _points.finish(pts, keep, p, cells, [seed, _LOOK], _returns.BACKSCATTER, float(params["ground_z"]), mask)
         if beta == 0.0:
             return x.copy(), mask
-        out = x.copy()
-        flat = out.reshape(2, -1)
-        occ = np.flatnonzero(occupancy_of(x))
-        u = _points.uniform16(occ.size, [seed, _DROP])
-        lost = occ[u < mask.ravel()[occ] * np.float32(65536.0)]
-        flat[:, lost] = 0.0
+        out = _points.drop_returns(x, mask, [seed, _DROP])
         _returns.write_cells(out, _backscatter_cells(params, beta, gamma, mask), [seed, _LOOK], _returns.BACKSCATTER)
         return out, mask

@@ -23,7 +23,6 @@ from typing import Any
 import numpy as np
 
 from corruptkit.camera._ops import new_noise_seed
-from corruptkit.datasets.bev import occupancy_of
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
 from corruptkit.lidar._grid import GRID_SIZE, grid
@@ -65,10 +64,6 @@ class SignalDrop:
             return _points.finish(pts, keep, s, cells, [seed, _LOOK], _returns.SPURIOUS, float(params["ground_z"]), mask)
         if s == 0.0:
             return x.copy(), mask
-        out = x.copy()
-        flat = out.reshape(2, -1)
-        occ = np.flatnonzero(occupancy_of(x))
-        lost = occ[_points.uniform16(occ.size, [seed, _DROP]) < np.float32(s * 65536.0)]
-        flat[:, lost] = 0.0
+        out = _points.drop_returns(x, s, [seed, _DROP])
         _returns.write_cells(out, _spurious_cells(params, s), [seed, _LOOK], _returns.SPURIOUS)
         return out, mask
