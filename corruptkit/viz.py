@@ -42,37 +42,30 @@ def _labelled(img: np.ndarray, text: str) -> np.ndarray:
 
 
 def panel(images: Sequence[np.ndarray], labels: Sequence[str], gap: int = 4) -> np.ndarray:
-    """Side-by-side images of equal height, each with a label bar above it."""
+    """Side-by-side images, each with a label bar above it (shorter ones padded black below)."""
     tiles = [_labelled(im, lab) for im, lab in zip(images, labels)]
     h = max(t.shape[0] for t in tiles)
-    spacer = np.full((h, gap, 3), 255, np.uint8)
-    out: list[np.ndarray] = []
-    for i, t in enumerate(tiles):
-        if t.shape[0] < h:
-            t = np.vstack([t, np.zeros((h - t.shape[0], t.shape[1], 3), np.uint8)])
-        out.extend([spacer, t] if i else [t])
-    return np.hstack(out)
+    tiles = [t if t.shape[0] == h else np.vstack([t, np.zeros((h - t.shape[0], t.shape[1], 3), np.uint8)]) for t in tiles]
+    return _join(tiles, gap, axis=1)
 
 
 def grid(images: Sequence[np.ndarray], labels: Sequence[str], cols: int, gap: int = 4) -> np.ndarray:
     """Images of one size in a labelled grid, ``cols`` per row (empty slots are white)."""
     tiles = [_labelled(im, lab) for im, lab in zip(images, labels)]
-    th, tw = tiles[0].shape[:2]
-    blank = np.full((th, tw, 3), 255, np.uint8)
+    blank = np.full_like(tiles[0], 255)
     rows = []
     for r in range(0, len(tiles), cols):
-        row = tiles[r : r + cols] + [blank] * (cols - len(tiles[r : r + cols]))
-        rows.append(panel_row(row, gap))
-    spacer = np.full((gap, rows[0].shape[1], 3), 255, np.uint8)
-    out = []
-    for i, r in enumerate(rows):
-        out.extend([spacer, r] if i else [r])
-    return np.vstack(out)
+        row = tiles[r : r + cols]
+        rows.append(_join(row + [blank] * (cols - len(row)), gap, axis=1))
+    return _join(rows, gap, axis=0)
 
 
-def panel_row(tiles: Sequence[np.ndarray], gap: int) -> np.ndarray:
-    spacer = np.full((tiles[0].shape[0], gap, 3), 255, np.uint8)
+def _join(parts: Sequence[np.ndarray], gap: int, axis: int) -> np.ndarray:
+    """Concatenate along ``axis`` (1: side by side, 0: stacked) with white ``gap``-pixel spacers."""
+    shape = list(parts[0].shape)
+    shape[axis] = gap
+    spacer = np.full(shape, 255, np.uint8)
     out: list[np.ndarray] = []
-    for i, t in enumerate(tiles):
-        out.extend([spacer, t] if i else [t])
-    return np.hstack(out)
+    for i, p in enumerate(parts):
+        out.extend([spacer, p] if i else [p])
+    return np.concatenate(out, axis=axis)
