@@ -44,10 +44,11 @@ global state, which corruptkit never touches.)
 
 from __future__ import annotations
 
-import threading
 from typing import Any
 
 import numpy as np
+
+from corruptkit._kernels import scratch
 
 __all__ = [
     "GRID_SIZE",
@@ -83,19 +84,6 @@ TRANSFUSER_MAX_COUNT = 5
 
 _N_CELLS = GRID_SIZE * GRID_SIZE
 _HALF = GRID_SIZE // 2
-_WORK = threading.local()
-
-
-def _work(slot: str, n: int, dtype: type) -> np.ndarray:
-    """A reusable per-thread 1-D work array of ``n`` elements (contents undefined); never returned."""
-    dt = np.dtype(dtype)
-    pool = _WORK.__dict__
-    buf = pool.get(slot)
-    if buf is None or buf.size < n * dt.itemsize:
-        buf = pool[slot] = np.empty(max(n * dt.itemsize, 1), np.uint8)
-    return buf[: n * dt.itemsize].view(dt)
-
-
 def check_points(points: Any, name: str = "points") -> np.ndarray:
     """Validate a point cloud and return it as C-contiguous float32 (N, 4+).
 
@@ -137,11 +125,11 @@ def _work_cells(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_flat_cells` with the index as intp in a work array (valid until the next call on
     this thread; what ``ufunc.at`` and ``bincount`` take without a conversion). ``keep`` is fresh."""
     n = pts.shape[0]
-    v = np.multiply(pts[:, 0], np.float32(PX_PER_M), out=_work("v", n, np.float32))  # 8 x; rows count down from 255
-    u = np.multiply(pts[:, 1], np.float32(-PX_PER_M), out=_work("u", n, np.float32))
+    v = np.multiply(pts[:, 0], np.float32(PX_PER_M), out=scratch("bev.v", (n,), np.float32))  # 8 x; rows count down from 255
+    u = np.multiply(pts[:, 1], np.float32(-PX_PER_M), out=scratch("bev.u", (n,), np.float32))
     u += np.float32(_HALF)  # 128 - 8 y
-    inside = np.greater_equal(v, 0, out=_work("inside", n, np.bool_))
-    test = _work("test", n, np.bool_)
+    inside = np.greater_equal(v, 0, out=scratch("bev.inside", (n,), np.bool_))
+    test = scratch("bev.test", (n,), np.bool_)
     inside &= np.less(v, GRID_SIZE, out=test)
     inside &= np.greater_equal(u, 0, out=test)
     inside &= np.less(u, GRID_SIZE, out=test)
@@ -150,12 +138,12 @@ def _work_cells(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     # Inside the grid both are non-negative, where truncation is floor; (255 - v) * 256 + u is then
     # computed exactly in float32 (integers below 2^24) and converted once. (mode="clip": np.take
     # with out= is buffered, hence slow, in the default mode="raise"; the indices are in range.)
-    row = np.trunc(np.take(v, keep, out=_work("vk", m, np.float32), mode="clip"), out=_work("vk", m, np.float32))
-    col = np.trunc(np.take(u, keep, out=_work("uk", m, np.float32), mode="clip"), out=_work("uk", m, np.float32))
+    row = np.trunc(np.take(v, keep, out=scratch("bev.vk", (m,), np.float32), mode="clip"), out=scratch("bev.vk", (m,), np.float32))
+    col = np.trunc(np.take(u, keep, out=scratch("bev.uk", (m,), np.float32), mode="clip"), out=scratch("bev.uk", (m,), np.float32))
     row *= np.float32(-GRID_SIZE)
     row += col
     row += np.float32((GRID_SIZE - 1) * GRID_SIZE)
-    flat = _work("flat", m, np.intp)
+    flat = scratch("bev.flat", (m,), np.intp)
     np.copyto(flat, row, casting="unsafe")
     return flat, keep
 
@@ -260,12 +248,12 @@ def encode_bev(
     m = keep.size
     g = _ground(pts, ground_z)
     # one gather of the in-grid rows (whole rows: faster than two strided column gathers)
-    rows = _work("rows", m * pts.shape[1], np.float32).reshape(m, pts.shape[1])
+    rows = scratch("bev.rows", (m * pts.shape[1],), np.float32).reshape(m, pts.shape[1])
     sel = np.take(pts, keep, axis=0, out=rows, mode="clip")
-    h = np.subtract(sel[:, 2], np.float32(g), out=_work("h", m, np.float32))
+    h = np.subtract(sel[:, 2], np.float32(g), out=scratch("bev.h", (m,), np.float32))
     np.maximum(h, np.float32(0.0), out=h)
     # bincount sums its weights in float64; converting them here (exactly) spares it a fresh copy
-    weights = _work("weights", m, np.float64)
+    weights = scratch("bev.weights", (m,), np.float64)
     np.copyto(weights, sel[:, 3])
     top, mean = bev[0], bev[1]
     # numpy >= 2 runs ufunc.at on a 1-D target with 1-D indices through a fast indexed loop.
@@ -273,10 +261,10 @@ def encode_bev(
     # np.add.at accumulates in input order like np.bincount (same float64 sums, bit for bit) but
     # into reused arrays: three fresh grid-sized arrays a call were enough to make the allocator
     # hand memory back to the OS and fault it in again on the next call.
-    counts = _work("counts", _N_CELLS, np.int64)
+    counts = scratch("bev.counts", (_N_CELLS,), np.int64)
     counts[:] = 0
     np.add.at(counts, flat, 1)
-    sums = _work("sums", _N_CELLS, np.float64)
+    sums = scratch("bev.sums", (_N_CELLS,), np.float64)
     sums[:] = 0.0
     np.add.at(sums, flat, weights)
     occupied = counts > 0

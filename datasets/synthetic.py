@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit.camera._ops import normal_field8
+from corruptkit._kernels import normal_field8
 from corruptkit.datasets import bev as _bev
 from corruptkit.datasets._layout import BEV_CLASSES, CAM_CLASSES, ROAD_S, Layout, agent_mesh, layout
 from corruptkit.datasets._mesh import Mesh

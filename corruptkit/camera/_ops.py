@@ -1,101 +1,14 @@
-"""Shared camera kernels: honest blending and fast deterministic noise fields.
-
-Noise is regenerated inside kernels from a ``noise_seed`` stored in params, so params stay small
-JSON while a replay still reproduces every byte (the noise is a pure function of the params).
-"""
+"""Camera-only kernel helpers (channel replication, luma). The shared scratch buffers and noise
+fields live in :mod:`corruptkit._kernels`."""
 
 from __future__ import annotations
 
-import functools
-import threading
-
 import cv2
 import numpy as np
-from scipy.special import ndtri
 
-from corruptkit.rng import make_rng
+from corruptkit._kernels import scratch
 
-__all__ = ["blend", "gaussian_field", "normal_field8", "uniform_field", "luminance", "new_noise_seed", "gray3", "scratch", "random_bytes", "noise_field8"]
-
-
-_SCRATCH = threading.local()
-
-
-def scratch(slot: str, shape: tuple[int, ...], dtype: type | np.dtype) -> np.ndarray:
-    """A reusable per-thread work array (contents undefined) for a kernel's temporaries.
-
-    Frame-sized temporaries allocated afresh on every call cost more in page faults than the
-    arithmetic on them (a 160 x 704 x 3 float32 chain runs 2x slower), so kernels write their
-    intermediates into these and allocate only what they return. Never return a scratch array.
-    """
-    dtype = np.dtype(dtype)
-    n = int(np.prod(shape)) * dtype.itemsize
-    pool = _SCRATCH.__dict__
-    buf = pool.get(slot)
-    if buf is None or buf.size < n:
-        buf = pool[slot] = np.empty(max(n, 1), np.uint8)
-    return buf[:n].view(dtype).reshape(shape)
-
-
-def new_noise_seed(rng: np.random.Generator) -> int:
-    """Draw the seed a kernel will regenerate its noise field from."""
-    return int(rng.integers(0, 2**63 - 1))
-
-
-@functools.cache
-def _normal_lut() -> np.ndarray:
-    # inverse normal CDF at the 65536 uint16 mid-points: a table lookup turns uniform bits into
-    # standard normal samples ~10x faster than numpy's ziggurat at camera sizes
-    u = (np.arange(65536, dtype=np.float64) + 0.5) / 65536.0
-    return ndtri(u).astype(np.float32)
-
-
-def gaussian_field(shape: tuple[int, ...], noise_seed: int) -> np.ndarray:
-    """float32 standard-normal field of ``shape`` (quantised to 16-bit inverse-CDF levels)."""
-    n = int(np.prod(shape))
-    bits = np.frombuffer(make_rng(noise_seed).bytes(2 * n), dtype=np.uint16)
-    return _normal_lut()[bits].reshape(shape)
-
-
-@functools.cache
-def _normal_lut8() -> np.ndarray:
-    # 256 inverse-CDF levels, re-centred and re-scaled to exactly zero mean and unit variance
-    u = (np.arange(256, dtype=np.float64) + 0.5) / 256.0
-    z = ndtri(u)
-    z = (z - z.mean()) / z.std()
-    return z.astype(np.float32).reshape(1, 256, 1)
-
-
-def normal_field8(shape: tuple[int, int, int], noise_seed: int, slot: str | None = None) -> np.ndarray:
-    """float32 standard-normal field of shape (h, w, c), quantised to 256 inverse-CDF levels.
-
-    One random byte per sample through ``cv2.LUT``: about 4x cheaper than :func:`gaussian_field` at
-    camera sizes (0.25 ms against 1.1 ms at 160 x 704 x 3), with tails cut at +-2.9 sigma, which is
-    plenty for image noise that ends up in 8-bit pixels anyway.
-    """
-    n = int(np.prod(shape))
-    bits = np.frombuffer(make_rng(noise_seed).bytes(n), dtype=np.uint8).reshape(shape)
-    if slot is None:
-        return cv2.LUT(bits, _normal_lut8())
-    return cv2.LUT(bits, _normal_lut8(), dst=scratch(slot, shape, np.float32))
-
-
-def random_bytes(n: int, noise_seed: int) -> np.ndarray:
-    """n uniform random bytes (uint8, read-only) from the seed's PCG64 stream.
-
-    Drawn as raw 64-bit words: 4.5x faster than ``Generator.bytes`` (0.08 ms against 0.38 ms for
-    160 x 704 x 3), which is most of the cost of a frame-sized noise field.
-    """
-    words = make_rng(noise_seed).bit_generator.random_raw((n + 7) // 8)
-    return words.view(np.uint8)[:n]
-
-
-def noise_field8(shape: tuple[int, int, int], noise_seed: int, slot: str | None = None) -> np.ndarray:
-    """Like :func:`normal_field8` (256 inverse-CDF levels, unit variance), from :func:`random_bytes`."""
-    bits = random_bytes(int(np.prod(shape)), noise_seed).reshape(shape)
-    if slot is None:
-        return cv2.LUT(bits, _normal_lut8())
-    return cv2.LUT(bits, _normal_lut8(), dst=scratch(slot, shape, np.float32))
+__all__ = ["gray3", "luminance"]
 
 
 def gray3(mask: np.ndarray, slot: str | None = None) -> np.ndarray:
@@ -108,29 +21,6 @@ def gray3(mask: np.ndarray, slot: str | None = None) -> np.ndarray:
     return cv2.cvtColor(mask, cv2.COLOR_GRAY2RGB, dst=scratch(slot, (*mask.shape, 3), mask.dtype))
 
 
-def uniform_field(shape: tuple[int, ...], noise_seed: int) -> np.ndarray:
-    """uint8 uniform field of ``shape`` (read-only), from :func:`random_bytes`."""
-    return random_bytes(int(np.prod(shape)), noise_seed).reshape(shape)
-
-
 def luminance(image: np.ndarray) -> np.ndarray:
     """float32 (H, W) Rec. 601 luma in [0, 1] of a uint8 RGB frame."""
     return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32) * np.float32(1.0 / 255.0)
-
-
-def blend(image: np.ndarray, target: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """``image * (1 - M) + target * M``, rounded to uint8, and bit-identical to ``image`` where M == 0.
-
-    Args:
-        image: (H, W, 3) uint8 clean frame.
-        target: (H, W, 3) float32 or uint8, the fully corrupted appearance.
-        mask: (H, W) float32 in [0, 1].
-    """
-    m = mask[..., None]
-    img = image.astype(np.float32)
-    out = img + (target.astype(np.float32, copy=False) - img) * m
-    out = np.clip(out + 0.5, 0, 255).astype(np.uint8)
-    untouched = mask == 0
-    if untouched.any():
-        out[untouched] = image[untouched]
-    return out

@@ -24,7 +24,8 @@ import cv2
 import numpy as np
 
 from corruptkit.camera._blobs import blob_geometry, bump, check_blobs, draw_blobs, solve_scale
-from corruptkit.camera._ops import gray3, scratch
+from corruptkit._kernels import scratch
+from corruptkit.camera._ops import gray3
 from corruptkit.registry import register_mode
 
 #: Number of spots (inclusive); core sizes (fraction of the diagonal at scale 1), aspect and peak.

@@ -20,7 +20,8 @@ import cv2
 import numpy as np
 
 from corruptkit.camera._blobs import blob_geometry, check_blobs, draw_blobs, plateau, solve_scale
-from corruptkit.camera._ops import gray3, new_noise_seed, noise_field8, scratch
+from corruptkit._kernels import new_noise_seed, noise_field8, scratch
+from corruptkit.camera._ops import gray3
 from corruptkit.registry import register_mode
 
 #: Number of patches (inclusive), sizes (semi-axes, fraction of the frame diagonal at scale 1),

@@ -19,7 +19,8 @@ import cv2
 import numpy as np
 
 from corruptkit.camera._blobs import blob_geometry, check_blobs, draw_blobs, plateau, solve_scale
-from corruptkit.camera._ops import gray3, new_noise_seed, scratch, uniform_field
+from corruptkit._kernels import new_noise_seed, scratch, uniform_field
+from corruptkit.camera._ops import gray3
 from corruptkit.registry import register_mode
 
 #: Number of occluders (inclusive), sizes (fraction of the diagonal at scale 1), aspect, peak alpha.

@@ -24,7 +24,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from corruptkit.camera._ops import scratch
+from corruptkit._kernels import scratch
 from corruptkit.registry import register_mode
 from corruptkit.severity import draw_target, unit_strength
 

@@ -13,7 +13,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from corruptkit.camera._ops import luminance, new_noise_seed, uniform_field
+from corruptkit._kernels import new_noise_seed, uniform_field
+from corruptkit.camera._ops import luminance
 from corruptkit.registry import register_mode
 from corruptkit.severity import draw_target, unit_strength
 

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit.camera._ops import gaussian_field, new_noise_seed
+from corruptkit._kernels import gaussian_field, new_noise_seed
 from corruptkit.datasets.bev import occupancy_of
 from corruptkit.inputs import is_points
 from corruptkit.lidar._grid import GRID_SIZE

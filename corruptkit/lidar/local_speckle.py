@@ -26,7 +26,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from corruptkit.camera._ops import new_noise_seed
+from corruptkit._kernels import new_noise_seed
 from corruptkit.datasets.bev import encode_bev, occupancy_of, point_occupancy
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit.camera._ops import new_noise_seed, scratch
+from corruptkit._kernels import new_noise_seed, scratch
 from corruptkit.datasets.bev import MAX_RANGE_M
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit.camera._ops import new_noise_seed
+from corruptkit._kernels import new_noise_seed
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
 from corruptkit.lidar._grid import GRID_SIZE, grid
