@@ -89,11 +89,17 @@ def _load() -> None:
                 importlib.import_module(f"{pkg_name}.{info.name}")
 
 
+_ORDERED: dict[str, type] = {}
+
+
 def modes() -> dict[str, type]:
-    """All registered modes, qualified name -> mode class, in catalog order."""
+    """All registered modes, qualified name -> mode class, in catalog order (a fresh dict)."""
     _load()
-    order = [s.qualified for s in catalog()]
-    return {q: _REGISTRY[q] for q in sorted(_REGISTRY, key=lambda q: order.index(q) if q in order else len(order))}
+    if len(_ORDERED) != len(_REGISTRY):  # rebuilt only when a mode has registered since
+        order = {s.qualified: i for i, s in enumerate(catalog())}
+        _ORDERED.clear()
+        _ORDERED.update((q, _REGISTRY[q]) for q in sorted(_REGISTRY, key=lambda q: order.get(q, len(order))))
+    return dict(_ORDERED)
 
 
 def validator(modality: str) -> Callable[[Any], np.ndarray]:
@@ -113,9 +119,10 @@ def resolve_name(name: object) -> str:
     """
     if not isinstance(name, str):
         raise TypeError(f"mode must be a string such as 'camera/motion_blur'; got {type(name).__name__} {name!r}")
-    registered = modes()
-    if name in registered:
+    _load()
+    if name in _REGISTRY:
         return name
+    registered = modes()
     bare = name.split("/", 1)[-1]
     prefix = name.split("/", 1)[0] if "/" in name else None
     hits = [
@@ -135,4 +142,4 @@ def resolve_name(name: object) -> str:
 
 def get_mode(name: object) -> type:
     """The registered mode class for a (possibly bare) name; see :func:`resolve_name`."""
-    return modes()[resolve_name(name)]
+    return _REGISTRY[resolve_name(name)]
