@@ -35,6 +35,9 @@ class ModeSpec:
         hard: whether the mode belongs to the Phase 4 hard mix.
         mask_meaning: what a value of the damage mask M means physically for this mode.
         reachable_note: where the reachable K range differs from the paper's, why (else empty).
+        levels: five benchmark severities K1..K5 (percent), rising, for ``level=1..5``.
+        departure: where the physically grounded fault departs from the paper's literal text,
+            one line why (else empty).
     """
 
     qualified: str
@@ -50,10 +53,13 @@ class ModeSpec:
     hard: bool
     mask_meaning: str
     reachable_note: str = ""
+    levels: tuple[float, ...] = ()
+    departure: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["train_K"] = list(self.train_K)
+        d["levels"] = list(self.levels)
         return d
 
 
@@ -78,6 +84,8 @@ def _read_table(modality: str) -> list[ModeSpec]:
                 hard=bool(row["hard"]),
                 mask_meaning=row["mask_meaning"],
                 reachable_note=row.get("reachable_note", ""),
+                levels=tuple(float(v) for v in row.get("levels", ())),
+                departure=row.get("departure", ""),
             )
         )
     return specs

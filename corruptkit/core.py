@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from corruptkit.params import check_params
 from corruptkit.registry import get_mode, validator
 from corruptkit.rng import fresh_seed, make_rng
 from corruptkit.severity import K_TOLERANCE, check_K, severity_of
@@ -148,6 +149,9 @@ def replay(x: np.ndarray, params: dict[str, Any]) -> Corruption:
         raise TypeError(f"params must be a dict from Corruption.params (with a 'mode' key); got {type(params).__name__}")
     cls = get_mode(params["mode"])
     x = validator(cls.spec.modality)(x)
+    schema = getattr(cls, "params_schema", None)
+    if schema is not None:  # the mode's declared params table (corruptkit.params), checked once
+        check_params(params, schema)
     params = normalise_params(params)
     try:
         data, mask, extras = _run(cls, x, params)
