@@ -1,6 +1,6 @@
 """``corruptkit render``: corrupt one frame and write pictures plus a JSON record.
 
-    corruptkit render --mode MODE [--K 0.6 | --K 60%] [--input PATH] [--seed N] [--out DIR] [--json]
+    corruptkit render --mode MODE [--K 0.6 | --K 60% | --level 3] [--input PATH] [--seed N] [--out DIR] [--json]
     corruptkit render --catalog [--input PATH] [--seed N] [--out DIR]
 
 Without ``--input`` the built-in synthetic scene (seed 0) is used: camera modes act on its camera
@@ -61,13 +61,14 @@ def _pictures(x: np.ndarray, r: Any) -> dict[str, np.ndarray]:
 @click.command("render")
 @click.option("--mode", "mode", default=None, help="Mode name: camera/<name>, lidar/<name>, or a unique bare name.")
 @click.option("--K", "K", type=KType(), default=None, help="Target severity: a fraction (0.6) or a percentage (60%). Default: drawn from the training range.")
+@click.option("--level", "level", type=click.IntRange(1, 5), default=None, help="Benchmark level 1-5 (the catalog's levels table) instead of --K.")
 @click.option("--input", "input_path", default=None, help="An image, point cloud, or recording folder. Default: the built-in synthetic scene.")
 @click.option("--seed", type=click.IntRange(min=0), default=None, help="Seed of the parameter draw (default: fresh, recorded).")
 @click.option("--out", "out", default="render-out", show_default=True, type=click.Path(file_okay=False), help="Output folder.")
 @click.option("--json", "as_json", is_flag=True, help="Print only the JSON record on stdout.")
 @click.option("--catalog", "catalog_fig", is_flag=True, help="Draw every mode of both modalities on one frame.")
 @runtime_errors
-def render(mode: str | None, K: float | None, input_path: str | None, seed: int | None, out: str, as_json: bool, catalog_fig: bool) -> None:
+def render(mode: str | None, K: float | None, level: int | None, input_path: str | None, seed: int | None, out: str, as_json: bool, catalog_fig: bool) -> None:
     """Corrupt one frame; write the corrupted frame, the mask heat map, a clean | corrupted | mask
     panel (PNG) and the JSON record (mode, K_target, K, seed, params)."""
     import corruptkit as ck
@@ -77,6 +78,8 @@ def render(mode: str | None, K: float | None, input_path: str | None, seed: int 
         return
     if mode is None:
         raise click.UsageError("give --mode MODE (see `corruptkit catalog`) or --catalog")
+    if K is not None and level is not None:
+        raise click.UsageError("give --K or --level, not both")
     try:
         cls = ck.get_mode(mode)
     except ValueError as exc:
@@ -86,7 +89,10 @@ def render(mode: str | None, K: float | None, input_path: str | None, seed: int 
     modality = cls.spec.modality
     use_points = modality == "lidar" and input_path is not None and frame.points is not None and _points_variant(cls)
     x = frame.points if use_points else _input_for(frame, modality, source)
-    r = ck.corrupt(x, cls.qualified, K=K, seed=seed)
+    try:
+        r = ck.corrupt(x, cls.qualified, K=K, seed=seed, level=level)
+    except ck.SeverityError as exc:
+        raise exc.with_context(frame=getattr(frame, "frame_id", None) if input_path else None) from None
     os.makedirs(out, exist_ok=True)
     stem = Path(out) / r.mode.replace("/", "_")
     pics = _pictures(frame.bev()[0] if use_points else x, r)
@@ -97,7 +103,7 @@ def render(mode: str | None, K: float | None, input_path: str | None, seed: int 
     if use_points:
         files["cloud"] = f"{stem}_corrupted.ply"
         _write_cloud(files["cloud"], r.data)
-    record = {**r.record(), "input": input_path, "files": files}
+    record = {**r.record(), "level": level, "input": input_path, "files": files}
     files["record"] = f"{stem}.json"
     atomic_write(files["record"], json.dumps(record, indent=2).encode())
     if as_json:

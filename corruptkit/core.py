@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from corruptkit.errors import SeverityError
+from corruptkit.levels import level_K
 from corruptkit.params import check_params
 from corruptkit.registry import get_mode, validator
 from corruptkit.rng import fresh_seed, make_rng
@@ -80,6 +82,7 @@ def corrupt(
     *,
     seed: int | None = None,
     rng: np.random.Generator | None = None,
+    level: int | None = None,
 ) -> Corruption:
     """Corrupt one frame with one mode.
 
@@ -87,20 +90,29 @@ def corrupt(
         x: a camera frame, uint8 (H, W, 3); or a LiDAR BEV, float32 (2, 256, 256); or a LiDAR
             point cloud, float32 (N, 4+).
         mode: ``"camera/<name>"`` / ``"lidar/<name>"``, or a bare name where unique.
-        K: target severity in percent (``60.0``); None draws K uniformly from the mode's training range.
+        K: target severity in percent (``60.0`` or ``"60%"``; a bare number is always percent); None
+            draws K uniformly from the mode's training range.
         seed: seed of the parameter draw; a fresh one is drawn (and recorded) when both ``seed`` and
             ``rng`` are None.
         rng: a ``numpy.random.Generator`` to draw from instead of ``seed``.
+        level: a benchmark level 1-5 instead of ``K``: the target is the catalog's ``levels[level - 1]``
+            (:mod:`corruptkit.levels`); with one seed, rising levels grow the same damage.
 
     Returns:
         Corruption: data, mask, K, K_target, mode, modality, scope, params, seed.
 
     Raises:
-        TypeError / ValueError: bad input, unknown or ambiguous mode, K not a number in [0, 100].
-        SeverityError: K is outside what the mode can reach on this frame (the message gives the range).
+        TypeError / ValueError: bad input, unknown or ambiguous mode, K not a number in [0, 100],
+            ``level`` not in 1-5, or both ``K`` and ``level`` given.
+        SeverityError: K is outside what the mode can reach on this frame (the message gives the range,
+            and the level where one was asked for).
     """
     cls = get_mode(mode)
     x = validator(cls.spec.modality)(x)
+    if level is not None:
+        if K is not None:
+            raise ValueError(f"give K or level, not both; got K={K!r} and level={level!r}")
+        K = level_K(cls.qualified, level)
     K_target = None if K is None else check_K(K)
     if rng is None:
         if seed is None:
@@ -111,7 +123,12 @@ def corrupt(
         rng = make_rng(seed)
     elif not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator; got {type(rng).__name__}")
-    params = cls.sample(x, rng=rng, K_target=K_target)
+    try:
+        params = cls.sample(x, rng=rng, K_target=K_target)
+    except SeverityError as exc:
+        if level is None:
+            raise
+        raise exc.with_context(level=level) from None
     params = normalise_params({"mode": cls.qualified, **params})
     data, mask, extras = _run(cls, x, params)
     K_achieved = severity_of(mask)

@@ -32,10 +32,21 @@ def severity_of(mask: np.ndarray) -> float:
 def check_K(K: object, name: str = "K") -> float:
     """Validate a requested severity in percent and return it as float.
 
+    ``K`` is a number in percent (``60.0``) or a string with a percent sign (``"60%"``), as on the
+    command line; a bare number is always read as percent, never as a fraction.
+
     Raises:
-        TypeError: ``K`` is not a real number.
-        ValueError: ``K`` is NaN, infinite, or outside [0, 100].
+        TypeError: ``K`` is not a real number (or a string without a ``%`` sign).
+        ValueError: ``K`` is NaN, infinite, or outside [0, 100], or a ``"..%"`` string that is no number.
     """
+    if isinstance(K, str):
+        text = K.strip()
+        if not text.endswith("%"):
+            raise TypeError(f"{name} must be a number in percent (60.0) or a string such as '60%'; got {K!r}")
+        try:
+            K = float(text[:-1])
+        except ValueError:
+            raise ValueError(f"{name} must be a percentage such as '60%'; got {K!r}") from None
     if isinstance(K, bool) or not isinstance(K, (int, float, np.integer, np.floating)):
         raise TypeError(f"{name} must be a number in percent (0-100); got {type(K).__name__} {K!r}")
     Kf = float(K)
