@@ -87,8 +87,8 @@ def head_calibration(runs: Path, scenes: Any, seed: int = 0, modalities: tuple[s
     from corruptkit.torch.losses import resize_mask
     from corruptkit.torch.config import configs
     from corruptkit.torch.model import VGSAF, pool_variance
-    from corruptkit.torch.train_perception import EXPERT_NORMALISERS
-    from corruptkit.torch.train_state import load_checkpoint
+    from corruptkit.torch.train.perception import EXPERT_NORMALISERS
+    from corruptkit.torch.train.state import load_checkpoint
 
     heads = {"camera": ("V_seg", "V_dep"), "lidar": ("V_bev", "V_det")}
     out: dict[str, Any] = {}
@@ -140,10 +140,10 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from corruptkit.torch.config import configs
-    from corruptkit.torch.eval_data import EvalScenes
+    from corruptkit.torch.evaluate.data import EvalScenes
     from corruptkit.torch.evaluate import EvalSettings, evaluate
     from corruptkit.torch.train import TrainSettings, scene_seeds, train
-    from corruptkit.torch.train_data import SceneSet
+    from corruptkit.torch.train.data import SceneSet
 
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()

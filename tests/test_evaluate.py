@@ -17,12 +17,12 @@ torch.set_num_threads(1)
 
 import corruptkit as ck  # noqa: E402
 from corruptkit.torch.config import ATTENTION_CONFIGS  # noqa: E402
-from corruptkit.torch.eval_data import EvalScenes, RouteViews, tertile  # noqa: E402
-from corruptkit.torch.eval_plot import Series, bar_plot, line_plot, nice_ticks  # noqa: E402
+from corruptkit.torch.evaluate.data import EvalScenes, RouteViews, tertile  # noqa: E402
+from corruptkit.torch.evaluate.plot import Series, bar_plot, line_plot, nice_ticks  # noqa: E402
 from corruptkit.torch.evaluate import TRAIN_K_MAX, EvalSettings, claims, evaluate  # noqa: E402
 from corruptkit.torch.model import VGSAF  # noqa: E402
-from corruptkit.torch.train_schedule import make_optimizer, make_scheduler  # noqa: E402
-from corruptkit.torch.train_state import save_checkpoint, torch_generator  # noqa: E402
+from corruptkit.torch.train.schedule import make_optimizer, make_scheduler  # noqa: E402
+from corruptkit.torch.train.state import save_checkpoint, torch_generator  # noqa: E402
 
 MODES = [s.qualified for s in ck.catalog()]
 

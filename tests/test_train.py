@@ -21,9 +21,9 @@ from click.testing import CliRunner  # noqa: E402
 from corruptkit.torch.config import configs  # noqa: E402
 from corruptkit.torch.model import VGSAF  # noqa: E402
 from corruptkit.torch.train import TrainSettings, scene_seeds, train  # noqa: E402
-from corruptkit.torch.train_data import SceneSet  # noqa: E402
-from corruptkit.torch.train_schedule import batchnorm_layers, paper_epoch, phase_epochs  # noqa: E402
-from corruptkit.torch.train_state import load_checkpoint  # noqa: E402
+from corruptkit.torch.train.data import SceneSet  # noqa: E402
+from corruptkit.torch.train.schedule import batchnorm_layers, paper_epoch, phase_epochs  # noqa: E402
+from corruptkit.torch.train.state import load_checkpoint  # noqa: E402
 
 CFG = configs["tiny"]
 
@@ -237,7 +237,7 @@ def test_cli_usage_errors(tmp_path) -> None:
 def test_training_from_shards(tmp_path) -> None:
     from corruptkit.shards.generate import generate
     from corruptkit.shards.plan import GenerateConfig
-    from corruptkit.torch.train_shards import ShardViews
+    from corruptkit.torch.train.shards import ShardViews
 
     generate(GenerateConfig(source="synthetic", split="train", n=3, seed=1, phase=2, with_clean=True), tmp_path / "shards", progress=False)
     views = ShardViews(tmp_path / "shards", "lidar", CFG, limit=2)

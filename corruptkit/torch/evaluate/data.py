@@ -3,7 +3,7 @@ route-persistent corrupted views.
 
 - :class:`EvalScenes`: ``routes`` routes of ``frames`` consecutive frames each, from the evaluation
   seed pool of :mod:`corruptkit.protocol` (disjoint from every training pool); items as
-  :func:`corruptkit.torch.train_data.scene_item`.
+  :func:`corruptkit.torch.train.data.scene_item`.
 - :class:`RouteViews`: route-persistent corrupted views (one mode and parameter set per route,
   :func:`corruptkit.protocol.persistent_route`) of a catalog mode in its upper severity tertile
   (:func:`tertile`), or of the protocol's generic uniform / elliptical masks at a requested K.
@@ -22,7 +22,8 @@ import torch
 import corruptkit as ck
 from corruptkit.rng import make_rng
 from corruptkit.torch.config import VGSAFConfig
-from corruptkit.torch.train_data import scene_item
+from corruptkit.torch.train.data import scene_item
+from corruptkit.torch.train.settings import scene_seeds
 
 __all__ = ["EvalScenes", "RouteViews", "View", "tertile"]
 
@@ -51,8 +52,6 @@ class EvalScenes(torch.utils.data.Dataset):
     def __init__(self, routes: int, frames: int, cfg: VGSAFConfig, *, base: int = 0, route_fn: Any = None) -> None:
         if routes < 1 or frames < 1:
             raise ValueError(f"routes and frames must be >= 1; got {routes} and {frames}")
-        from corruptkit.torch.train import scene_seeds
-
         self.cfg = cfg
         self.route_seeds = scene_seeds("eval", routes, base)
         self.frames = frames

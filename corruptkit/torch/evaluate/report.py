@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from corruptkit.torch.config import ATTENTION_CONFIGS
-from corruptkit.torch.eval_plot import PALETTE, Series, bar_plot, line_plot, side_by_side
+from corruptkit.torch.evaluate.plot import PALETTE, Series, bar_plot, line_plot, side_by_side
 
 __all__ = ["modes_markdown", "curves_markdown", "modes_plot", "attention_plot", "l1_plot", "vwp_plot", "SCENARIO_TITLES"]
 

@@ -32,9 +32,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 import corruptkit as ck
+from corruptkit.fileio import atomic_write, png_bytes
 from corruptkit.torch.config import ATTENTION_CONFIGS
+from corruptkit.torch.evaluate.data import EvalScenes
+from corruptkit.torch.evaluate.report import attention_plot, curves_markdown, l1_plot, modes_markdown, modes_plot, vwp_plot
+from corruptkit.torch.evaluate.suite import forward_all, mode_table, sweep
+from corruptkit.torch.train.experts import load_model
 
 __all__ = ["EvalSettings", "evaluate", "claims", "TRAIN_K_MAX"]
 
@@ -123,7 +129,7 @@ def _spearman(x: list[float], y: list[float]) -> float:
     return float(spearmanr(x, y).statistic)
 
 
-def evaluate(checkpoint_dir: str | Path, out: str | Path, settings: EvalSettings = EvalSettings(), *, progress: bool = True, scenes: Any = None) -> dict[str, Any]:
+def evaluate(checkpoint_dir: str | Path, out: str | Path, settings: EvalSettings = EvalSettings(), *, progress: bool = True, scenes: EvalScenes | None = None) -> dict[str, Any]:
     """Run the whole suite on the fusion run in ``checkpoint_dir`` and write it to ``out``.
 
     Args:
@@ -131,19 +137,11 @@ def evaluate(checkpoint_dir: str | Path, out: str | Path, settings: EvalSettings
         out: output folder (created).
         settings: sizes and seeds.
         progress: progress bars on stderr.
-        scenes: a pre-built :class:`~corruptkit.torch.eval_data.EvalScenes` (default: from settings).
+        scenes: a pre-built :class:`~corruptkit.torch.evaluate.data.EvalScenes` (default: from settings).
 
     Returns:
         the contents of ``evaluation.json``.
     """
-    import torch
-
-    from corruptkit.torch.eval_data import EvalScenes
-    from corruptkit.torch.eval_report import attention_plot, curves_markdown, l1_plot, modes_markdown, modes_plot, vwp_plot
-    from corruptkit.torch.eval_suite import forward_all, mode_table, sweep
-    from corruptkit.torch.train import load_model
-    from corruptkit.torch.train_state import atomic_write, png_bytes
-
     t0 = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -12,7 +12,7 @@ attn_vs_K), on held-out scenes.
   waypoints of ||y^_t - y_t||_1) and V_wp (full setting).
 
 Corruption is route-persistent: all frames of a route share the mode, K target and parameter seed
-(:mod:`corruptkit.torch.eval_data`). Nothing here writes files; :mod:`corruptkit.torch.evaluate` does.
+(:mod:`corruptkit.torch.evaluate.data`). Nothing here writes files; :mod:`corruptkit.torch.evaluate` does.
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ import torch
 
 import corruptkit as ck
 from corruptkit.torch.config import ATTENTION_CONFIGS
-from corruptkit.torch.eval_data import EvalScenes, RouteViews, tertile
-from corruptkit.torch.train_state import Progress
+from corruptkit.torch.evaluate.data import EvalScenes, RouteViews, tertile
+from corruptkit.torch.train.state import Progress
 
 __all__ = ["SCENARIOS", "forward_all", "mode_table", "sweep", "clean_stats"]
 

@@ -2,9 +2,9 @@
 
 - :class:`SceneSet`: a map-style dataset of clean frames from a frame function (by default the
   synthetic scene, ``corruptkit.datasets.synthetic.render``) at a list of seeds. Each frame is rendered
-  once and kept in memory with its targets (:mod:`corruptkit.torch.train_targets`), so an epoch costs
+  once and kept in memory with its targets (:mod:`corruptkit.torch.train.targets`), so an epoch costs
   only the corruption draws.
-- Shards: :mod:`corruptkit.torch.train_shards` gives the same items from Parquet shards, the stored
+- Shards: :mod:`corruptkit.torch.train.shards` gives the same items from Parquet shards, the stored
   corruption of each row being the noisy view.
 - Perception batches come from ``corruptkit.torch.OnlineCorruption`` over a :class:`SceneSet` and
   :func:`corruptkit.torch.data.collate`; fusion batches from :class:`FusionViews`, which applies the
@@ -25,7 +25,7 @@ import torch
 from corruptkit.curriculum import FusionAugmentor
 from corruptkit.torch.config import VGSAFConfig
 from corruptkit.torch.data import collate, mode_id
-from corruptkit.torch.train_targets import camera_targets, lidar_targets
+from corruptkit.torch.train.targets import camera_targets, lidar_targets
 
 __all__ = ["SceneSet", "FusionViews", "perception_batch", "fusion_batch", "default_frame_fn", "TARGET_KEYS"]
 
@@ -49,7 +49,7 @@ def default_frame_fn(camera_size: tuple[int, int]) -> Callable[[int], Any]:
 
 def scene_item(frame: Any, cfg: VGSAFConfig) -> dict[str, Any]:
     """Arrays of one clean frame: ``image`` uint8 (H, W, 3), ``bev`` float32 (2, 256, 256) and all
-    targets at head resolution (see :mod:`corruptkit.torch.train_targets`)."""
+    targets at head resolution (see :mod:`corruptkit.torch.train.targets`)."""
     labels = frame.labels
     missing = [k for k in ("semantics", "depth", "bev_seg", "waypoints", "goal") if k not in labels]
     if missing:

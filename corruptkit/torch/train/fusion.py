@@ -20,11 +20,13 @@ from corruptkit.curriculum import FusionAugmentor
 from corruptkit.torch.config import get_config
 from corruptkit.torch.losses import fusion_loss
 from corruptkit.torch.model import VGSAF
-from corruptkit.torch.train_data import FusionViews, SceneSet, fusion_batch
-from corruptkit.torch.train_loop import EpochInfo, StageJob, run_epochs
-from corruptkit.torch.train_perception import _scenes, epoch_order
-from corruptkit.torch.train_schedule import paper_epoch, schedule
-from corruptkit.torch.train_state import epoch_seed, torch_generator
+from corruptkit.torch.train.data import FusionViews, SceneSet, fusion_batch
+from corruptkit.torch.train.experts import expert_dirs, load_expert
+from corruptkit.torch.train.loop import EpochInfo, StageJob, epoch_order, run_epochs
+from corruptkit.torch.train.scenes import split_scenes
+from corruptkit.torch.train.schedule import paper_epoch, schedule
+from corruptkit.torch.train.settings import TrainSettings
+from corruptkit.torch.train.state import epoch_seed, torch_generator
 
 __all__ = ["train_fusion", "assemble"]
 
@@ -32,7 +34,7 @@ __all__ = ["train_fusion", "assemble"]
 LAMBDA_TB = 0.5
 
 
-def assemble(settings: Any) -> tuple[VGSAF, dict[str, float], dict[str, Any]]:
+def assemble(settings: TrainSettings) -> tuple[VGSAF, dict[str, float], dict[str, Any]]:
     """A VG-SAF with both trained experts loaded and frozen and the normalisers set.
 
     Returns:
@@ -41,8 +43,6 @@ def assemble(settings: Any) -> tuple[VGSAF, dict[str, float], dict[str, Any]]:
     Raises:
         ValueError: the experts were trained with a different model config, or are unfinished.
     """
-    from corruptkit.torch.train import expert_dirs, load_expert
-
     cfg = get_config(settings.config)
     model = VGSAF(cfg, generator=torch_generator(epoch_seed(settings.seed, 0, "init")))
     norms: dict[str, float] = {}
@@ -60,18 +60,18 @@ def assemble(settings: Any) -> tuple[VGSAF, dict[str, float], dict[str, Any]]:
 
 
 def train_fusion(
-    settings: Any,
+    settings: TrainSettings,
     *,
     resume: bool = False,
     progress: bool = True,
     scenes: SceneSet | None = None,
     stop_after_steps: int | None = None,
 ) -> dict[str, Any]:
-    """Train the fusion stage; see the module docstring and ``train.train``."""
+    """Train the fusion stage; see the module docstring and :func:`corruptkit.torch.train.train`."""
     cfg = get_config(settings.config)
     epochs = settings.run_epochs
     if scenes is None:
-        scenes = _scenes(settings, "train", settings.samples, cfg)
+        scenes = split_scenes(settings, "train", settings.samples, cfg)
     model, norms, experts = assemble(settings)
     sched = schedule("fusion")
     corrupt_seed = epoch_seed(settings.seed, 0, "flags") % (2**62)

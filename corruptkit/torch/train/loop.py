@@ -23,17 +23,30 @@ from typing import Any
 import numpy as np
 import torch
 
-from corruptkit.torch.train_schedule import CLIP_NORM, make_optimizer, make_scheduler, paper_epoch
-from corruptkit.torch.train_state import (
+from corruptkit.torch.train.schedule import CLIP_NORM, make_optimizer, make_scheduler, paper_epoch
+from corruptkit.torch.train.state import (
     METRICS,
     MetricsLog,
     Progress,
+    epoch_seed,
     load_checkpoint,
     restore_rng_states,
     save_checkpoint,
+    torch_generator,
 )
 
-__all__ = ["StageJob", "EpochInfo", "run_epochs"]
+__all__ = ["StageJob", "EpochInfo", "epoch_order", "run_epochs"]
+
+
+def epoch_order(seed: int, epoch: int, n: int, batch_size: int) -> list[list[int]]:
+    """Shuffled batches of epoch ``epoch``: a permutation from (seed, epoch) cut into full batches
+    (a last partial batch is dropped, so every step sees ``batch_size`` frames; with fewer than
+    ``batch_size`` samples the epoch is one batch of all of them)."""
+    g = torch_generator(epoch_seed(seed, epoch, "order"))
+    perm = torch.randperm(n, generator=g).tolist()
+    if n < batch_size:
+        return [perm]
+    return [perm[i : i + batch_size] for i in range(0, n - batch_size + 1, batch_size)]
 
 
 @dataclass

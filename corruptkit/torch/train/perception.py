@@ -1,6 +1,6 @@
 """Stage 1: one perception expert under the perception curriculum (Supplementary S6-A, S6-B).
 
-Per epoch e of E (paper epoch ``e * 140 / E``, see :mod:`corruptkit.torch.train_schedule`):
+Per epoch e of E (paper epoch ``e * 140 / E``, see :mod:`corruptkit.torch.train.schedule`):
 
 - Phase 1: single-branch batches; a frame is corrupted with probability p_aug = 0.2 from the Phase 1
   mix (camera signal_drop excluded, LiDAR signal_drop capped at 5 %); loss = the supervised
@@ -29,12 +29,15 @@ from corruptkit.torch.config import get_config
 from corruptkit.torch.data import OnlineCorruption
 from corruptkit.torch.losses import CameraTargets, LidarTargets, camera_perception_loss, lidar_perception_loss
 from corruptkit.torch.model import VGSAF, freeze_batchnorm_stats, split_batch
-from corruptkit.torch.train_data import SceneSet, perception_batch
-from corruptkit.torch.train_loop import EpochInfo, StageJob, run_epochs
-from corruptkit.torch.train_schedule import paper_epoch, schedule
-from corruptkit.torch.train_state import CHECKPOINT, atomic_torch_save, epoch_seed, load_checkpoint, torch_generator
+from corruptkit.torch.train.data import SceneSet, perception_batch
+from corruptkit.torch.train.loop import EpochInfo, StageJob, epoch_order, run_epochs
+from corruptkit.torch.train.scenes import split_scenes
+from corruptkit.torch.train.schedule import paper_epoch, schedule
+from corruptkit.torch.train.settings import TrainSettings
+from corruptkit.torch.train.shards import ShardViews, shard_scenes
+from corruptkit.torch.train.state import CHECKPOINT, atomic_torch_save, epoch_seed, load_checkpoint, torch_generator
 
-__all__ = ["train_perception", "measure_normalisers", "registered_modes", "epoch_order"]
+__all__ = ["train_perception", "measure_normalisers", "registered_modes", "EXPERT_NORMALISERS"]
 
 #: The normaliser names each expert provides (keys of VGSAFFusion.set_normalisers).
 EXPERT_NORMALISERS = {"camera": ("seg_rgb", "dep"), "lidar": ("seg_lid", "det")}
@@ -44,17 +47,6 @@ def registered_modes(modality: str) -> tuple[str, ...]:
     """The catalog modes of ``modality`` that are registered (normally all of them)."""
     have = ck.modes()
     return tuple(s.qualified for s in ck.catalog(modality) if s.qualified in have)
-
-
-def epoch_order(seed: int, epoch: int, n: int, batch_size: int) -> list[list[int]]:
-    """Shuffled batches of epoch ``epoch``: a permutation from (seed, epoch) cut into full batches
-    (a last partial batch is dropped, so every step sees ``batch_size`` frames; with fewer than
-    ``batch_size`` samples the epoch is one batch of all of them)."""
-    g = torch_generator(epoch_seed(seed, epoch, "order"))
-    perm = torch.randperm(n, generator=g).tolist()
-    if n < batch_size:
-        return [perm]
-    return [perm[i : i + batch_size] for i in range(0, n - batch_size + 1, batch_size)]
 
 
 @torch.no_grad()
@@ -94,7 +86,7 @@ def _loss(
 
 
 def train_perception(
-    settings: Any,
+    settings: TrainSettings,
     *,
     resume: bool = False,
     progress: bool = True,
@@ -102,21 +94,19 @@ def train_perception(
     val_scenes: SceneSet | None = None,
     stop_after_steps: int | None = None,
 ) -> dict[str, Any]:
-    """Train the expert of ``settings.modality``; see the module docstring and ``train.train``."""
+    """Train the expert of ``settings.modality``; see the module docstring and :func:`corruptkit.torch.train.train`."""
     cfg = get_config(settings.config)
     modality = settings.modality
     epochs = settings.run_epochs
     if settings.shards:
-        from corruptkit.torch.train_shards import ShardViews, shard_scenes
-
         online: Any = ShardViews(settings.shards, modality, cfg, limit=settings.samples)
         if val_scenes is None:  # the rows after the training rows, clean
             val_scenes = shard_scenes(settings.shards, cfg, limit=settings.val_samples, skip=settings.samples, modality=modality)
     else:
         if scenes is None:
-            scenes = _scenes(settings, "train", settings.samples, cfg)
+            scenes = split_scenes(settings, "train", settings.samples, cfg)
         if val_scenes is None:
-            val_scenes = _scenes(settings, "val", settings.val_samples, cfg)
+            val_scenes = split_scenes(settings, "val", settings.val_samples, cfg)
     model = VGSAF(cfg, generator=torch_generator(epoch_seed(settings.seed, 0, "init")))
     expert = model.camera if modality == "camera" else model.lidar
     sched = schedule("perception")
@@ -196,17 +186,6 @@ def train_perception(
         _rewrite(settings.out, state)
     Path(settings.out, "normalisers.json").write_text(json.dumps(norms, indent=2) + "\n", "utf-8")
     return {**result, "normalisers": norms}
-
-
-def _scenes(settings: Any, split: str, n: int, cfg: Any) -> SceneSet:
-    """Clean scenes of a split: from the shards' frames with ``settings.shards``, else synthetic."""
-    from corruptkit.torch.train import scene_seeds
-
-    if settings.shards:
-        from corruptkit.torch.train_shards import shard_scenes
-
-        return shard_scenes(settings.shards, cfg, limit=n)
-    return SceneSet(scene_seeds(split, n, settings.scene_seed), cfg)
 
 
 def _rewrite(run_dir: str, state: dict[str, Any]) -> None:

@@ -1,4 +1,4 @@
-"""Two-stage training of the VG-SAF reference (Algorithm S1 of the paper).
+"""Settings of a VG-SAF training run and the scene seed pools of its splits.
 
 Stage 1 trains one perception expert per modality under the perception curriculum; Stage 2 trains
 the fusion stage on the two frozen experts under the fusion curriculum::
@@ -15,23 +15,20 @@ fusion stage freezes into the model (eq. vsum).
 
 Scenes: by default the synthetic scene (``corruptkit.datasets.synthetic``) at the training seed pool
 of :mod:`corruptkit.protocol`, rendered once and corrupted on the fly every epoch; ``shards=DIR``
-trains on the corruptions stored in Parquet shards instead (:mod:`corruptkit.torch.train_shards`).
+trains on the corruptions stored in Parquet shards instead (:mod:`corruptkit.torch.train.shards`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from corruptkit.torch.config import get_config
 from corruptkit.torch.losses import DEFAULT_HEATMAP_HET_REDUCTION, HEATMAP_HET_REDUCTIONS
-from corruptkit.torch.train_schedule import paper_total
-from corruptkit.torch.train_state import CHECKPOINT, load_checkpoint
+from corruptkit.torch.train.schedule import paper_total
 
-__all__ = ["TrainSettings", "train", "load_expert", "load_model", "scene_seeds"]
+__all__ = ["TrainSettings", "VAL_OFFSET", "scene_seeds"]
 
 _STAGES = ("perception", "fusion")
 
@@ -124,93 +121,3 @@ def scene_seeds(split: str, n: int, base: int = 0) -> list[int]:
     pool = SeedPool("eval" if split == "eval" else "train", base)
     offset = VAL_OFFSET if split == "val" else 0
     return [pool[offset + i] for i in range(n)]
-
-
-def load_expert(run_dir: str | Path) -> dict[str, Any]:
-    """Read a finished perception run: ``{"modality", "state" (expert state_dict), "normalisers",
-    "settings"}``.
-
-    Raises:
-        FileNotFoundError / ValueError: no checkpoint, not a perception run, or not finished
-            (normalisers missing).
-    """
-    state = load_checkpoint(run_dir)
-    s = state["settings"]
-    if s.get("stage") != "perception":
-        raise ValueError(f"{run_dir}: not a perception run (stage={s.get('stage')!r})")
-    norms = state["extra"].get("normalisers")
-    if not norms:
-        raise ValueError(f"{run_dir}: the perception run has not finished (no normalisers yet); resume it first")
-    return {"modality": s["modality"], "state": state["model"], "normalisers": norms, "settings": s}
-
-
-def load_model(run_dir: str | Path) -> tuple[Any, dict[str, Any]]:
-    """The trained VG-SAF of a fusion run folder (eval mode) and its checkpoint settings."""
-    from corruptkit.torch.model import VGSAF
-
-    state = load_checkpoint(run_dir)
-    s = state["settings"]
-    if s.get("stage") != "fusion":
-        raise ValueError(f"{run_dir}: not a fusion run (stage={s.get('stage')!r}); evaluate the fusion stage's folder")
-    model = VGSAF(s["config"])
-    model.load_state_dict(state["model"])
-    model.freeze_experts()
-    model.eval()
-    return model, {**s, "epoch": state["epoch"], "normalisers": state["extra"].get("normalisers")}
-
-
-def expert_dirs(experts: tuple[str, ...]) -> dict[str, Path]:
-    """Map modality -> perception run folder from ``TrainSettings.experts``.
-
-    Raises:
-        ValueError: the folders do not give exactly one camera and one LiDAR run.
-    """
-    paths = [Path(p) for p in experts]
-    if len(paths) == 1 and not (paths[0] / CHECKPOINT).exists():
-        paths = [paths[0] / "camera", paths[0] / "lidar"]
-    found: dict[str, Path] = {}
-    for p in paths:
-        modality = load_checkpoint(p)["settings"].get("modality")
-        if modality in found:
-            raise ValueError(f"experts: two {modality} runs given ({found[modality]} and {p})")
-        found[modality] = p
-    if set(found) != {"camera", "lidar"}:
-        raise ValueError(f"experts must give one camera and one lidar perception run; got {sorted(found)}")
-    return found
-
-
-def train(
-    settings: TrainSettings,
-    *,
-    resume: bool = False,
-    progress: bool = True,
-    scenes: Any = None,
-    val_scenes: Any = None,
-    stop_after_steps: int | None = None,
-) -> dict[str, Any]:
-    """Run one stage.
-
-    Args:
-        settings: what to train.
-        resume: continue from ``settings.out``'s checkpoint.
-        progress: progress bar on stderr.
-        scenes, val_scenes: pre-built :class:`~corruptkit.torch.train_data.SceneSet` objects to
-            share rendered scenes between stages of one process (default: built from the settings).
-        stop_after_steps: stop after this many steps, as a kill would (tests).
-
-    Returns:
-        dict with ``out``, ``epoch``, ``step``, ``losses`` (this call's step losses), ``seconds``,
-        and for perception ``normalisers``.
-    """
-    out = Path(settings.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "settings.json").write_text(json.dumps(settings.record(), indent=2) + "\n", "utf-8")
-    if settings.stage == "perception":
-        from corruptkit.torch.train_perception import train_perception
-
-        result = train_perception(settings, resume=resume, progress=progress, scenes=scenes, val_scenes=val_scenes, stop_after_steps=stop_after_steps)
-    else:
-        from corruptkit.torch.train_fusion import train_fusion
-
-        result = train_fusion(settings, resume=resume, progress=progress, scenes=scenes, stop_after_steps=stop_after_steps)
-    return {"out": str(out), **result}

@@ -9,7 +9,7 @@ stored, so they are regenerated from the row's source frame (the manifest's sour
   corruption is the noisy view (its mode mix and p_aug are those the shards were generated with, e.g.
   ``--phase 2``); the curriculum still sets the branch layout, loss weights and BatchNorm freeze of
   each epoch.
-- :func:`shard_scenes` gives clean scenes (a :class:`~corruptkit.torch.train_data.SceneSet`) of the
+- :func:`shard_scenes` gives clean scenes (a :class:`~corruptkit.torch.train.data.SceneSet`) of the
   shards' frames, for the fusion stage (whose fault flags the fusion curriculum draws online) and for
   the clean-validation normalisers.
 """
@@ -24,7 +24,7 @@ import torch
 
 from corruptkit.torch.config import VGSAFConfig
 from corruptkit.torch.data import mode_id
-from corruptkit.torch.train_data import TARGET_KEYS, SceneSet, scene_item
+from corruptkit.torch.train.data import TARGET_KEYS, SceneSet, scene_item
 
 __all__ = ["ShardViews", "shard_scenes"]
 
