@@ -7,12 +7,11 @@ JSON while a replay still reproduces every byte (the noise is a pure function of
 from __future__ import annotations
 
 import functools
+import statistics
 import threading
 
 import cv2
 import numpy as np
-from scipy.special import ndtri
-
 from corruptkit.rng import make_rng
 
 __all__ = ["scratch", "new_noise_seed", "gaussian_field", "normal_field8", "random_bytes", "noise_field8", "uniform_field"]
@@ -42,12 +41,23 @@ def new_noise_seed(rng: np.random.Generator) -> int:
     return int(rng.integers(0, 2**63 - 1))
 
 
+def _ndtri(u: np.ndarray) -> np.ndarray:
+    """Inverse standard-normal CDF of ``u`` (float64), from the standard library.
+
+    ``statistics.NormalDist().inv_cdf`` (Wichura's AS241) agrees with ``scipy.special.ndtri``
+    (Cephes) to 2e-15 at the table points and gives byte-identical float32 tables, without importing
+    scipy.special (0.2 s idle, ~1.7 s under load) in every process that corrupts.
+    """
+    inv = statistics.NormalDist().inv_cdf
+    return np.array([inv(v) for v in u.tolist()], np.float64)
+
+
 @functools.cache
 def _normal_lut() -> np.ndarray:
     # inverse normal CDF at the 65536 uint16 mid-points: a table lookup turns uniform bits into
     # standard normal samples ~10x faster than numpy's ziggurat at camera sizes
     u = (np.arange(65536, dtype=np.float64) + 0.5) / 65536.0
-    return ndtri(u).astype(np.float32)
+    return _ndtri(u).astype(np.float32)
 
 
 def gaussian_field(shape: tuple[int, ...], noise_seed: int) -> np.ndarray:
@@ -61,7 +71,7 @@ def gaussian_field(shape: tuple[int, ...], noise_seed: int) -> np.ndarray:
 def _normal_lut8() -> np.ndarray:
     # 256 inverse-CDF levels, re-centred and re-scaled to exactly zero mean and unit variance
     u = (np.arange(256, dtype=np.float64) + 0.5) / 256.0
-    z = ndtri(u)
+    z = _ndtri(u)
     z = (z - z.mean()) / z.std()
     return z.astype(np.float32).reshape(1, 256, 1)
 

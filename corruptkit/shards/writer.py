@@ -9,9 +9,11 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import numpy as np
+
 from corruptkit.fileio import TMP_SUFFIX, atomic_write, remove_stale_temporaries
 
-__all__ = ["TMP_SUFFIX", "atomic_write", "write_shard", "sha256_of", "remove_stale_temporaries"]
+__all__ = ["TMP_SUFFIX", "atomic_write", "write_shard", "rows_to_table", "sha256_of", "remove_stale_temporaries"]
 
 #: Columns whose values repeat (dictionary-encode them); the binary payloads are never dictionary-encoded.
 _DICT_COLUMNS = ["split", "source", "modality", "mode", "scope"]
@@ -28,7 +30,6 @@ def write_shard(final: str | Path, schema: Any, rows: Iterable[dict[str, Any]], 
     Returns:
         the number of rows written.
     """
-    import pyarrow as pa
     import pyarrow.parquet as pq
 
     names = schema.names
@@ -48,15 +49,66 @@ def write_shard(final: str | Path, schema: Any, rows: Iterable[dict[str, Any]], 
             for row in rows:
                 batch.append(row)
                 if len(batch) == row_group_rows:
-                    w.write_table(pa.Table.from_pylist(batch, schema=schema), row_group_size=row_group_rows)
+                    w.write_table(rows_to_table(batch, schema), row_group_size=row_group_rows)
                     count += len(batch)
                     batch = []
             if batch:
-                w.write_table(pa.Table.from_pylist(batch, schema=schema), row_group_size=row_group_rows)
+                w.write_table(rows_to_table(batch, schema), row_group_size=row_group_rows)
                 count += len(batch)
 
     atomic_write(final, write)
     return count
+
+
+_NUMPY_TYPES = {"int64": np.int64, "int32": np.int32, "double": np.float64, "float": np.float32, "uint8": np.uint8}
+
+
+def _column(values: list[Any], field: Any) -> Any:
+    """One Arrow array of ``field``'s type built straight from buffers.
+
+    ``pa.array`` and ``Table.from_pylist`` ask pandas whether each value is a Series, which imports
+    pandas (~3 s of a worker's start-up under load); these buffers hold the same values, so the
+    Parquet bytes are the same.
+    """
+    import pyarrow as pa
+
+    n = len(values)
+    t = field.type
+    validity, nulls = None, 0
+    if field.nullable:
+        valid = np.fromiter((v is not None for v in values), bool, n)
+        nulls = n - int(valid.sum())
+        if nulls:
+            validity = pa.py_buffer(np.packbits(valid, bitorder="little"))
+            values = [v if ok else None for v, ok in zip(values, valid)]
+    elif any(v is None for v in values):
+        raise ValueError(f"column {field.name!r} is not nullable but a row holds None")
+    if pa.types.is_string(t) or pa.types.is_binary(t):
+        cells = [b"" if v is None else v.encode() if isinstance(v, str) else bytes(v) for v in values]
+        offsets = np.zeros(n + 1, np.int64)
+        np.cumsum(np.fromiter(map(len, cells), np.int64, n), out=offsets[1:])
+        if offsets[-1] > np.iinfo(np.int32).max:
+            raise ValueError(f"column {field.name!r}: {offsets[-1]} bytes in one row group; use fewer rows per group")
+        return pa.Array.from_buffers(t, n, [validity, pa.py_buffer(offsets.astype(np.int32)), pa.py_buffer(b"".join(cells))], nulls)
+    if pa.types.is_list(t):
+        lens = np.fromiter(map(len, values), np.int64, n)
+        offsets = np.zeros(n + 1, np.int32)
+        np.cumsum(lens, out=offsets[1:])
+        flat = [x for v in values for x in v]
+        child = _column(flat, pa.field("item", t.value_type, nullable=False))
+        return pa.Array.from_buffers(t, n, [validity, pa.py_buffer(offsets)], nulls, children=[child])
+    dtype = _NUMPY_TYPES.get(str(t))
+    if dtype is None:
+        raise TypeError(f"column {field.name!r}: no buffer encoding for Arrow type {t}")
+    data = np.array([0 if v is None else v for v in values], dtype)
+    return pa.Array.from_buffers(t, n, [validity, pa.py_buffer(data)], nulls)
+
+
+def rows_to_table(rows: list[dict[str, Any]], schema: Any) -> Any:
+    """``pa.Table.from_pylist(rows, schema=schema)`` for the shard column types, without pandas."""
+    import pyarrow as pa
+
+    return pa.Table.from_arrays([_column([r.get(f.name) for r in rows], f) for f in schema], schema=schema)
 
 
 def sha256_of(path: str | Path) -> str:
