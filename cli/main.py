@@ -22,6 +22,8 @@ COMMANDS: dict[str, str] = {
     "verify": "corruptkit.cli.verify:verify",
     "train": "corruptkit.cli.train:train",
     "evaluate": "corruptkit.cli.evaluate:evaluate",
+    "export": "corruptkit.cli.export:export",
+    "score": "corruptkit.cli.score:score",
 }
 
 HELP = {
@@ -33,6 +35,8 @@ HELP = {
     "verify": "Re-render rows from their recipes and check bytes, K, schema and checksums.",
     "train": "Train the VG-SAF reference model (perception or fusion stage).",
     "evaluate": "Evaluate a trained VG-SAF checkpoint on held-out seeds.",
+    "export": "Export corrupted frames per mode and level in KITTI-C / nuScenes-C layout, with masks and params.",
+    "score": "Robustness scores (CE, mCE, RR, mRR) of a model's per-(mode, level) score table.",
 }
 
 
