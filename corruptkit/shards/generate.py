@@ -16,7 +16,13 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
-from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -31,9 +37,9 @@ from corruptkit.shards.manifest import (
 from corruptkit.shards.plan import GenerateConfig, RowMaker, open_frames
 from corruptkit.shards.progress import Progress
 from corruptkit.shards.schema import LAYOUT, arrow_schema
-from corruptkit.shards.writer import remove_stale_temporaries, sha256_of, write_shard
+from corruptkit.shards.writer import remove_stale_temporaries, rows_to_table, sha256_of, write_shard, write_tables
 
-__all__ = ["ENGINES", "build_shard", "generate", "shard_schema"]
+__all__ = ["ENGINES", "build_shard", "build_rows", "generate", "shard_schema"]
 
 ENGINES = ("local", "ray")
 
@@ -66,14 +72,70 @@ def build_shard(config: GenerateConfig | dict[str, Any], j: int, out: str, on_ro
         n = write_shard(path, shard_schema(config, j), maker.rows(config.shard_rows(j), on_row), config.row_group_rows)
     except OSError as exc:
         raise OSError(exc.errno, f"cannot write shard {path}: {exc.strerror or exc}") from None
-    return {"index": j, "name": name, "rows": n, "bytes": path.stat().st_size, "sha256": sha256_of(path)}
+    return _entry(j, name, n, path)
 
 
-def _worker_init() -> None:
+def _entry(j: int, name: str, rows: int, path: Path) -> dict[str, Any]:
+    return {"index": j, "name": name, "rows": rows, "bytes": path.stat().st_size, "sha256": sha256_of(path)}
+
+
+#: This worker process's row makers, by config (a worker builds many row groups of one config).
+_MAKERS: dict[str, RowMaker] = {}
+
+
+def build_rows(config: dict[str, Any], start: int, stop: int) -> Any:
+    """Rows ``start`` to ``stop`` (one row group, inside one shard) of ``config`` as an Arrow table.
+
+    What a local worker process computes; the parent writes the tables of a shard in order, which
+    gives the bytes :func:`build_shard` writes.
+    """
+    key = json.dumps(config, sort_keys=True)
+    maker = _MAKERS.get(key)
+    if maker is None:
+        _MAKERS.clear()
+        maker = _MAKERS[key] = RowMaker(GenerateConfig.from_dict(config))
+    cfg = maker.config
+    schema = shard_schema(cfg, start // cfg.rows_per_shard)
+    return rows_to_table(list(maker.rows(range(start, stop))), schema)
+
+
+def _worker_init(parent_pid: int) -> None:
     # one process per core: keep OpenCV from starting its own thread pool in every worker
     import cv2
 
     cv2.setNumThreads(1)
+    _exit_with_parent(parent_pid)
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """End this worker process as soon as its parent is gone (a SIGKILLed parent cannot stop it).
+
+    Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)``, so the kernel kills the worker with its parent.
+    Everywhere (and for a parent that died before the prctl): a daemon thread blocks on the parent
+    sentinel of :mod:`multiprocessing` (a pipe whose far end closes when the parent dies) and exits
+    the process when it fires.
+    """
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    parent = mp.parent_process()
+
+    def watch() -> None:
+        if parent is not None:
+            from multiprocessing.connection import wait as wait_for
+
+            wait_for([parent.sentinel])
+        else:  # not started by multiprocessing: poll (an orphan is re-parented)
+            while os.getppid() == parent_pid:
+                time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="corruptkit-exit-with-parent", daemon=True).start()
 
 
 #: Lock file of a running generation (readers skip names starting with "_").
@@ -203,23 +265,14 @@ def _generate_locked(config: GenerateConfig, out: Path, workers: int, engine: st
         if count_rows:
             bar.update(entry["rows"])
 
+    groups = row_groups(config, todo)
     if engine == "ray":
         _run_ray(config, todo, out, workers, lambda e: record(e, True))
-    elif workers == 1 or len(todo) <= 1:
+    elif workers == 1 or len(groups) <= 1:
         for j in todo:
             record(build_shard(config, j, str(out), on_row=bar.update), False)
     else:
-        ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx, initializer=_worker_init) as ex:
-            futures = {ex.submit(build_shard, config.to_dict(), j, str(out)) for j in todo}
-            while futures:
-                finished, futures = wait(futures, return_when=FIRST_EXCEPTION)
-                for f in finished:
-                    if f.exception() is not None:
-                        for g in futures:
-                            g.cancel()
-                        raise f.exception()  # type: ignore[misc]
-                    record(f.result(), True)
+        _run_local(config, groups, out, min(workers, len(groups)), lambda e: record(e, False), bar.update)
     rows = sum(s["rows"] for s in manifest["shards"])
     if rows != config.rows or len(manifest["shards"]) != config.shard_count:
         raise RuntimeError(f"{out}: {rows} rows in {len(manifest['shards'])} shards, expected {config.rows} in {config.shard_count}")
@@ -238,6 +291,53 @@ def _generate_locked(config: GenerateConfig, out: Path, workers: int, engine: st
         "engine": engine,
         "workers": workers,
     }
+
+
+def row_groups(config: GenerateConfig, shards: list[int]) -> list[tuple[int, int, int]]:
+    """(shard, first row, end row) of every row group of ``shards``: the unit local workers share,
+    so two workers both have work even when the dataset is a single shard."""
+    G = config.row_group_rows
+    out = []
+    for j in shards:
+        rows = config.shard_rows(j)
+        out += [(j, r, min(r + G, rows.stop)) for r in range(rows.start, rows.stop, G)]
+    return out
+
+
+def _run_local(config: GenerateConfig, groups: list[tuple[int, int, int]], out: Path, workers: int,
+               record: Callable[[dict[str, Any]], None], on_row: Callable[[int], None]) -> None:
+    """Row groups computed by ``workers`` spawned processes; this process writes each shard's groups
+    in order (a window of 2 groups per worker in flight), so memory stays at a few row groups."""
+    cfg = config.to_dict()
+    ctx = mp.get_context("spawn")
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),))
+    pending: deque[Future[Any]] = deque()
+    queue = iter(groups)
+
+    def top_up() -> None:
+        while len(pending) < 2 * workers and (g := next(queue, None)) is not None:
+            pending.append(ex.submit(build_rows, cfg, g[1], g[2]))
+
+    def tables(count: int) -> Iterator[Any]:
+        for _ in range(count):
+            table = pending.popleft().result()
+            top_up()
+            on_row(table.num_rows)
+            yield table
+
+    try:
+        top_up()
+        names = config.shard_names()
+        for j in dict.fromkeys(g[0] for g in groups):
+            path = out / names[j]
+            count = sum(1 for g in groups if g[0] == j)
+            try:
+                n = write_tables(path, shard_schema(config, j), tables(count), config.row_group_rows)
+            except OSError as exc:
+                raise OSError(exc.errno, f"cannot write shard {path}: {exc.strerror or exc}") from None
+            record(_entry(j, names[j], n, path))
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
 
 
 def _run_ray(config: GenerateConfig, todo: list[int], out: Path, workers: int, record: Any) -> None:

@@ -5,7 +5,7 @@ kill at any moment leaves either the old state or the new one."""
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -13,7 +13,7 @@ import numpy as np
 
 from corruptkit.fileio import TMP_SUFFIX, atomic_write, remove_stale_temporaries
 
-__all__ = ["TMP_SUFFIX", "atomic_write", "write_shard", "rows_to_table", "sha256_of", "remove_stale_temporaries"]
+__all__ = ["TMP_SUFFIX", "atomic_write", "write_shard", "write_tables", "rows_to_table", "sha256_of", "remove_stale_temporaries"]
 
 #: Columns whose values repeat (dictionary-encode them); the binary payloads are never dictionary-encoded.
 _DICT_COLUMNS = ["split", "source", "modality", "mode", "scope"]
@@ -26,6 +26,27 @@ def write_shard(final: str | Path, schema: Any, rows: Iterable[dict[str, Any]], 
     """Write ``rows`` (dicts of column values) to the Parquet file ``final`` atomically.
 
     Rows are buffered one row group at a time, so memory stays at one row group.
+
+    Returns:
+        the number of rows written.
+    """
+    return write_tables(final, schema, _row_groups(rows, schema, row_group_rows), row_group_rows)
+
+
+def _row_groups(rows: Iterable[dict[str, Any]], schema: Any, row_group_rows: int) -> Iterator[Any]:
+    batch: list[dict[str, Any]] = []
+    for row in rows:
+        batch.append(row)
+        if len(batch) == row_group_rows:
+            yield rows_to_table(batch, schema)
+            batch = []
+    if batch:
+        yield rows_to_table(batch, schema)
+
+
+def write_tables(final: str | Path, schema: Any, tables: Iterable[Any], row_group_rows: int) -> int:
+    """Write Arrow tables of ``schema`` (one row group each, from :func:`rows_to_table`) to the Parquet
+    file ``final`` atomically; the same bytes as :func:`write_shard` of their rows.
 
     Returns:
         the number of rows written.
@@ -45,16 +66,9 @@ def write_shard(final: str | Path, schema: Any, rows: Iterable[dict[str, Any]], 
             use_dictionary=[c for c in _DICT_COLUMNS if c in names],
             write_statistics=[c for c in _STAT_COLUMNS if c in names],
         ) as w:
-            batch: list[dict[str, Any]] = []
-            for row in rows:
-                batch.append(row)
-                if len(batch) == row_group_rows:
-                    w.write_table(rows_to_table(batch, schema), row_group_size=row_group_rows)
-                    count += len(batch)
-                    batch = []
-            if batch:
-                w.write_table(rows_to_table(batch, schema), row_group_size=row_group_rows)
-                count += len(batch)
+            for table in tables:
+                w.write_table(table, row_group_size=row_group_rows)
+                count += table.num_rows
 
     atomic_write(final, write)
     return count

@@ -1,0 +1,87 @@
+"""Local worker processes of ``generate``: they share row groups (so a one-shard run uses them too),
+write the bytes one process writes, and die with their parent (kill -9 leaves no orphan)."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from corruptkit.shards import GenerateConfig, generate
+from corruptkit.shards.generate import row_groups
+
+
+def _shas(folder: Path) -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.glob("*.parquet"))}
+
+
+def test_row_groups_cover_every_row_of_every_shard_once():
+    cfg = GenerateConfig(source="synthetic", split="train", n=50, seed=1, phase=3, rows_per_shard=40, row_group_rows=16)
+    groups = row_groups(cfg, [0, 2])
+    assert groups == [(0, 0, 16), (0, 16, 32), (0, 32, 40), (2, 80, 96), (2, 96, 100)]
+
+
+def test_one_shard_run_with_two_workers_writes_the_bytes_of_one_worker(tmp_path):
+    # 2 x 20 rows in one shard of 3 row groups: the workers share the groups of the single shard
+    cfg = GenerateConfig(source="synthetic", split="train", n=20, seed=3, phase=4, row_group_rows=16,
+                         modalities=("camera", "lidar"))
+    assert cfg.shard_count == 1 and len(row_groups(cfg, [0])) == 3
+    one = generate(cfg, tmp_path / "one", workers=1, progress=False)
+    two = generate(cfg, tmp_path / "two", workers=2, progress=False)
+    assert one["rows"] == two["rows"] == 40
+    assert _shas(tmp_path / "one") == _shas(tmp_path / "two")
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state not in ("Z", "X")  # a zombie has exited (nothing reaps orphans in some containers)
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to find the worker processes")
+def test_kill_9_of_the_parent_ends_its_workers_within_seconds(tmp_path):
+    cmd = [sys.executable, "-c", "from corruptkit.cli.main import main; main()", "generate", "--source", "synthetic",
+           "--split", "train", "--n", "400", "--phase", "3", "--seed", "5", "--workers", "2", "--no-progress",
+           "--out", str(tmp_path / "out")]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 120
+        workers: list[int] = []
+        while time.time() < deadline and proc.poll() is None:
+            workers = [k for k in _children(proc.pid)
+                       if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes().replace(b"\0", b" ")]
+            if len(workers) == 2:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None and len(workers) == 2, "the two workers never started"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        deadline = time.time() + 10
+        while time.time() < deadline and any(_alive(w) for w in workers):
+            time.sleep(0.05)
+        assert not [w for w in workers if _alive(w)], "workers outlived their killed parent"
+    finally:
+        for w in _children(proc.pid) if proc.poll() is None else []:
+            os.kill(w, signal.SIGKILL)
+        if proc.poll() is None:
+            proc.kill()
