@@ -1,6 +1,7 @@
 # The two commands of the README:
 #   make demo   set up (.venv, system packages) and run the main job on the built-in synthetic scene
-#   make test   set up (.venv with test, torch and ray extras) and run the whole test suite
+#   make test   set up (.venv with test, torch and ray extras), lint (ruff), type-check (mypy on
+#               corruptkit/ without torch; config in pyproject.toml) and run the whole test suite
 VENV ?= .venv
 OUT ?= demo-out
 BIN = $(VENV)/bin
@@ -17,6 +18,8 @@ demo: setup-demo
 	VENV=$(VENV) OUT=$(OUT) scripts/demo.sh
 
 test: setup-test
+	$(BIN)/ruff check .
+	$(BIN)/mypy
 	$(BIN)/pytest -q
 
 bench: setup-test
@@ -24,4 +27,4 @@ bench: setup-test
 	$(BIN)/python benchmarks/run_all.py
 
 clean:
-	rm -rf $(OUT) .pytest_cache .hypothesis
+	rm -rf $(OUT) .pytest_cache .hypothesis .mypy_cache .ruff_cache

@@ -12,9 +12,12 @@ from dataclasses import asdict, dataclass
 from importlib import resources
 from typing import Any
 
-__all__ = ["ModeSpec", "catalog", "spec", "curriculum_constants", "MODALITIES"]
+__all__ = ["ModeSpec", "catalog", "spec", "curriculum_constants", "MODALITIES", "INPUT_FORMS"]
 
 MODALITIES: tuple[str, ...] = ("camera", "lidar")
+#: The input forms a mode of each modality may accept (catalog field ``inputs``): a camera frame
+#: uint8 (H, W, 3); a LiDAR BEV float32 (2, 256, 256) or point cloud float32 (N, 4+).
+INPUT_FORMS: dict[str, tuple[str, ...]] = {"camera": ("image",), "lidar": ("bev", "points")}
 
 
 @dataclass(frozen=True)
@@ -24,7 +27,12 @@ class ModeSpec:
     Attributes:
         qualified: ``"<modality>/<name>"``, the name the registry knows the mode by.
         modality: ``"camera"`` or ``"lidar"``.
-        id: the mode's number in the paper's tables (1-based, per modality).
+        id: the mode's number in the paper's tables (1-based, per modality); it enters random-stream
+            keys (:mod:`corruptkit.rng`), so it never changes.
+        mode_id: the stable identifier of the row, ``"<modality>.<name at first release>"``
+            (``"camera.signal_drop"``), unique across modalities. A renamed mode keeps its mode_id;
+            a removed mode's mode_id is never reused. Records and tools that must survive renames
+            key on it.
         name: the mode's full name, e.g. ``"local_exposure_pulse"``.
         short_name: the paper's shortened name, e.g. ``"local_exp"``.
         analogue: the real-world failure it models.
@@ -38,6 +46,8 @@ class ModeSpec:
         levels: five benchmark severities K1..K5 (percent), rising, for ``level=1..5``.
         departure: where the physically grounded fault departs from the paper's literal text,
             one line why (else empty).
+        inputs: the input forms the mode accepts, from :data:`INPUT_FORMS` of its modality
+            (``("image",)``, ``("bev", "points")``, ``("bev",)``).
     """
 
     qualified: str
@@ -55,11 +65,14 @@ class ModeSpec:
     reachable_note: str = ""
     levels: tuple[float, ...] = ()
     departure: str = ""
+    mode_id: str = ""
+    inputs: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["train_K"] = list(self.train_K)
         d["levels"] = list(self.levels)
+        d["inputs"] = list(self.inputs)
         return d
 
 
@@ -86,14 +99,35 @@ def _read_table(modality: str) -> list[ModeSpec]:
                 reachable_note=row.get("reachable_note", ""),
                 levels=tuple(float(v) for v in row.get("levels", ())),
                 departure=row.get("departure", ""),
+                mode_id=_mode_id(modality, row),
+                inputs=_inputs(modality, row),
             )
         )
     return specs
 
 
+def _mode_id(modality: str, row: dict[str, Any]) -> str:
+    mode_id = row.get("mode_id")
+    if not isinstance(mode_id, str) or not mode_id.startswith(f"{modality}.") or "/" in mode_id:
+        raise ValueError(f"catalog/{modality}.toml: mode {row.get('name')!r} needs mode_id = \"{modality}.<name>\"; got {mode_id!r}")
+    return mode_id
+
+
+def _inputs(modality: str, row: dict[str, Any]) -> tuple[str, ...]:
+    inputs = row.get("inputs")
+    allowed = INPUT_FORMS[modality]
+    if not isinstance(inputs, list) or not inputs or not set(inputs) <= set(allowed) or len(set(inputs)) != len(inputs):
+        raise ValueError(f"catalog/{modality}.toml: mode {row.get('name')!r} needs inputs = distinct values of {list(allowed)}; got {inputs!r}")
+    return tuple(inputs)
+
+
 @functools.cache
 def _all_specs() -> tuple[ModeSpec, ...]:
-    return tuple(s for m in MODALITIES for s in _read_table(m))
+    specs = tuple(s for m in MODALITIES for s in _read_table(m))
+    ids = [s.mode_id for s in specs]
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"catalog: mode_id must be unique; got {sorted(i for i in ids if ids.count(i) > 1)}")
+    return specs
 
 
 def catalog(modality: str | None = None) -> tuple[ModeSpec, ...]:

@@ -3,13 +3,12 @@ and what came, in one line."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from corruptkit.registry import register_modality
-
-__all__ = ["check_image", "check_lidar", "BEV_SHAPE", "is_points", "describe"]
+__all__ = ["check_image", "check_lidar", "BEV_SHAPE", "is_points", "describe", "VALIDATORS"]
 
 #: The paper's LiDAR BEV grid: (channels, rows, columns).
 BEV_SHAPE = (2, 256, 256)
@@ -24,7 +23,6 @@ def describe(x: Any) -> str:
     return type(x).__name__
 
 
-@register_modality("camera")
 def check_image(image: Any, name: str = "image") -> np.ndarray:
     """Validate a camera frame: uint8 RGB (H, W, 3) with H, W > 0.
 
@@ -48,7 +46,6 @@ def is_points(x: np.ndarray) -> bool:
     return x.ndim == 2
 
 
-@register_modality("lidar")
 def check_lidar(x: Any, name: str = "lidar") -> np.ndarray:
     """Validate a LiDAR input: a float32 BEV (2, 256, 256) or a float32 point cloud (N, 4+), finite.
 
@@ -74,3 +71,7 @@ def check_lidar(x: Any, name: str = "lidar") -> np.ndarray:
     if not np.isfinite(x).all():
         raise ValueError(f"{name} contains NaN or Inf values; expected finite float32")
     return np.ascontiguousarray(x)
+
+
+#: The input validator of each modality, read by :func:`corruptkit.registry.validator`.
+VALIDATORS: dict[str, Callable[[Any], np.ndarray]] = {"camera": check_image, "lidar": check_lidar}

@@ -1,7 +1,7 @@
 """The mode registry: a mode joins by being defined.
 
-A mode is a class decorated with :func:`register_mode` in one file under ``corruptkit/camera/`` or
-``corruptkit/lidar/``. It provides two functions (STYLE.md rule 1):
+A mode is a subclass of :class:`corruptkit.mode.Mode` decorated with :func:`register_mode` in one
+file under ``corruptkit/camera/`` or ``corruptkit/lidar/``. It provides two functions (STYLE.md rule 1):
 
 - ``sample(x, *, rng, K_target) -> params``: draws the mode's random parameters from ``rng`` and
   solves its strength so that K hits ``K_target`` (percent), or draws K from the catalog's training
@@ -9,7 +9,8 @@ A mode is a class decorated with :func:`register_mode` in one file under ``corru
 - ``apply(x, params) -> (data, mask)``: the pure kernel. No RNG; the same params give the same bytes.
 
 All modules of both packages are imported the first time the registry is queried, so dropping a file
-in is all it takes.
+in is all it takes. The modality validators come from :mod:`corruptkit.inputs`, which imports nothing
+of the registry (no import cycle).
 """
 
 from __future__ import annotations
@@ -18,48 +19,45 @@ import difflib
 import importlib
 import pkgutil
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import Any, TypeVar
 
 import numpy as np
 
-from corruptkit.catalog import ModeSpec, catalog, spec
+from corruptkit.catalog import catalog, spec
+from corruptkit.inputs import VALIDATORS
+from corruptkit.mode import Mode
 
 __all__ = ["Mode", "register_mode", "get_mode", "resolve_name", "modes", "register_modality", "validator"]
 
+_M = TypeVar("_M", bound=type)
 
-class Mode(Protocol):
-    """What a registered mode provides (see the module docstring)."""
-
-    qualified: str
-    spec: ModeSpec
-
-    @staticmethod
-    def sample(x: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]: ...
-
-    @staticmethod
-    def apply(x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]: ...
-
-
-_REGISTRY: dict[str, type] = {}
-_VALIDATORS: dict[str, Callable[[Any], np.ndarray]] = {}
+_REGISTRY: dict[str, type[Mode]] = {}
+_VALIDATORS: dict[str, Callable[[Any], np.ndarray]] = dict(VALIDATORS)
 _LOADED = False
 _MODE_PACKAGES = ("corruptkit.camera", "corruptkit.lidar")
 
 
-def register_mode(qualified: str) -> Callable[[type], type]:
-    """Class decorator: register a mode under ``"<modality>/<name>"``.
+def register_mode(qualified: str) -> Callable[[_M], _M]:
+    """Class decorator: register a mode (a :class:`~corruptkit.mode.Mode`) under ``"<modality>/<name>"``.
 
-    The name must have a catalog entry; registering a name twice raises.
+    The name must have a catalog entry; registering a name twice raises. The class receives its
+    catalog row as ``spec`` and, from it, ``qualified``, ``mode_id`` and ``inputs``.
     """
 
-    def deco(cls: type) -> type:
-        if qualified in _REGISTRY:
-            raise ValueError(f"mode {qualified!r} is registered twice ({_REGISTRY[qualified].__module__}, {cls.__module__})")
+    def deco(cls: _M) -> _M:
         try:
-            cls.spec = spec(qualified)  # type: ignore[attr-defined]
+            row = spec(qualified)
         except KeyError:
             raise ValueError(f"mode {qualified!r} has no entry in catalog/{qualified.split('/')[0]}.toml") from None
+        declared = cls.__dict__.get("accepts_points")
+        if declared is not None and bool(declared) != ("points" in row.inputs):
+            raise ValueError(f"mode {qualified!r}: accepts_points = {declared} contradicts catalog inputs {list(row.inputs)}")
+        if qualified in _REGISTRY:
+            raise ValueError(f"mode {qualified!r} is registered twice ({_REGISTRY[qualified].__module__}, {cls.__module__})")
+        cls.spec = row  # type: ignore[attr-defined]
         cls.qualified = qualified  # type: ignore[attr-defined]
+        cls.mode_id = row.mode_id  # type: ignore[attr-defined]
+        cls.inputs = row.inputs  # type: ignore[attr-defined]
         _REGISTRY[qualified] = cls
         return cls
 
@@ -81,7 +79,6 @@ def _load() -> None:
     if _LOADED:
         return
     _LOADED = True
-    importlib.import_module("corruptkit.inputs")  # registers the modality validators
     for pkg_name in _MODE_PACKAGES:
         pkg = importlib.import_module(pkg_name)
         for info in pkgutil.iter_modules(pkg.__path__):
@@ -89,10 +86,10 @@ def _load() -> None:
                 importlib.import_module(f"{pkg_name}.{info.name}")
 
 
-_ORDERED: dict[str, type] = {}
+_ORDERED: dict[str, type[Mode]] = {}
 
 
-def modes() -> dict[str, type]:
+def modes() -> dict[str, type[Mode]]:
     """All registered modes, qualified name -> mode class, in catalog order (a fresh dict)."""
     _load()
     if len(_ORDERED) != len(_REGISTRY):  # rebuilt only when a mode has registered since
@@ -103,7 +100,7 @@ def modes() -> dict[str, type]:
 
 
 def validator(modality: str) -> Callable[[Any], np.ndarray]:
-    _load()
+    """The input validator of ``modality`` (raises TypeError/ValueError naming the argument)."""
     return _VALIDATORS[modality]
 
 
@@ -140,6 +137,6 @@ def resolve_name(name: object) -> str:
     raise ValueError(f"unknown mode {name!r}{hint}")
 
 
-def get_mode(name: object) -> type:
+def get_mode(name: object) -> type[Mode]:
     """The registered mode class for a (possibly bare) name; see :func:`resolve_name`."""
     return _REGISTRY[resolve_name(name)]

@@ -33,4 +33,5 @@ def sample_rng(dataset_seed: int, index: int, modality: str, *extra: int) -> np.
 
 def fresh_seed() -> int:
     """A new 63-bit seed from OS entropy (used when the caller gives none, then recorded)."""
-    return int(np.random.SeedSequence().entropy) % (2**63)
+    entropy = np.random.SeedSequence().entropy  # an int for a SeedSequence made without entropy
+    return int(entropy) % (2**63)  # type: ignore[arg-type]

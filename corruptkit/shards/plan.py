@@ -175,7 +175,7 @@ class RowMaker:
         if config.split == "train":
             from corruptkit.curriculum import Augmentor
 
-            overrides = {} if config.hard_weight is None else {"hard_weight": config.hard_weight}
+            overrides: dict[str, Any] = {} if config.hard_weight is None else {"hard_weight": config.hard_weight}
             self.augs = {
                 m: Augmentor(m, phase=config.phase, epoch=config.epoch, seed=self.root, **overrides)
                 for m in config.modalities

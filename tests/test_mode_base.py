@@ -1,0 +1,109 @@
+"""The typed mode base class and the catalog fields it reads: stable mode_ids, accepted inputs."""
+
+from __future__ import annotations
+
+import importlib
+
+import numpy as np
+import pytest
+
+import corruptkit as ck
+from corruptkit.catalog import INPUT_FORMS
+from corruptkit.mode import Mode, input_form
+from corruptkit.registry import register_mode
+
+catalog_module = importlib.import_module("corruptkit.catalog")  # the module, not ck.catalog()
+
+#: The stable identifiers of the catalog rows. A mode_id never changes and is never reused: a
+#: renamed mode keeps its row's mode_id. Adding a mode adds a line here; nothing else edits it.
+MODE_IDS = {
+    "camera/signal_drop": "camera.signal_drop",
+    "camera/local_noise": "camera.local_noise",
+    "camera/local_exposure_pulse": "camera.local_exposure_pulse",
+    "camera/local_occlusion": "camera.local_occlusion",
+    "camera/night_lowlight": "camera.night_lowlight",
+    "camera/motion_blur": "camera.motion_blur",
+    "camera/ghosting": "camera.ghosting",
+    "camera/color_shift": "camera.color_shift",
+    "lidar/signal_drop": "lidar.signal_drop",
+    "lidar/range_dropout": "lidar.range_dropout",
+    "lidar/frustum_occlusion": "lidar.frustum_occlusion",
+    "lidar/local_speckle": "lidar.local_speckle",
+    "lidar/feature_noise": "lidar.feature_noise",
+}
+#: The paper's numbers: they enter random-stream keys, so they never change either.
+PAPER_IDS = {q: i + 1 for i, q in enumerate(q for q in MODE_IDS if q.startswith("camera/"))}
+PAPER_IDS |= {q: i + 1 for i, q in enumerate(q for q in MODE_IDS if q.startswith("lidar/"))}
+
+
+def test_mode_ids_are_stable_and_unique():
+    got = {s.qualified: s.mode_id for s in ck.catalog()}
+    assert got == MODE_IDS
+    assert {s.qualified: s.id for s in ck.catalog()} == PAPER_IDS
+
+
+@pytest.mark.parametrize("qualified", list(MODE_IDS))
+def test_registration_takes_everything_from_the_catalog(qualified):
+    cls = ck.get_mode(qualified)
+    row = catalog_module.spec(qualified)
+    assert cls.spec is row and cls.qualified == qualified
+    assert cls.mode_id == row.mode_id and cls.inputs == row.inputs
+    assert set(row.inputs) <= set(INPUT_FORMS[row.modality]) and row.inputs
+    assert callable(cls.sample) and callable(cls.apply)
+    assert "inputs" in row.to_dict() and isinstance(row.to_dict()["inputs"], list)
+
+
+def test_which_inputs_each_mode_accepts():
+    accepts = {s.qualified: s.inputs for s in ck.catalog()}
+    assert all(v == ("image",) for q, v in accepts.items() if q.startswith("camera/"))
+    assert accepts["lidar/feature_noise"] == ("bev",)
+    assert all(v == ("bev", "points") for q, v in accepts.items() if q.startswith("lidar/") and q != "lidar/feature_noise")
+
+
+def test_input_form():
+    assert input_form("camera", np.zeros((4, 4, 3), np.uint8)) == "image"
+    assert input_form("lidar", np.zeros((2, 256, 256), np.float32)) == "bev"
+    assert input_form("lidar", np.zeros((10, 4), np.float32)) == "points"
+
+
+def test_base_accepts_reads_the_catalog_row():
+    class Probe(Mode):
+        spec = catalog_module.spec("lidar/feature_noise")
+
+    assert Probe.accepts("bev") and not Probe.accepts("points") and not Probe.accepts("image")
+    with pytest.raises(NotImplementedError):
+        Mode.apply(np.zeros(1), {})
+
+
+def test_a_declared_accepts_points_must_agree_with_the_catalog():
+    class Wrong:
+        accepts_points = True
+
+    with pytest.raises(ValueError, match="contradicts catalog inputs"):
+        register_mode("lidar/feature_noise")(Wrong)
+
+
+def test_registering_twice_or_without_a_catalog_row_raises():
+    with pytest.raises(ValueError, match="registered twice"):
+        register_mode("camera/ghosting")(type("Again", (), {}))
+    with pytest.raises(ValueError, match="no entry in catalog"):
+        register_mode("camera/not_a_mode")(type("Nope", (), {}))
+
+
+@pytest.mark.parametrize(
+    "row, needle",
+    [
+        ({"name": "x"}, "needs mode_id"),
+        ({"name": "x", "mode_id": "lidar.x"}, "needs mode_id"),
+        ({"name": "x", "mode_id": "camera/x"}, "needs mode_id"),
+    ],
+)
+def test_catalog_refuses_a_bad_mode_id(row, needle):
+    with pytest.raises(ValueError, match=needle):
+        catalog_module._mode_id("camera", row)
+
+
+@pytest.mark.parametrize("inputs", [None, [], ["points"], ["image", "image"], "image"])
+def test_catalog_refuses_bad_inputs(inputs):
+    with pytest.raises(ValueError, match="needs inputs"):
+        catalog_module._inputs("camera", {"name": "x", "inputs": inputs})
