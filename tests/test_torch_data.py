@@ -197,6 +197,77 @@ def test_collate_layout():
         mode_id("camera/fog")
 
 
+def _curriculum(epoch: int) -> ck.Augmentor:
+    # run epochs 0, 1, 2 stand for paper epochs 1, 51, 101: phases 1, 2, 3 (a phase change the
+    # workers must follow, not only a new draw index)
+    return ck.Augmentor("camera", epoch=1 + 50 * epoch, seed=7, modes=camera_modes())
+
+
+def _epochs(ds, workers: int, persistent: bool, n_epochs: int = 3, **kw) -> list[list[dict]]:
+    if persistent:
+        loader = DataLoader(ds, batch_size=4, num_workers=workers, collate_fn=collate, persistent_workers=True, **kw)
+    out = []
+    for e in range(n_epochs):
+        ds.set_epoch(e)
+        if not persistent:
+            loader = DataLoader(ds, batch_size=4, num_workers=workers, collate_fn=collate, **kw)
+        out.append(list(loader))
+    return out
+
+
+def test_set_epoch_reaches_persistent_workers_of_online_corruption():
+    if not camera_modes():
+        pytest.skip("no camera mode besides signal_drop is registered yet")
+    ref = _epochs(OnlineCorruption(frames(8), _curriculum), 2, persistent=False)
+    got = _epochs(OnlineCorruption(frames(8), _curriculum), 2, persistent=True)
+    for e, (a_epoch, b_epoch) in enumerate(zip(ref, got, strict=True)):
+        for a, b in zip(a_epoch, b_epoch, strict=True):
+            assert b["aug_index"].tolist() == [e * 8 + i for i in a["index"].tolist()]
+            assert a["mode"] == b["mode"] and torch.equal(a["seed"], b["seed"])
+            assert torch.equal(a["image"], b["image"]) and torch.equal(a["mask"], b["mask"])
+            assert ("clean_image" in a) == ("clean_image" in b) == (e >= 1)  # phase 2 on: dual batches
+    # the three epochs really differ (else the test could not tell a stale worker)
+    assert len({tuple(s for b in ep for s in b["seed"].tolist()) for ep in got}) == 3
+
+
+def test_set_epoch_reaches_persistent_workers_of_shard_dataset():
+    def make() -> ShardDataset:
+        return ShardDataset(FakeShards(SIZES), rank=0, world_size=1, shuffle=True, seed=3)
+
+    ref = [[sid for b in ep for sid in b["sample_id"]] for ep in _epochs(make(), 2, persistent=False)]
+    got = [[sid for b in ep for sid in b["sample_id"]] for ep in _epochs(make(), 2, persistent=True)]
+    assert got == ref
+    assert len({tuple(o) for o in got}) == 3 and all(sorted(o) == all_ids() for o in got)
+
+
+def test_set_epoch_reaches_a_persistent_spawned_worker():
+    # under spawn the dataset travels by torch's multiprocessing pickler: the epoch storage is
+    # shared, not copied
+    if not camera_modes():
+        pytest.skip("no camera mode besides signal_drop is registered yet")
+    ds = online()
+    got = _epochs(ds, 1, persistent=True, n_epochs=2, multiprocessing_context="spawn")
+    assert [b["aug_index"].tolist() for b in got[1]] == [[len(ds) + i for i in b["index"].tolist()] for b in got[1]]
+    assert pickle.loads(pickle.dumps(ds)).epoch == 1  # a plain pickle copies the value
+
+
+def test_collate_of_frames_of_different_sizes_is_one_error_naming_sizes_and_option():
+    def row(h: int, w: int) -> dict:
+        return {"modality": "camera", "mode": "clean", "K": 0.0, "data": np.zeros((h, w, 3), np.uint8), "mask": np.zeros((h, w), np.float32)}
+
+    with pytest.raises(ValueError) as info:
+        collate([row(160, 704), row(160, 704), row(375, 1242)])
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith("camera frames in one batch must share one size")
+    assert "160x704x3 (2 rows)" in msg and "375x1242x3 (1 row)" in msg and "generate --size HxW" in msg
+    bev = [{"modality": "lidar", "mode": "clean", "K": 0.0, "data": np.zeros((2, n, n), np.float32), "mask": np.zeros((n, n), np.float32)} for n in (256, 128)]
+    with pytest.raises(ValueError, match=r"BEV frames in one batch must share one size; got 2x256x256 \(1 row\), 2x128x128"):
+        collate(bev)
+    odd_mask = [row(64, 96), {**row(64, 96), "mask": np.zeros((32, 48), np.float32)}]
+    with pytest.raises(ValueError, match=r"masks in one batch must share one size; got 64x96 \(1 row\), 32x48 \(1 row\)"):
+        collate(odd_mask)
+
+
 def test_online_corruption_of_dict_items_passes_labels_through():
     modes = camera_modes()
     if not modes:

@@ -189,12 +189,32 @@ def test_heatmap_het_reduction_reaches_the_loss_and_is_part_of_the_run(scenes: S
         train(TrainSettings(out=str(tmp_path / "mean"), heatmap_het_reduction="num_pos", **kw), scenes=scenes, val_scenes=val_scenes, progress=False, resume=True)
 
 
-def test_progress_bar_on_stderr_and_no_global_rng(scenes: SceneSet, val_scenes: SceneSet, tmp_path, capsys: pytest.CaptureFixture) -> None:
+def test_progress_bar_on_stderr_and_no_global_rng(scenes: SceneSet, val_scenes: SceneSet, tmp_path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch) -> None:
+    import pathlib
+
     import numpy as np
 
+    import corruptkit.fileio
+
+    # settings.json and normalisers.json go through fileio.atomic_write, never a bare write_text
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise AssertionError(f"a bare Path.write_text in a training run: {args[0]}")
+
+    written: list[str] = []
+    real_atomic = corruptkit.fileio.atomic_write
+
+    def spy(final, payload) -> None:  # type: ignore[no-untyped-def]
+        written.append(pathlib.Path(final).name)
+        real_atomic(final, payload)
+
+    monkeypatch.setattr(pathlib.Path, "write_text", refuse)
+    monkeypatch.setattr("corruptkit.torch.train.run.atomic_write", spy)
+    monkeypatch.setattr("corruptkit.torch.train.perception.atomic_write", spy)
     torch_state, np_state = torch.random.get_rng_state(), np.random.get_state()[1].copy()
     s = TrainSettings(stage="perception", modality="lidar", out=str(tmp_path / "p"), epochs=1, samples=2, batch_size=2)
     train(s, scenes=SceneSet(scenes.seeds[:2], CFG, frame_fn=scenes.frame_fn), val_scenes=val_scenes, progress=True)
+    assert {"settings.json", "normalisers.json"} <= set(written)
+    assert json.loads((tmp_path / "p" / "settings.json").read_text())["modality"] == "lidar"
     # every draw came from explicit generators: the global streams never moved
     assert torch.equal(torch.random.get_rng_state(), torch_state)
     assert np.array_equal(np.random.get_state()[1], np_state)

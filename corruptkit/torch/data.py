@@ -13,6 +13,10 @@
 
 Everything here holds plain data (paths, ints, the augmentor's plain fields) and pickles under both
 the fork and the spawn start methods; a shard reader is opened lazily inside each process.
+
+The epoch lives in a one-element shared-memory tensor (:class:`SharedEpoch`), read per item, so
+``set_epoch`` in the main process reaches the workers of a ``DataLoader(...,
+persistent_workers=True)``, which keep their copy of the dataset from one epoch to the next.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ from torch.utils.data import Dataset, IterableDataset, get_worker_info
 import corruptkit as ck
 from corruptkit.rng import make_rng
 
-__all__ = ["CLEAN_ID", "MODE_NAMES", "OnlineCorruption", "ShardDataset", "collate", "mode_id", "reader_slot"]
+__all__ = ["CLEAN_ID", "MODE_NAMES", "OnlineCorruption", "SharedEpoch", "ShardDataset", "collate", "mode_id", "reader_slot"]
 
 #: Mode ids: 0 is a frame left clean, then the catalog's modes in ``ck.catalog()`` order (1-13).
 MODE_NAMES: tuple[str, ...] = ("clean", *(s.qualified for s in ck.catalog()))
@@ -51,6 +55,27 @@ def _int_arg(name: str, value: Any, lo: int = 0) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
         raise TypeError(f"{name} must be an int >= {lo}; got {value!r}")
     return int(value)
+
+
+class SharedEpoch:
+    """An epoch number in shared memory: set in the main process, read in every DataLoader worker.
+
+    A ``DataLoader`` worker holds its own copy of the dataset; with ``persistent_workers=True`` that
+    copy lives across epochs, so a plain ``self.epoch = e`` set in the main process never reaches
+    it. The value here is a one-element int64 tensor moved to shared memory: forked workers map the
+    same pages, and spawned workers receive it through torch's multiprocessing pickler, which
+    shares the storage instead of copying it. A plain ``pickle.dumps`` copies the value.
+    """
+
+    def __init__(self, epoch: int = 0) -> None:
+        self._value = torch.zeros(1, dtype=torch.int64).share_memory_()
+        self.set(epoch)
+
+    def get(self) -> int:
+        return int(self._value[0])
+
+    def set(self, epoch: int) -> None:
+        self._value[0] = _int_arg("epoch", epoch)
 
 
 def reader_slot(rank: int | None = None, world_size: int | None = None) -> tuple[int, int]:
@@ -133,7 +158,7 @@ class ShardDataset(IterableDataset):
         self.rank, self.world_size = rank, world_size
         self.shuffle = bool(shuffle)
         self.seed = _int_arg("seed", seed)
-        self.epoch = 0
+        self._epoch = SharedEpoch()
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
@@ -142,8 +167,14 @@ class ShardDataset(IterableDataset):
         return state
 
     def set_epoch(self, epoch: int) -> None:
-        """Select the epoch whose shuffle the next iteration uses (call it on every rank)."""
-        self.epoch = _int_arg("epoch", epoch)
+        """Select the epoch whose shuffle the next iteration uses (call it on every rank, before
+        ``iter(loader)``); it reaches persistent workers too."""
+        self._epoch.set(epoch)
+
+    @property
+    def epoch(self) -> int:
+        """The epoch the next iteration shuffles for (read from shared memory)."""
+        return self._epoch.get()
 
     @property
     def reader(self) -> Any:
@@ -161,24 +192,26 @@ class ShardDataset(IterableDataset):
         """
         return sum(int(n) for _, _, n in self.reader.row_groups)
 
-    def _order(self) -> list[int]:
+    def _order(self, epoch: int) -> list[int]:
         n = len(self.reader.row_groups)
         if not self.shuffle:
             return list(range(n))
-        rng = make_rng([self.seed, self.epoch, 0])
+        rng = make_rng([self.seed, epoch, 0])
         return rng.permutation(n).tolist()
 
-    def assigned_row_groups(self) -> list[int]:
-        """Indices (into ``reader.row_groups``) this process's reader will read this epoch."""
+    def assigned_row_groups(self, epoch: int | None = None) -> list[int]:
+        """Indices (into ``reader.row_groups``) this process's reader will read in ``epoch``
+        (default: the current one)."""
         slot, readers = reader_slot(self.rank, self.world_size)
-        return self._order()[slot::readers]
+        return self._order(self.epoch if epoch is None else epoch)[slot::readers]
 
     def __iter__(self) -> Iterator[dict[str, Any]]:
-        for g in self.assigned_row_groups():
+        epoch = self.epoch  # once per pass: a set_epoch during an iteration waits for the next one
+        for g in self.assigned_row_groups(epoch):
             rows = self.reader.read_row_group(g)
             order = range(len(rows))
             if self.shuffle:
-                order = make_rng([self.seed, self.epoch, 1, g]).permutation(len(rows)).tolist()
+                order = make_rng([self.seed, epoch, 1, g]).permutation(len(rows)).tolist()
             for i in order:
                 if self.modality is not None and rows[i].get("modality") != self.modality:
                     continue
@@ -205,8 +238,9 @@ class OnlineCorruption(Dataset):
             phase uses [clean | noisy] batches).
 
     Under the spawn start method a factory must pickle (a module-level function or a
-    ``functools.partial``, not a lambda). Call :meth:`set_epoch` before a DataLoader starts its
-    iterator: ``persistent_workers=True`` keeps the workers' copies at the epoch they were made with.
+    ``functools.partial``, not a lambda). Call :meth:`set_epoch` before ``iter(loader)``: the epoch
+    is a :class:`SharedEpoch` read per item, so it also reaches ``persistent_workers=True`` workers
+    (each rebuilds its factory's augmentor when it sees a new epoch).
 
     Each item is a dict: ``index``, ``aug_index``, ``sample_id`` (the base's, else ``str(index)``),
     ``modality``, ``data`` (tensor, the input's layout), ``mask`` (H, W) float32 tensor, ``K``,
@@ -227,35 +261,53 @@ class OnlineCorruption(Dataset):
         self.dataset = dataset
         self._factory: Callable[[int], Any] | None = None
         if isinstance(augmentor, ck.Augmentor):
-            self.augmentor = augmentor
+            self._augmentor = augmentor
         elif callable(augmentor):
             self._factory = augmentor
-            self.augmentor = augmentor(0)
+            self._augmentor = augmentor(0)
         else:
             raise TypeError(f"augmentor must be a ck.Augmentor or a callable epoch -> Augmentor; got {type(augmentor).__name__}")
+        self._augmentor_epoch = 0
         self.key = key
         self.keep_clean = keep_clean
-        self.epoch = 0
+        self._epoch = SharedEpoch()
 
     def set_epoch(self, epoch: int) -> None:
-        """Use the draws of ``epoch`` (and, with a factory, that epoch's augmentor) from now on."""
-        self.epoch = _int_arg("epoch", epoch)
-        if self._factory is not None:
-            self.augmentor = self._factory(self.epoch)
+        """Use the draws of ``epoch`` (and, with a factory, that epoch's augmentor) from now on, in
+        this process and in every DataLoader worker, persistent ones included."""
+        self._epoch.set(epoch)
+
+    @property
+    def epoch(self) -> int:
+        """The current epoch (read from shared memory)."""
+        return self._epoch.get()
+
+    @property
+    def augmentor(self) -> Any:
+        """The augmentor of the current epoch (a factory's is rebuilt when the epoch moved)."""
+        return self._augmentor_for(self.epoch)
+
+    def _augmentor_for(self, epoch: int) -> Any:
+        if self._factory is not None and epoch != self._augmentor_epoch:
+            self._augmentor = self._factory(epoch)
+            self._augmentor_epoch = epoch
+        return self._augmentor
 
     def __len__(self) -> int:
         return len(self.dataset)
 
-    def aug_index(self, index: int) -> int:
-        """The augmentor index of sample ``index`` in the current epoch."""
-        return self.epoch * len(self.dataset) + index
+    def aug_index(self, index: int, epoch: int | None = None) -> int:
+        """The augmentor index of sample ``index`` in ``epoch`` (default: the current one)."""
+        return (self.epoch if epoch is None else epoch) * len(self.dataset) + index
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         index = _int_arg("index", index)
         if index >= len(self):
             raise IndexError(f"index must be < {len(self)}; got {index}")
+        epoch = self.epoch  # one read per item, so the draw and the augmentor agree
+        augmentor = self._augmentor_for(epoch)
         item = self.dataset[index]
-        modality = self.augmentor.modality
+        modality = augmentor.modality
         if isinstance(item, dict):
             key = self.key or next((k for k in (("image" if modality == "camera" else "bev"), "data") if k in item), None)
             if key is None or key not in item:
@@ -264,9 +316,9 @@ class OnlineCorruption(Dataset):
             x = np.asarray(item[key])
         else:
             extras, x = {}, np.asarray(item)
-        a = self.aug_index(index)
-        r = self.augmentor(x, index=a)
-        keep = self.augmentor.dual if self.keep_clean is None else self.keep_clean
+        a = self.aug_index(index, epoch)
+        r = augmentor(x, index=a)
+        keep = augmentor.dual if self.keep_clean is None else self.keep_clean
         out = {k: _to_tensor(v) for k, v in extras.items()}
         out.update(
             index=index,
@@ -287,9 +339,25 @@ class OnlineCorruption(Dataset):
         return out
 
 
+def _same_size(arrays: Sequence[Any], what: str) -> None:
+    """One ValueError naming every size in the batch and the option that fixes it."""
+    sizes: dict[tuple[int, ...], int] = {}
+    for a in arrays:
+        shape = tuple(int(n) for n in a.shape)
+        sizes[shape] = sizes.get(shape, 0) + 1
+    if len(sizes) > 1:
+        listed = ", ".join(f"{'x'.join(map(str, k))} ({n} row{'s' if n > 1 else ''})" for k, n in sizes.items())
+        raise ValueError(
+            f"{what} in one batch must share one size; got {listed}: generate frames of one size with "
+            "`corruptkit generate --size HxW` (e.g. --size 160x704), or resize them before collate"
+        )
+
+
 def _image_batch(frames: Sequence[Any]) -> torch.Tensor:
     # camera frames are uint8 (H, W, 3); the model takes float (N, 3, H, W) in [0, 1]
-    t = torch.stack([torch.as_tensor(np.asarray(f)) for f in frames])
+    ts = [torch.as_tensor(np.asarray(f)) for f in frames]
+    _same_size(ts, "camera frames")
+    t = torch.stack(ts)
     if t.ndim != 4 or t.shape[-1] != 3:
         raise ValueError(f"camera frames must be (H, W, 3); got a batch of {tuple(t.shape)}")
     t = t.float().div_(255.0) if t.dtype == torch.uint8 else t.float()
@@ -309,7 +377,8 @@ def collate(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
         as lists; every other entry stacked when it is a tensor/array of one shape, else a list.
 
     Raises:
-        ValueError: an empty batch, or rows of more than one modality.
+        ValueError: an empty batch, rows of more than one modality, or frames of different sizes
+            (the message lists the sizes and names ``corruptkit generate --size HxW``).
     """
     if not samples:
         raise ValueError("samples must be a non-empty sequence of dicts; got an empty batch")
@@ -325,12 +394,16 @@ def collate(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
         vals = [s[key] for s in samples]
         if modality == "camera":
             return _image_batch(vals)
-        return torch.stack([torch.as_tensor(np.asarray(v)) for v in vals]).float()
+        ts = [torch.as_tensor(np.asarray(v)) for v in vals]
+        _same_size(ts, "BEV frames")
+        return torch.stack(ts).float()
 
     out: dict[str, Any] = {name: frames("data")}
     if all("clean" in s and s["clean"] is not None for s in samples):
         out[f"clean_{name}"] = frames("clean")
-    out["mask"] = torch.stack([torch.as_tensor(np.asarray(s["mask"])) for s in samples]).float()
+    masks = [torch.as_tensor(np.asarray(s["mask"])) for s in samples]
+    _same_size(masks, "masks")
+    out["mask"] = torch.stack(masks).float()
     out["K"] = torch.tensor([float(s["K"]) for s in samples], dtype=torch.float32)
     out["mode_id"] = torch.tensor([mode_id(s["mode"]) for s in samples], dtype=torch.int64)
     out["fault"] = torch.tensor([s["mode"] != "clean" for s in samples], dtype=torch.bool)

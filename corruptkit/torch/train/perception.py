@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 import corruptkit as ck
+from corruptkit.fileio import atomic_write
 from corruptkit.torch.config import get_config
 from corruptkit.torch.data import OnlineCorruption
 from corruptkit.torch.losses import CameraTargets, LidarTargets, camera_perception_loss, lidar_perception_loss
@@ -184,7 +185,7 @@ def train_perception(
         state["extra"]["normalisers"] = norms
         state["extra"]["val_samples"] = len(val_scenes)
         _rewrite(settings.out, state)
-    Path(settings.out, "normalisers.json").write_text(json.dumps(norms, indent=2) + "\n", "utf-8")
+    atomic_write(Path(settings.out, "normalisers.json"), (json.dumps(norms, indent=2) + "\n").encode())
     return {**result, "normalisers": norms}
 
 

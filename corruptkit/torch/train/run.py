@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from corruptkit.fileio import atomic_write
 from corruptkit.torch.train.data import SceneSet
 from corruptkit.torch.train.fusion import train_fusion
 from corruptkit.torch.train.perception import train_perception
@@ -39,7 +40,7 @@ def train(
     """
     out = Path(settings.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "settings.json").write_text(json.dumps(settings.record(), indent=2) + "\n", "utf-8")
+    atomic_write(out / "settings.json", (json.dumps(settings.record(), indent=2) + "\n").encode())
     if settings.stage == "perception":
         result = train_perception(settings, resume=resume, progress=progress, scenes=scenes, val_scenes=val_scenes, stop_after_steps=stop_after_steps)
     else:

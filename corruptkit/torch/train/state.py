@@ -106,7 +106,7 @@ def save_checkpoint(
         "step": int(step),
         "settings": settings,
         "extra": extra or {},
-        "torch_version": torch.__version__,
+        "torch_version": str(torch.__version__),  # TorchVersion is a str subclass weights_only refuses
         "numpy_version": np.__version__,
     }
     atomic_torch_save(state, path)
@@ -114,15 +114,40 @@ def save_checkpoint(
 
 
 def load_checkpoint(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read ``run_dir/checkpoint.pt``.
+    """Read ``run_dir/checkpoint.pt`` with ``torch.load(..., weights_only=True)``.
+
+    A checkpoint holds tensors and plain containers only (dicts, lists, str, int, float, bool,
+    None), so the restricted unpickler reads all of it, and a crafted file cannot run code: a pickle
+    that names any other callable (``os.system``, a class's ``__reduce__``) is refused before
+    anything is called.
 
     Raises:
         FileNotFoundError: there is no checkpoint in ``run_dir``.
+        ValueError: the file is not a corruptkit checkpoint (truncated, not a torch file, or a
+            pickle that asks for anything beyond tensors and plain containers), in one line.
     """
     path = Path(run_dir) / CHECKPOINT
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no checkpoint here (train first, or drop --resume)")
-    return torch.load(path, map_location="cpu", weights_only=False)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # UnpicklingError, RuntimeError (zip), EOFError...: all one verdict
+        raise ValueError(f"{path}: not a loadable corruptkit checkpoint (read with weights_only=True: {_load_reason(e)})") from None
+    if not isinstance(state, dict) or not _CHECKPOINT_KEYS <= state.keys():
+        raise ValueError(f"{path}: not a corruptkit checkpoint (expected a dict with keys {sorted(_CHECKPOINT_KEYS)})")
+    return state
+
+
+def _load_reason(e: Exception) -> str:
+    # torch's weights_only refusal is a multi-paragraph text; its useful line names the global
+    lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+    named = [ln for ln in lines if ("nsupported" in ln and "GLOBAL" in ln) or "Unsupported operand" in ln]
+    reason = (named or lines or [type(e).__name__])[0]
+    return reason.replace("WeightsUnpickler error: ", "")[:200]
+
+
+#: The keys every checkpoint written by :func:`save_checkpoint` has.
+_CHECKPOINT_KEYS = frozenset({"format", "model", "optimizer", "scheduler", "generators", "np_rngs", "epoch", "step", "settings", "extra"})
 
 
 def restore_rng_states(state: dict[str, Any], generators: dict[str, torch.Generator], np_rngs: dict[str, np.random.Generator]) -> None:
