@@ -27,9 +27,13 @@ from corruptkit.torch.model import (
 )
 from corruptkit.torch.train import TrainSettings, load_expert, load_model, scene_seeds
 from corruptkit.torch.evaluate import EvalSettings
+from corruptkit.torch.transforms import BatchCorruption, Corrupt, corrupt_batch
 
 __all__ = [
     "BackboneConfig",
+    "BatchCorruption",
+    "Corrupt",
+    "corrupt_batch",
     "MODE_NAMES",
     "OnlineCorruption",
     "ShardDataset",
