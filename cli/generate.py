@@ -7,6 +7,15 @@ import click
 from corruptkit.cli._common import echo_json, runtime_errors
 
 
+def _parse_size(ctx: click.Context, param: click.Parameter, value: str | None) -> tuple[int, int] | None:
+    if value is None:
+        return None
+    h, sep, w = value.lower().partition("x")
+    if not sep or not h.isdigit() or not w.isdigit() or not 1 <= int(h) <= 16384 or not 1 <= int(w) <= 16384:
+        raise click.BadParameter(f"expected HxW, two ints in 1..16384 such as 160x704; got {value!r}")
+    return int(h), int(w)
+
+
 @click.command("generate")
 @click.option("--source", required=True, help="synthetic | kitti:DIR | nuscenes:DIR | transfuser:DIR")
 @click.option("--split", type=click.Choice(["train", "eval"]), required=True,
@@ -17,7 +26,14 @@ from corruptkit.cli._common import echo_json, runtime_errors
 @click.option("--seed", type=click.IntRange(min=0), required=True, help="Dataset seed.")
 @click.option("--out", "out", type=click.Path(file_okay=False), required=True, help="Output folder.")
 @click.option("--rows-per-shard", type=click.IntRange(min=1), default=256, show_default=True)
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Worker processes (or Ray CPUs).")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Worker processes (or Ray CPUs). Each worker builds and writes whole shards, so size "
+                   "--rows-per-shard to give every worker several (rows / shards >= 2 x workers keeps the last "
+                   "shards from running alone); with fewer shards than workers they share the row groups (32 rows) "
+                   "and this process writes, so a one-shard run uses them too.")
+@click.option("--size", "size", default=None, metavar="HxW", callback=_parse_size,
+              help="Bring every camera frame to H x W pixels (e.g. 160x704): the synthetic camera renders at it, "
+                   "real images are decoded reduced where the target allows and resized. Default: native size.")
 @click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True)
 @click.option("--recipe-only", is_flag=True, help="Store no arrays; they are regenerated from source, seed and params.")
 @click.option("--with-clean", is_flag=True, help="Also store the clean input of every row.")
@@ -34,7 +50,7 @@ from corruptkit.cli._common import echo_json, runtime_errors
 @click.option("--no-progress", is_flag=True, help="No progress bar on stderr.")
 @runtime_errors
 def generate(source, split, n, phase, epoch, seed, out, rows_per_shard, workers, engine, recipe_only, with_clean,
-             modalities, frames_per_route, corruptions_per_frame, hard_weight, eval_K, as_json, no_progress) -> None:
+             modalities, frames_per_route, corruptions_per_frame, hard_weight, eval_K, as_json, no_progress, size) -> None:
     """Generate a corrupted dataset as Parquet shards.
 
     Run the same command again after a crash or kill to finish the dataset: finished shards are
@@ -55,7 +71,7 @@ def generate(source, split, n, phase, epoch, seed, out, rows_per_shard, workers,
         recipe_only=recipe_only, with_clean=with_clean,
         modalities=tuple(modalities) if modalities else ("camera", "lidar"),
         frames_per_route=frames_per_route, corruptions_per_frame=corruptions_per_frame,
-        hard_weight=hard_weight, eval_K=eval_K,
+        hard_weight=hard_weight, eval_K=eval_K, size=size,
     )
     summary = run(config, out, workers=workers, engine=engine, progress=not no_progress)
     if as_json:

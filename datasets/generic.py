@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit.datasets._io import finite_points, read_bin, read_image, read_npy_points, require_file
+from corruptkit.datasets._io import check_image_size, finite_points, read_bin, read_image, read_npy_points, require_file
 from corruptkit.datasets.frame import DataError, Frame, Source
 from corruptkit.datasets.nuscenes import read_lidar_top
 
@@ -192,7 +192,8 @@ class GenericSource(Source):
 
     name = "generic"
 
-    def __init__(self, path: str | Path, *, columns: Columns = None) -> None:
+    def __init__(self, path: str | Path, *, columns: Columns = None, image_size: tuple[int, int] | None = None) -> None:
+        self.image_size = check_image_size(image_size)
         p = Path(path)
         if not p.exists():
             raise DataError(p, "file or folder does not exist")
@@ -211,6 +212,6 @@ class GenericSource(Source):
         f = self.files[i]
         calib: dict[str, Any] = {"path": str(f)}
         if suffix_of(f) in IMAGE_SUFFIXES:
-            return Frame(source="generic", frame_id=self.ids[i], image=read_image(f), calib=calib, sequence=str(f.parent))
+            return Frame(source="generic", frame_id=self.ids[i], image=read_image(f, self.image_size), calib=calib, sequence=str(f.parent))
         return Frame(source="generic", frame_id=self.ids[i], points=read_points(f, self.columns), calib=calib,
                      sequence=str(f.parent))

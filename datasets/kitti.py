@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit.datasets._io import finite_points, read_bin, read_image, require_dir, stems
+from corruptkit.datasets._io import check_image_size, finite_points, image_dims, read_bin, read_image, require_dir, stems
 from corruptkit.datasets.frame import DataError, Frame, Source
 
 __all__ = ["KittiSource", "read_calib", "read_labels", "labels_to_boxes", "LIDAR_HEIGHT_M"]
@@ -120,9 +120,10 @@ class KittiSource(Source):
 
     name = "kitti"
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, *, image_size: tuple[int, int] | None = None) -> None:
         root = require_dir(path, "KITTI folder")
         self.root = root
+        self.image_size = check_image_size(image_size)
         self._files: list[dict[str, Path]] = []
         if (root / "velodyne").is_dir() or (root / "image_2").is_dir():
             primary = "velodyne" if (root / "velodyne").is_dir() else "image_2"
@@ -152,12 +153,14 @@ class KittiSource(Source):
             lo, hi = float(points[:, 3].min()), float(points[:, 3].max())
             if lo < 0 or hi > 1:
                 raise DataError(vel, f"reflectance (column 4) outside [0, 1] ({lo:g}..{hi:g}); not a KITTI scan")
-        image = read_image(img) if img.exists() else None
+        image = read_image(img, self.image_size) if img.exists() else None
         if points is None and image is None:
             raise DataError(vel, "neither this scan nor its image exists")
         calib: dict[str, Any] = {"lidar_height_m": LIDAR_HEIGHT_M}
         if cal.exists():
             calib.update(read_calib(cal))
+        if image is not None and self.image_size is not None:
+            _rescale_projections(calib, image_dims(np.fromfile(img, np.uint8, count=64 * 1024)), self.image_size)
         labels: dict[str, Any] = {}
         if lab.exists():
             if not cal.exists():
@@ -167,6 +170,22 @@ class KittiSource(Source):
             labels["kitti_objects"] = objs
         return Frame(source="kitti", frame_id=self.ids[i], image=image, points=points,
                      ground_z=-LIDAR_HEIGHT_M, calib=calib, labels=labels, sequence=self.ids[i])
+
+
+def _rescale_projections(calib: dict[str, Any], native: tuple[int, int] | None, size: tuple[int, int]) -> None:
+    """Scale the camera projections P0-P3 to an image resized from ``native`` to ``size`` (H, W), so
+    they still map velodyne points onto its pixels; ``native_image_size`` records the file's size
+    (the label_2 2-D boxes in ``kitti_objects`` stay in its pixels)."""
+    if native is None:
+        return
+    sy, sx = size[0] / native[0], size[1] / native[1]
+    for key in ("P0", "P1", "P2", "P3"):
+        if key in calib:
+            P = calib[key].copy()  # pixel centres map as u' + 0.5 = sx (u + 0.5), as in cv2.resize
+            P[0] = sx * P[0] + 0.5 * (sx - 1.0) * P[2]
+            P[1] = sy * P[1] + 0.5 * (sy - 1.0) * P[2]
+            calib[key] = P
+    calib["native_image_size"] = tuple(native)
 
 
 def _is_flat(d: Path) -> bool:

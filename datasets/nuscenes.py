@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit.datasets._io import finite_points, read_bin, read_image, require_dir, stems
+from corruptkit.datasets._io import check_image_size, finite_points, read_bin, read_image, require_dir, stems
 from corruptkit.datasets.frame import DataError, Frame, Source
 
 __all__ = ["NuScenesSource", "read_lidar_top", "LIDAR_HEIGHT_M", "to_spec_frame"]
@@ -57,9 +57,10 @@ class NuScenesSource(Source):
 
     name = "nuscenes"
 
-    def __init__(self, path: str | Path, camera: str = "CAM_FRONT") -> None:
+    def __init__(self, path: str | Path, camera: str = "CAM_FRONT", *, image_size: tuple[int, int] | None = None) -> None:
         root = require_dir(path, "nuScenes folder")
         self.root, self.camera = root, camera
+        self.image_size = check_image_size(image_size)
         self._pairs: list[tuple[Path, Path | None, str]] = []
         if (root / "LIDAR_TOP.pcd.bin").exists() or (root / f"{camera}.jpg").exists():
             img = root / f"{camera}.jpg"
@@ -84,7 +85,7 @@ class NuScenesSource(Source):
     def _load(self, i: int) -> Frame:
         lidar, img, log = self._pairs[i]
         points = read_lidar_top(lidar) if lidar.exists() else None
-        image = read_image(img) if img is not None else None
+        image = read_image(img, self.image_size) if img is not None else None
         if points is None and image is None:
             raise DataError(lidar, "neither this scan nor its camera image exists")
         calib: dict[str, Any] = {

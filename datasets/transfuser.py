@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit.datasets._io import finite_points, read_image, read_npy_points, require_dir, stems
+from corruptkit.datasets._io import check_image_size, finite_points, read_image, read_npy_points, require_dir, stems
 from corruptkit.datasets.frame import DataError, Frame, Source
 
 __all__ = ["TransfuserSource", "LIDAR_HEIGHT_M", "LIDAR_YAW_DEG", "N_WAYPOINTS", "to_ego"]
@@ -56,7 +56,8 @@ class TransfuserSource(Source):
     name = "transfuser"
 
     def __init__(self, path: str | Path, *, lidar_yaw_deg: float = LIDAR_YAW_DEG,
-                 lidar_height_m: float = LIDAR_HEIGHT_M) -> None:
+                 lidar_height_m: float = LIDAR_HEIGHT_M, image_size: tuple[int, int] | None = None) -> None:
+        self.image_size = check_image_size(image_size)
         root = require_dir(path, "TransFuser route folder")
         routes = [root] if _is_route(root) else sorted(d for d in root.iterdir() if d.is_dir() and _is_route(d))
         if not routes:
@@ -93,7 +94,7 @@ class TransfuserSource(Source):
         rgb = route / "rgb" if (route / "rgb").is_dir() else route / "rgb_front"
         lidar_p, img_p, meas_p = route / "lidar" / f"{stem}.npy", rgb / f"{stem}.png", route / "measurements" / f"{stem}.json"
         points = self._lidar(lidar_p) if lidar_p.exists() else None
-        image = read_image(img_p) if img_p.exists() else None
+        image = read_image(img_p, self.image_size) if img_p.exists() else None
         if points is None and image is None:
             raise DataError(lidar_p, "neither this scan nor its rgb image exists")
         labels: dict[str, Any] = {}

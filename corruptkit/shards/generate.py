@@ -22,7 +22,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import FIRST_EXCEPTION, Future, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
@@ -67,7 +67,7 @@ def build_shard(config: GenerateConfig | dict[str, Any], j: int, out: str, on_ro
         config = GenerateConfig.from_dict(config)
     name = config.shard_names()[j]
     path = Path(out) / name
-    maker = RowMaker(config)
+    maker = _maker(config)
     try:
         n = write_shard(path, shard_schema(config, j), maker.rows(config.shard_rows(j), on_row), config.row_group_rows)
     except OSError as exc:
@@ -83,17 +83,23 @@ def _entry(j: int, name: str, rows: int, path: Path) -> dict[str, Any]:
 _MAKERS: dict[str, RowMaker] = {}
 
 
-def build_rows(config: dict[str, Any], start: int, stop: int) -> Any:
-    """Rows ``start`` to ``stop`` (one row group, inside one shard) of ``config`` as an Arrow table.
-
-    What a local worker process computes; the parent writes the tables of a shard in order, which
-    gives the bytes :func:`build_shard` writes.
-    """
-    key = json.dumps(config, sort_keys=True)
+def _maker(config: GenerateConfig) -> RowMaker:
+    """The row maker of ``config``, kept for the next shard or row group of the same config."""
+    key = json.dumps(config.to_dict(), sort_keys=True)
     maker = _MAKERS.get(key)
     if maker is None:
         _MAKERS.clear()
-        maker = _MAKERS[key] = RowMaker(GenerateConfig.from_dict(config))
+        maker = _MAKERS[key] = RowMaker(config)
+    return maker
+
+
+def build_rows(config: dict[str, Any], start: int, stop: int) -> Any:
+    """Rows ``start`` to ``stop`` (one row group, inside one shard) of ``config`` as an Arrow table.
+
+    What a local worker process computes when there are fewer shards than workers; the parent
+    writes the tables of a shard in order, which gives the bytes :func:`build_shard` writes.
+    """
+    maker = _maker(GenerateConfig.from_dict(config))
     cfg = maker.config
     schema = shard_schema(cfg, start // cfg.rows_per_shard)
     return rows_to_table(list(maker.rows(range(start, stop))), schema)
@@ -271,8 +277,10 @@ def _generate_locked(config: GenerateConfig, out: Path, workers: int, engine: st
     elif workers == 1 or len(groups) <= 1:
         for j in todo:
             record(build_shard(config, j, str(out), on_row=bar.update), False)
-    else:
-        _run_local(config, groups, out, min(workers, len(groups)), lambda e: record(e, False), bar.update)
+    elif len(todo) >= workers:  # every worker builds and writes whole shards
+        _run_shards(config, todo, out, workers, lambda e: record(e, True))
+    else:  # fewer shards than workers: they share the row groups, this process writes
+        _run_groups(config, groups, out, min(workers, len(groups)), lambda e: record(e, False), bar.update)
     rows = sum(s["rows"] for s in manifest["shards"])
     if rows != config.rows or len(manifest["shards"]) != config.shard_count:
         raise RuntimeError(f"{out}: {rows} rows in {len(manifest['shards'])} shards, expected {config.rows} in {config.shard_count}")
@@ -304,13 +312,33 @@ def row_groups(config: GenerateConfig, shards: list[int]) -> list[tuple[int, int
     return out
 
 
-def _run_local(config: GenerateConfig, groups: list[tuple[int, int, int]], out: Path, workers: int,
-               record: Callable[[dict[str, Any]], None], on_row: Callable[[int], None]) -> None:
+def _pool(workers: int) -> ProcessPoolExecutor:
+    ctx = mp.get_context("spawn")
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),))
+
+
+def _run_shards(config: GenerateConfig, todo: list[int], out: Path, workers: int,
+                record: Callable[[dict[str, Any]], None]) -> None:
+    """Whole shards built and written by ``workers`` spawned processes (this process only records)."""
+    ex = _pool(workers)
+    try:
+        futures = {ex.submit(build_shard, config.to_dict(), j, str(out)) for j in todo}
+        while futures:
+            finished, futures = wait(futures, return_when=FIRST_EXCEPTION)
+            for f in finished:
+                if f.exception() is not None:
+                    raise f.exception()  # type: ignore[misc]
+                record(f.result())
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
+
+
+def _run_groups(config: GenerateConfig, groups: list[tuple[int, int, int]], out: Path, workers: int,
+                record: Callable[[dict[str, Any]], None], on_row: Callable[[int], None]) -> None:
     """Row groups computed by ``workers`` spawned processes; this process writes each shard's groups
     in order (a window of 2 groups per worker in flight), so memory stays at a few row groups."""
     cfg = config.to_dict()
-    ctx = mp.get_context("spawn")
-    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),))
+    ex = _pool(workers)
     pending: deque[Future[Any]] = deque()
     queue = iter(groups)
 

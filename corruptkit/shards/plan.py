@@ -53,6 +53,10 @@ class GenerateConfig:
         eval_K: eval split severities: ``"table"`` (Table II ``eval_K`` of each mode) or ``"beyond"``
             (drawn above each mode's training range); see :class:`~corruptkit.protocol.HeldoutProtocol`.
         row_group_rows: rows per Parquet row group.
+        size: (H, W) every camera frame is brought to (the synthetic camera renders at it; real
+            images are decoded reduced where the target allows, then resized), or None for the
+            source's native size. Left out of :meth:`to_dict` when None, so datasets made before
+            the option keep their config.
     """
 
     source: str
@@ -70,6 +74,7 @@ class GenerateConfig:
     hard_weight: float | None = None
     eval_K: str = "table"
     row_group_rows: int = ROW_GROUP_ROWS
+    size: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         if self.split not in SPLITS:
@@ -86,6 +91,10 @@ class GenerateConfig:
             raise ValueError("a train split needs exactly one of --phase or --epoch")
         if self.split == "eval" and self.corruptions_per_frame != 1:
             raise ValueError("corruptions_per_frame applies to the train split; eval routes give every frame one corruption")
+        if self.size is not None:
+            from corruptkit.datasets._io import check_image_size
+
+            object.__setattr__(self, "size", check_image_size(tuple(self.size)))
         bad = [m for m in self.modalities if m not in MODALITIES] or (not self.modalities and ["(none)"])
         if bad or len(set(self.modalities)) != len(self.modalities):
             raise ValueError(f"modalities must be distinct values of {list(MODALITIES)}; got {list(self.modalities)}")
@@ -118,12 +127,18 @@ class GenerateConfig:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["modalities"] = list(self.modalities)
+        if self.size is None:
+            del d["size"]
+        else:
+            d["size"] = list(self.size)
         return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> GenerateConfig:
         d = dict(d)
         d["modalities"] = tuple(d["modalities"])
+        if d.get("size") is not None:
+            d["size"] = tuple(d["size"])
         return cls(**d)
 
     def array_columns(self) -> tuple[str, ...]:
@@ -148,9 +163,10 @@ def open_frames(config: GenerateConfig) -> Any:
         routes = -(-config.frames // config.frames_per_route)
         if routes >= 100_000:
             raise ValueError(f"the synthetic source holds at most 99,999 routes; n={config.n} needs {routes}")
+        sized = {} if config.size is None else {"camera_size": config.size}
         return open_source("synthetic", seed=SeedPool(config.split, config.seed).root, routes=routes,
-                           frames_per_route=config.frames_per_route)
-    return open_source(config.source)
+                           frames_per_route=config.frames_per_route, **sized)
+    return open_source(config.source, **({} if config.size is None else {"image_size": config.size}))
 
 
 def frame_input(frame: Any, modality: str) -> np.ndarray:
