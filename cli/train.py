@@ -31,11 +31,18 @@ from corruptkit.cli._common import echo_json, runtime_errors
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=None, help="Learning rate (default 1e-3 perception, 5e-4 fusion).")
 @click.option("--heatmap-het-reduction", type=click.Choice(["mean", "num_pos"]), default="mean", show_default=True,
               help="LiDAR heatmap variance term: mean over cells, or the paper's literal sum / number of objects.")
+@click.option("--supervision-variance", type=click.Choice(["literal", "none", "unweighted"]), default="literal", show_default=True,
+              help="LiDAR heatmap logits' focal supervision: divided by V_det as the paper writes (literal), or not (none = unweighted).")
+@click.option("--cal-target", type=click.Choice(["relative", "anchored"]), default="relative", show_default=True,
+              help="L_cal target: the paper's sg(log V_c) + alpha M (relative), or its clean scale frozen when Phase 2 begins (anchored).")
+@click.option("--lambda-cal-scale", type=click.FloatRange(min=0), default=1.0, show_default=True, help="Factor on the curriculum's lambda_cal.")
+@click.option("--attention", type=click.Choice(["full", "none", "local", "trust"]), default="full", show_default=True,
+              help="Fusion stage: the attention setting to train (an ablation trained per setting).")
 @click.option("--resume", is_flag=True, help="Continue from the checkpoint in --out.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @runtime_errors
-def train(stage: str, modality: str | None, experts: tuple[str, ...], out: str, epochs: int | None, config: str, samples: int, val_samples: int, batch_size: int, seed: int, scene_seed: int, shards: str | None, lr: float | None, heatmap_het_reduction: str, resume: bool, as_json: bool, quiet: bool) -> None:
+def train(stage: str, modality: str | None, experts: tuple[str, ...], out: str, epochs: int | None, config: str, samples: int, val_samples: int, batch_size: int, seed: int, scene_seed: int, shards: str | None, lr: float | None, heatmap_het_reduction: str, supervision_variance: str, cal_target: str, lambda_cal_scale: float, attention: str, resume: bool, as_json: bool, quiet: bool) -> None:
     """Train one stage of the VG-SAF reference model."""
     try:
         import torch  # noqa: F401
@@ -55,7 +62,8 @@ def train(stage: str, modality: str | None, experts: tuple[str, ...], out: str, 
     settings = TrainSettings(
         stage=stage, out=out, modality=modality, epochs=epochs, config=config, samples=samples, val_samples=val_samples,
         batch_size=batch_size, seed=seed, scene_seed=scene_seed, shards=shards, experts=tuple(experts), lr=lr,
-        heatmap_het_reduction=heatmap_het_reduction,
+        heatmap_het_reduction=heatmap_het_reduction, supervision_variance=supervision_variance, cal_target=cal_target,
+        lambda_cal_scale=lambda_cal_scale, attention=attention,
     )
     result = run(settings, resume=resume, progress=not quiet)
     summary = {k: v for k, v in result.items() if k != "losses"}

@@ -222,6 +222,42 @@ def test_heatmap_het_reductions_by_hand():
         L.heatmap_het_loss(focal, V, 2.0, reduction="sum")
 
 
+def test_supervision_variance_none_drops_the_inverse_variance_from_the_logits_only():
+    focal = t(0.2, 0.0, 0.4, 0.1, grad=True)
+    V = t(0.5, 1.0, 2.0, 1.0, grad=True)
+    logV = float(torch.log(V.detach()).sum())  # log 0.5 + log 2 = 0
+    for red, R in (("mean", 4.0), ("num_pos", 2.0)):
+        lit = L.heatmap_het_loss(focal, V, 2.0, reduction=red, supervision_variance="literal")
+        none = L.heatmap_het_loss(focal, V, 2.0, reduction=red, supervision_variance="none")
+        # supervision a sum(focal) / num_pos = 0.5 * 0.7 / 2; attenuation a (sum focal / V + sum log V) / R
+        assert none.item() == approx(0.5 * 0.7 / 2 + 0.5 * (0.7 + logV) / R)
+        g_lit, g_none = torch.autograd.grad(lit, [focal, V]), torch.autograd.grad(none, [focal, V])
+        # d/d focal = a / num_pos = 0.25 everywhere: no 1 / V amplification of the logits' gradient
+        assert g_none[0].tolist() == [approx(0.25)] * 4
+        assert not torch.allclose(g_none[0], g_lit[0])
+        # the V gradient, and so the stationary point V* = focal, is the literal reading's
+        assert torch.allclose(g_none[1], g_lit[1])
+    assert L.heatmap_het_loss(focal, V, 2.0, supervision_variance="unweighted").item() == L.heatmap_het_loss(focal, V, 2.0, supervision_variance="none").item()
+    with pytest.raises(ValueError, match="supervision_variance must be one of"):
+        L.heatmap_het_loss(focal, V, 2.0, supervision_variance="half")
+    assert L.DEFAULT_SUPERVISION_VARIANCE == "literal"
+
+
+def test_anchored_calibration_target_by_hand():
+    # clean V (1, 3) has mean 2: anchored at n_ref = 4 the target is log(V_c * 4 / 2) + alpha M
+    V_c = torch.tensor([[1.0, 3.0]])
+    M = torch.tensor([[0.0, 0.5]])
+    V_n = torch.tensor([[2.0, 6.0 * math.exp(1.5)]])  # exactly on the anchored target (alpha = 3)
+    assert float(L.calibration_loss(V_n, V_c, M, 3.0, anchor=4.0)) == approx(0.0)
+    # the relative target sits log 2 lower in every cell: SmoothL1(log 2) = 0.5 * log(2)**2
+    assert float(L.calibration_loss(V_n, V_c, M, 3.0)) == approx(0.5 * LOG2**2)
+    # a drifting clean scale does not move the anchored target: V_c * 10 gives the same loss
+    assert float(L.calibration_loss(V_n, 10 * V_c, M, 3.0, anchor=4.0)) == approx(0.0)
+    with pytest.raises(ValueError, match="anchor must be a positive finite"):
+        L.calibration_loss(V_n, V_c, M, 3.0, anchor=0.0)
+    assert L.CAL_TARGETS == ("relative", "anchored") and L.DEFAULT_CAL_TARGET == "relative"
+
+
 # ----------------------------------------------------------------------------- stop-gradients
 def test_stop_gradients_where_sg_is_written():
     ln, lc = torch.randn(2, 3, 2, 2, requires_grad=True), torch.randn(2, 3, 2, 2, requires_grad=True)

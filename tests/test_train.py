@@ -118,6 +118,19 @@ def test_fusion_smoke_run_trains_only_the_fusion_stage(experts: dict, scenes: Sc
     assert [r["phase"] for r in records if r["kind"] == "epoch"] == [3, 4]  # fusion paper epochs 50 and 100
 
 
+def test_fusion_trained_per_attention_setting_is_evaluated_under_it(experts: dict, scenes: SceneSet, tmp_path) -> None:
+    from corruptkit.torch.train import load_model
+
+    losses = {}
+    for setting in ("full", "none"):
+        s = TrainSettings(stage="fusion", experts=(str(experts["root"]),), out=str(tmp_path / setting), epochs=1, samples=4, batch_size=2, attention=setting)
+        losses[setting] = train(s, scenes=scenes, progress=False)["losses"]
+        model, run = load_model(tmp_path / setting)
+        assert model.fusion.attention == setting and run["attention"] == setting
+    # the same init and batches; only the attention differs, so the very first loss already does
+    assert losses["none"][0] != losses["full"][0]
+
+
 # --------------------------------------------------------------------------- BN freeze and resume
 
 
@@ -277,3 +290,43 @@ def test_cli_heatmap_reduction_choices_match_the_losses():
 
     opt = next(p for p in train_cmd.params if p.name == "heatmap_het_reduction")
     assert set(opt.type.choices) == set(HEATMAP_HET_REDUCTIONS) and opt.default == DEFAULT_HEATMAP_HET_REDUCTION
+
+
+def test_cli_supervision_variance_and_cal_target_choices_match_the_losses():
+    from corruptkit.cli.train import train as train_cmd
+    from corruptkit.torch import losses as L
+
+    opts = {p.name: p for p in train_cmd.params}
+    assert set(opts["supervision_variance"].type.choices) == {*L.SUPERVISION_VARIANCES, "unweighted"}
+    assert opts["supervision_variance"].default == L.DEFAULT_SUPERVISION_VARIANCE
+    assert set(opts["cal_target"].type.choices) == set(L.CAL_TARGETS) and opts["cal_target"].default == L.DEFAULT_CAL_TARGET
+    from corruptkit.torch.config import ATTENTION_CONFIGS
+
+    assert set(opts["attention"].type.choices) == set(ATTENTION_CONFIGS) and opts["attention"].default == "full"
+
+
+def test_supervision_variance_cal_target_and_lambda_scale_reach_the_loss_and_the_resume_check(scenes: SceneSet, val_scenes: SceneSet, tmp_path) -> None:
+    kw = {"stage": "perception", "modality": "lidar", "epochs": 2, "samples": 2, "batch_size": 2}
+    assert TrainSettings(out="x", supervision_variance="unweighted", **kw).supervision_variance == "none"
+    for bad, match in (({"supervision_variance": "half"}, "supervision_variance must be one of"), ({"cal_target": "floor"}, "cal_target must be one of"),
+                       ({"lambda_cal_scale": -1.0}, "lambda_cal_scale must be"), ({"attention": "gate"}, "attention must be one of")):
+        with pytest.raises(ValueError, match=match):
+            TrainSettings(out="x", **{**kw, **bad})
+    runs = {}
+    for name, extra in (("literal", {}), ("none", {"supervision_variance": "none"}), ("anchored", {"cal_target": "anchored", "lambda_cal_scale": 10.0})):
+        s = TrainSettings(out=str(tmp_path / name), **kw, **extra)
+        runs[name] = train(s, scenes=scenes, val_scenes=val_scenes, progress=False)
+    # same init and batches: dropping 1 / V_det from the logits' supervision changes the first loss
+    assert runs["none"]["losses"][0] != runs["literal"]["losses"][0]
+    state = load_checkpoint(tmp_path / "anchored")
+    anchor = state["extra"]["cal_anchor"]
+    assert set(anchor) == {"seg_lid", "det"} and all(v > 0 for v in anchor.values())
+    epochs = [json.loads(x) for x in (tmp_path / "anchored" / "metrics.jsonl").read_text().splitlines() if '"kind": "epoch"' in x]
+    assert [r["lambda_cal"] for r in epochs] == [10.0, 10.0]  # 10 x the curriculum's 1.0 from Phase 3 on
+    with pytest.raises(ValueError, match="cannot resume: the checkpoint has supervision_variance='none'"):
+        train(TrainSettings(out=str(tmp_path / "none"), **kw), scenes=scenes, val_scenes=val_scenes, progress=False, resume=True)
+    # a checkpoint from before a setting existed reads as the paper's default
+    from corruptkit.torch.train.loop import _check_same_run
+
+    old = {k: v for k, v in TrainSettings(out="x", **kw).record().items() if k not in ("supervision_variance", "cal_target", "lambda_cal_scale", "attention")}
+    _check_same_run(old, TrainSettings(out="x", **kw).record())

@@ -35,6 +35,20 @@ supervision of a sparse target and has two readings (``heatmap_het_reduction``, 
   cost: V* is largest at object peaks, so an informative V_det makes the fusion stage's worst-case
   pooled LiDAR variance follow the objects (it falls when signal_drop removes them; FINDINGS.md).
 
+Two more labelled options, both defaulting to the paper's letter:
+
+- ``supervision_variance`` (the heatmap logits' supervision): ``"literal"`` is the paper's focal / V,
+  whose gradient on the shared layers is amplified by 1 / V_det (about 1 / 0.05 in our runs, 5-10x
+  L_cal's gradient there); ``"none"`` (alias ``"unweighted"``) supervises the logits with the focal
+  loss alone, so the variance head is calibrated by its own attenuation term and L_cal; the
+  variance attenuation a (sg(focal) / V + log V) is unchanged, so V* = focal of the cell still.
+  The replication uses ``"none"`` as a labelled departure (benchmarks/replicate.py).
+- ``cal_target`` (L_cal's target): ``"relative"`` is the paper's sg(log V_c) + alpha M, which has no
+  anchor (a raised lambda_cal lets V_c and V_n climb together); ``"anchored"`` keeps the clean
+  branch's spatial pattern but pins its scale to a frozen clean reference, per head
+  sg(log V_c - log mean(V_c) + log n_ref) + alpha M, with n_ref the head's clean-validation mean
+  measured once when Phase 2 begins (:func:`calibration_loss`).
+
 Masks: M arrives at input resolution (N, H, W) and the heads sit at (H/4, W/4). :func:`resize_mask`
 brings it there by area averaging: a head cell's M is the mean damage of the input pixels it covers,
 which keeps K = 100 mean(M) unchanged when the sizes divide. ``mode="max"`` gives the worst-case
@@ -46,6 +60,7 @@ Fusion: L_wp = mean_t(||y^_t - y_t||_1 / V_wp + 2 log V_wp), L_tb = mean over cl
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -56,9 +71,14 @@ from corruptkit.torch.model.experts import CameraOutput, LidarOutput
 __all__ = [
     "ALPHA_CE",
     "ALPHA_FOCAL",
+    "CAL_TARGETS",
     "CameraTargets",
+    "DEFAULT_CAL_TARGET",
     "DEFAULT_HEATMAP_HET_REDUCTION",
+    "DEFAULT_SUPERVISION_VARIANCE",
     "HEATMAP_HET_REDUCTIONS",
+    "SUPERVISION_VARIANCES",
+    "normalise_supervision_variance",
     "LidarTargets",
     "calibration_loss",
     "camera_perception_loss",
@@ -86,6 +106,27 @@ HET_SCALE = 0.5
 HEATMAP_HET_REDUCTIONS: tuple[str, ...] = ("num_pos", "mean")
 #: The reference model's choice; ``"num_pos"`` is the paper's literal sum / af (see the module docstring).
 DEFAULT_HEATMAP_HET_REDUCTION = "mean"
+#: Whether the heatmap logits' focal supervision is divided by sg(V_det) (``"literal"``, the paper)
+#: or not (``"none"``); ``"unweighted"`` is accepted as an alias of ``"none"``.
+SUPERVISION_VARIANCES: tuple[str, ...] = ("literal", "none")
+DEFAULT_SUPERVISION_VARIANCE = "literal"
+_SUPERVISION_ALIASES = {"unweighted": "none"}
+#: L_cal's target: the paper's ``"relative"`` sg(log V_c) + alpha M, or ``"anchored"`` to a frozen
+#: clean reference scale (see the module docstring).
+CAL_TARGETS: tuple[str, ...] = ("relative", "anchored")
+DEFAULT_CAL_TARGET = "relative"
+
+
+def normalise_supervision_variance(value: str) -> str:
+    """``"literal"`` / ``"none"``, with ``"unweighted"`` read as ``"none"``.
+
+    Raises:
+        ValueError: any other value.
+    """
+    v = _SUPERVISION_ALIASES.get(value, value)
+    if v not in SUPERVISION_VARIANCES:
+        raise ValueError(f"supervision_variance must be one of {[*SUPERVISION_VARIANCES, *_SUPERVISION_ALIASES]}; got {value!r}")
+    return v
 
 
 # ----------------------------------------------------------------------------- masks and labels
@@ -184,9 +225,26 @@ def consistency_sq(y_n: torch.Tensor, y_c: torch.Tensor, W: torch.Tensor | None 
     return ((W[:, None] if W.ndim == sq.ndim - 1 else W) * sq).mean()
 
 
-def calibration_loss(V_n: torch.Tensor, V_c: torch.Tensor, M: torch.Tensor, alpha: float) -> torch.Tensor:
-    """Cross-branch dense distillation SmoothL1(log V_n, sg(log V_c) + alpha M), mean (eq. calloss)."""
-    target = torch.log(V_c).detach() + alpha * M.to(V_n.dtype)
+def calibration_loss(V_n: torch.Tensor, V_c: torch.Tensor, M: torch.Tensor, alpha: float, anchor: float | None = None) -> torch.Tensor:
+    """Cross-branch dense distillation SmoothL1(log V_n, log V_tgt), mean over cells (eq. calloss).
+
+    Args:
+        V_n, V_c: (N, h, w) noisy and clean variance of one head. M: (N, h, w) damage at the head.
+        alpha: the head's log-ratio at M = 1.
+        anchor: None for the paper's relative target log V_tgt = sg(log V_c) + alpha M; a positive
+            clean reference scale n_ref for the anchored target
+            log V_tgt = sg(log V_c - log mean(V_c) + log n_ref) + alpha M, which keeps the clean
+            branch's pattern across cells but not its (drifting) overall scale.
+
+    Raises:
+        ValueError: ``anchor`` is not positive and finite.
+    """
+    log_c = torch.log(V_c).detach()
+    if anchor is not None:
+        if not (anchor > 0 and math.isfinite(anchor)):
+            raise ValueError(f"anchor must be a positive finite clean reference scale; got {anchor!r}")
+        log_c = log_c - torch.log(V_c.detach().mean()) + math.log(anchor)
+    target = log_c + alpha * M.to(V_n.dtype)
     return F.smooth_l1_loss(torch.log(V_n), target)
 
 
@@ -197,6 +255,7 @@ def heatmap_het_loss(
     W: torch.Tensor | None = None,
     reduction: str = DEFAULT_HEATMAP_HET_REDUCTION,
     a: float = HET_SCALE,
+    supervision_variance: str = DEFAULT_SUPERVISION_VARIANCE,
 ) -> torch.Tensor:
     """The CenterNet heatmap's heteroscedastic term a (focal / V + log V), W-weighted, as a scalar.
 
@@ -214,23 +273,33 @@ def heatmap_het_loss(
     only the weight of the V gradient against the other dense terms (L_cal above all, itself a mean
     over cells) changes, from C / num_pos times theirs to equal.
 
+    ``supervision_variance="none"`` drops the 1 / V factor from the logits' supervision and keeps the
+    variance attenuation of the chosen reduction, whose V gradient is unchanged::
+
+        sum_cells W a focal / num_pos  +  R(W a (sg(focal) / V + log V))
+
+    with R = sum / num_pos (``"num_pos"``) or the mean over cells (``"mean"``).
+
     Args:
         focal: (N, h, w) focal loss per cell (:func:`centernet_focal_map`).
         V: (N, h, w) positive heatmap variance V_det.
         num_pos: number of object-centre cells (already clamped to >= 1).
         W: (N, h, w) trust weights 1 - M of a noisy branch; None for the clean branch.
         reduction: one of :data:`HEATMAP_HET_REDUCTIONS`.
+        supervision_variance: one of :data:`SUPERVISION_VARIANCES` (or ``"unweighted"``).
 
     Raises:
-        ValueError: unknown ``reduction``.
+        ValueError: unknown ``reduction`` or ``supervision_variance``.
     """
     if reduction not in HEATMAP_HET_REDUCTIONS:
         raise ValueError(f"heatmap_het_reduction must be one of {list(HEATMAP_HET_REDUCTIONS)}; got {reduction!r}")
+    weighted = normalise_supervision_variance(supervision_variance) == "literal"
     w = _weights(W, focal)
-    if reduction == "num_pos":
+    if weighted and reduction == "num_pos":
         return (w * het_map(focal, V, a)).sum() / num_pos
-    supervision = (w * (a * focal / V.detach())).sum() / num_pos
-    attenuation = (w * het_map(focal.detach(), V, a)).mean()
+    supervision = (w * (a * focal / V.detach() if weighted else a * focal)).sum() / num_pos
+    att = w * het_map(focal.detach(), V, a)
+    attenuation = att.sum() / num_pos if reduction == "num_pos" else att.mean()
     return supervision + attenuation
 
 
@@ -286,6 +355,7 @@ def camera_perception_loss(
     lambda_cal: float = 0.0,
     lambda_sup: float = 1.0,
     mask_mode: str = "area",
+    cal_anchor: dict[str, float] | None = None,
 ) -> dict[str, torch.Tensor]:
     """L_percep of the camera expert, T_rgb = {seg, dep} (eq. totalpercep).
 
@@ -295,6 +365,8 @@ def camera_perception_loss(
         noisy: predictions of the noisy half of a [clean | noisy] batch; None in Phase 1.
         M: (N, H, W) damage masks of the noisy half (any resolution; resized by ``mask_mode``).
         lambda_con, lambda_cal: the curriculum weights of the epoch.
+        cal_anchor: None (the paper's relative L_cal target) or the clean reference scales
+            ``{"seg_rgb": n, "dep": n}`` of the anchored target (:func:`calibration_loss`).
 
     Returns:
         dict with ``total`` and each term: ``sup_seg``, ``sup_dep``, ``con_seg``, ``con_dep``,
@@ -319,8 +391,9 @@ def camera_perception_loss(
     if noisy is not None:
         terms["con_seg"] = consistency_kl(noisy.seg_logits, clean.seg_logits, W)
         terms["con_dep"] = consistency_sq(noisy.depth, clean.depth, W)
-        terms["cal_seg"] = calibration_loss(noisy.V_seg, clean.V_seg, Mh, ALPHA_CE)
-        terms["cal_dep"] = calibration_loss(noisy.V_dep, clean.V_dep, Mh, ALPHA_CE)
+        anchor = cal_anchor or {}
+        terms["cal_seg"] = calibration_loss(noisy.V_seg, clean.V_seg, Mh, ALPHA_CE, anchor.get("seg_rgb"))
+        terms["cal_dep"] = calibration_loss(noisy.V_dep, clean.V_dep, Mh, ALPHA_CE, anchor.get("dep"))
     else:
         terms.update(con_seg=zero, con_dep=zero, cal_seg=zero, cal_dep=zero)
     terms["total"] = (
@@ -342,6 +415,8 @@ def lidar_perception_loss(
     lambda_sup: float = 1.0,
     mask_mode: str = "area",
     heatmap_het_reduction: str = DEFAULT_HEATMAP_HET_REDUCTION,
+    supervision_variance: str = DEFAULT_SUPERVISION_VARIANCE,
+    cal_anchor: dict[str, float] | None = None,
 ) -> dict[str, torch.Tensor]:
     """L_percep of the LiDAR expert, T_lid = {bev, det} (eq. totalpercep).
 
@@ -349,7 +424,9 @@ def lidar_perception_loss(
     ``"mean"`` by default, ``"num_pos"`` for the paper's literal sum / af; see
     :func:`heatmap_het_loss`) plus the box regression (Laplace NLL with V_box at centre cells,
     sum / num_pos); its consistency term covers both, its calibration term the dense V_det
-    (alpha = 4.6).
+    (alpha = 4.6). ``supervision_variance`` says whether the heatmap logits' focal supervision is
+    divided by sg(V_det) (``"literal"``) or not (``"none"``); ``cal_anchor`` as for the camera, with
+    keys ``"seg_lid"`` and ``"det"``.
 
     Returns:
         dict with ``total``, ``sup_bev``, ``sup_det``, ``con_bev``, ``con_det``, ``cal_bev``, ``cal_det``.
@@ -359,6 +436,7 @@ def lidar_perception_loss(
         raise ValueError("M must be given with a noisy branch (the noisy half's damage masks (N, H, W))")
     if heatmap_het_reduction not in HEATMAP_HET_REDUCTIONS:
         raise ValueError(f"heatmap_het_reduction must be one of {list(HEATMAP_HET_REDUCTIONS)}; got {heatmap_het_reduction!r}")
+    supervision_variance = normalise_supervision_variance(supervision_variance)
     Mh, W = _branch_masks(M, size, mask_mode)
     centres = targets.heatmap.eq(1).any(1).to(clean.boxes.dtype)  # (N, h, w)
     num_pos = targets.heatmap.eq(1).sum().clamp(min=1).to(clean.boxes.dtype)
@@ -368,7 +446,7 @@ def lidar_perception_loss(
 
     def sup_det(out: LidarOutput, W_: torch.Tensor | None) -> torch.Tensor:
         focal = centernet_focal_map(out.heatmap, targets.heatmap)
-        heat = heatmap_het_loss(focal, out.V_det, num_pos, W_, heatmap_het_reduction)
+        heat = heatmap_het_loss(focal, out.V_det, num_pos, W_, heatmap_het_reduction, supervision_variance=supervision_variance)
         box = laplace_nll(out.boxes, targets.boxes, out.V_box).sum(1) * centres
         return heat + (_weights(W_, box) * box).sum() / num_pos
 
@@ -384,8 +462,9 @@ def lidar_perception_loss(
         box_con = ((noisy.boxes - clean.boxes.detach()) ** 2).sum(1) * centres * W
         terms["con_bev"] = consistency_kl(noisy.bev_logits, clean.bev_logits, W)
         terms["con_det"] = consistency_bernoulli_kl(noisy.heatmap, clean.heatmap, W) + box_con.sum() / num_pos
-        terms["cal_bev"] = calibration_loss(noisy.V_bev, clean.V_bev, Mh, ALPHA_CE)
-        terms["cal_det"] = calibration_loss(noisy.V_det, clean.V_det, Mh, ALPHA_FOCAL)
+        anchor = cal_anchor or {}
+        terms["cal_bev"] = calibration_loss(noisy.V_bev, clean.V_bev, Mh, ALPHA_CE, anchor.get("seg_lid"))
+        terms["cal_det"] = calibration_loss(noisy.V_det, clean.V_det, Mh, ALPHA_FOCAL, anchor.get("det"))
     else:
         terms.update(con_bev=zero, con_det=zero, cal_bev=zero, cal_det=zero)
     terms["total"] = (

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
+from corruptkit.torch.config import get_config
 from corruptkit.torch.train.state import CHECKPOINT, load_checkpoint
 
 __all__ = ["load_expert", "load_model", "expert_dirs"]
@@ -36,7 +38,8 @@ def load_model(run_dir: str | Path) -> tuple[Any, dict[str, Any]]:
     s = state["settings"]
     if s.get("stage") != "fusion":
         raise ValueError(f"{run_dir}: not a fusion run (stage={s.get('stage')!r}); evaluate the fusion stage's folder")
-    model = VGSAF(s["config"])
+    # an ablation trained per attention setting is evaluated under that setting
+    model = VGSAF(dataclasses.replace(get_config(s["config"]), attention=s.get("attention", "full")))
     model.load_state_dict(state["model"])
     model.freeze_experts()
     model.eval()

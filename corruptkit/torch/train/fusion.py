@@ -12,6 +12,7 @@ Bernoulli(0.5) flags in Phase 3 and in Phase 4, whose mode mix is the hard one.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import torch
@@ -43,7 +44,7 @@ def assemble(settings: TrainSettings) -> tuple[VGSAF, dict[str, float], dict[str
     Raises:
         ValueError: the experts were trained with a different model config, or are unfinished.
     """
-    cfg = get_config(settings.config)
+    cfg = dataclasses.replace(get_config(settings.config), attention=settings.attention)
     model = VGSAF(cfg, generator=torch_generator(epoch_seed(settings.seed, 0, "init")))
     norms: dict[str, float] = {}
     info: dict[str, Any] = {}

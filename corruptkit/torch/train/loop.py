@@ -194,10 +194,16 @@ def run_epochs(
 
 
 # Settings that must agree between a checkpoint and the run resuming it.
-_RUN_KEYS = ("stage", "modality", "epochs", "config", "samples", "seed", "batch_size", "shards", "heatmap_het_reduction")
+_RUN_KEYS = (
+    "stage", "modality", "epochs", "config", "samples", "seed", "batch_size", "shards", "heatmap_het_reduction",
+    "supervision_variance", "cal_target", "lambda_cal_scale", "attention",
+)
+# What a checkpoint written before a setting existed was trained with.
+_RUN_DEFAULTS = {"supervision_variance": "literal", "cal_target": "relative", "lambda_cal_scale": 1.0, "attention": "full"}
 
 
 def _check_same_run(saved: dict[str, Any], current: dict[str, Any]) -> None:
     for key in _RUN_KEYS:
-        if saved.get(key) != current.get(key):
-            raise ValueError(f"cannot resume: the checkpoint has {key}={saved.get(key)!r} but this run has {key}={current.get(key)!r}")
+        was, now = saved.get(key, _RUN_DEFAULTS.get(key)), current.get(key, _RUN_DEFAULTS.get(key))
+        if was != now:
+            raise ValueError(f"cannot resume: the checkpoint has {key}={was!r} but this run has {key}={now!r}")

@@ -76,14 +76,16 @@ def measure_normalisers(expert: torch.nn.Module, modality: str, scenes: SceneSet
 
 
 def _loss(
-    modality: str, batch: dict[str, Any], clean: Any, noisy: Any, M: torch.Tensor | None, info: EpochInfo, heatmap_het_reduction: str
+    settings: TrainSettings, batch: dict[str, Any], clean: Any, noisy: Any, M: torch.Tensor | None, info: EpochInfo, anchor: dict[str, float] | None
 ) -> dict[str, torch.Tensor]:
-    kw = {"lambda_con": info.values["lambda_con"], "lambda_cal": info.values["lambda_cal"]}
-    if modality == "camera":
+    kw: dict[str, Any] = {"lambda_con": info.values["lambda_con"], "lambda_cal": info.values["lambda_cal"], "cal_anchor": anchor}
+    if settings.modality == "camera":
         targets = CameraTargets(seg=batch["seg"], depth=batch["depth"])
         return camera_perception_loss(clean, targets, noisy, M, **kw)
     targets = LidarTargets(bev=batch["bev_seg"], heatmap=batch["heatmap"], boxes=batch["boxes"])
-    return lidar_perception_loss(clean, targets, noisy, M, heatmap_het_reduction=heatmap_het_reduction, **kw)
+    return lidar_perception_loss(
+        clean, targets, noisy, M, heatmap_het_reduction=settings.heatmap_het_reduction, supervision_variance=settings.supervision_variance, **kw
+    )
 
 
 def train_perception(
@@ -120,10 +122,16 @@ def train_perception(
     if not settings.shards:
         online = OnlineCorruption(scenes.view(modality), augmentor)
     key = "image" if modality == "camera" else "bev"
+    # the anchored L_cal target's clean reference: measured once, when Phase 2 begins (kept on resume)
+    anchor: dict[str, float] = {}
+    if resume and settings.cal_target == "anchored":
+        anchor.update(load_checkpoint(settings.out)["extra"].get("cal_anchor") or {})
 
     def begin_epoch(epoch: int, pe: float) -> EpochInfo:
         phase = sched.phase(pe)
         online.set_epoch(epoch)
+        if settings.cal_target == "anchored" and phase >= 2 and not anchor:
+            anchor.update(measure_normalisers(expert, modality, val_scenes, settings.batch_size))
         expert.train()
         frozen = 0
         if phase >= 2:
@@ -137,7 +145,7 @@ def train_perception(
                 "dual": sched.dual(phase),
                 "p_aug": sched.p_aug_of(phase),
                 "lambda_con": sched.lambda_con(pe),
-                "lambda_cal": sched.lambda_cal(pe),
+                "lambda_cal": sched.lambda_cal(pe) * settings.lambda_cal_scale,
                 "bn_frozen": frozen,
                 "modes": len(modes),
             },
@@ -153,9 +161,9 @@ def train_perception(
             n = noisy_x.shape[0]
             out = expert(torch.cat([b[f"clean_{key}"], noisy_x]))
             clean, noisy = split_batch(out, n)
-            terms = _loss(modality, b, clean, noisy, b["mask"], info, settings.heatmap_het_reduction)
+            terms = _loss(settings, b, clean, noisy, b["mask"], info, anchor or None)
         else:
-            terms = _loss(modality, b, expert(noisy_x), None, None, info, settings.heatmap_het_reduction)
+            terms = _loss(settings, b, expert(noisy_x), None, None, info, None)
         metrics = {k: float(v.detach()) for k, v in terms.items() if k != "total"}
         metrics["K_mean"] = float(b["K"].mean())
         metrics["corrupted"] = float(b["fault"].float().mean())
@@ -173,6 +181,7 @@ def train_perception(
         step=step,
         steps_per_epoch=len(epoch_order(settings.seed, 1, len(online), settings.batch_size)),
         lr=settings.lr,
+        extra=lambda: {"cal_anchor": dict(anchor)} if anchor else {},
     )
     result = run_epochs(job, settings.out, resume=resume, progress=progress, stop_after_steps=stop_after_steps)
     if result["epoch"] < epochs:  # stopped early (tests): no normalisers yet

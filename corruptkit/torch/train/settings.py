@@ -24,8 +24,15 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from corruptkit.torch.config import get_config
-from corruptkit.torch.losses import DEFAULT_HEATMAP_HET_REDUCTION, HEATMAP_HET_REDUCTIONS
+from corruptkit.torch.config import ATTENTION_CONFIGS, get_config
+from corruptkit.torch.losses import (
+    CAL_TARGETS,
+    DEFAULT_CAL_TARGET,
+    DEFAULT_HEATMAP_HET_REDUCTION,
+    DEFAULT_SUPERVISION_VARIANCE,
+    HEATMAP_HET_REDUCTIONS,
+    normalise_supervision_variance,
+)
 from corruptkit.torch.train.schedule import paper_total
 
 __all__ = ["TrainSettings", "VAL_OFFSET", "scene_seeds"]
@@ -56,6 +63,15 @@ class TrainSettings:
             (perception, LiDAR): ``"mean"`` (default: focal supervision over num_pos, the dense
             variance attenuation a mean over cells) or ``"num_pos"`` (the paper's literal sum / af);
             see :func:`corruptkit.torch.losses.heatmap_het_loss`.
+        supervision_variance: whether the LiDAR heatmap logits' focal supervision is divided by
+            sg(V_det): ``"literal"`` (default, the paper) or ``"none"`` (alias ``"unweighted"``).
+        cal_target: L_cal's target, ``"relative"`` (default, the paper's sg(log V_c) + alpha M) or
+            ``"anchored"`` (the clean scale frozen at the clean-validation means measured when
+            Phase 2 begins; see :func:`corruptkit.torch.losses.calibration_loss`).
+        lambda_cal_scale: a factor on the curriculum's lambda_cal (default 1).
+        attention: the fusion stage's attention setting during training and evaluation
+            (``"full"``, the default, or ``"none"`` / ``"local"`` / ``"trust"`` for an ablation
+            trained per setting).
     """
 
     stage: str
@@ -72,8 +88,20 @@ class TrainSettings:
     experts: tuple[str, ...] = ()
     lr: float | None = None
     heatmap_het_reduction: str = DEFAULT_HEATMAP_HET_REDUCTION
+    supervision_variance: str = DEFAULT_SUPERVISION_VARIANCE
+    cal_target: str = DEFAULT_CAL_TARGET
+    lambda_cal_scale: float = 1.0
+    attention: str = "full"
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "supervision_variance", normalise_supervision_variance(self.supervision_variance))
+        if self.cal_target not in CAL_TARGETS:
+            raise ValueError(f"cal_target must be one of {list(CAL_TARGETS)}; got {self.cal_target!r}")
+        if isinstance(self.lambda_cal_scale, bool) or not isinstance(self.lambda_cal_scale, (int, float)) or not 0 <= self.lambda_cal_scale < float("inf"):
+            raise ValueError(f"lambda_cal_scale must be a finite float >= 0; got {self.lambda_cal_scale!r}")
+        object.__setattr__(self, "lambda_cal_scale", float(self.lambda_cal_scale))
+        if self.attention not in ATTENTION_CONFIGS:
+            raise ValueError(f"attention must be one of {list(ATTENTION_CONFIGS)}; got {self.attention!r}")
         if self.heatmap_het_reduction not in HEATMAP_HET_REDUCTIONS:
             raise ValueError(f"heatmap_het_reduction must be one of {list(HEATMAP_HET_REDUCTIONS)}; got {self.heatmap_het_reduction!r}")
         if self.stage not in _STAGES:
