@@ -134,11 +134,14 @@ def test_render_point_cloud_writes_the_corrupted_cloud(runner, cloud_path, tmp_p
     assert abs(rec["K"] - 40.0) <= 0.25 and (out / "lidar_range_dropout_panel.png").exists()
 
 
-def test_render_point_cloud_bev_only_mode(runner, cloud_path, tmp_path):
+def test_render_point_cloud_feature_noise_moves_points(runner, cloud_path, tmp_path):
+    import open3d as o3d
+
     r = runner.invoke(main, ["render", "--mode", "feature_noise", "--input", cloud_path, "--seed", "2", "--out", str(tmp_path), "--json"])
     assert r.exit_code == 0, r.output
     rec = json.loads(r.output)
-    assert "cloud" not in rec["files"]  # feature_noise acts on the cloud's BEV
+    cloud = o3d.io.read_point_cloud(rec["files"]["cloud"])  # the jittered cloud: every return kept, moved
+    assert len(cloud.points) == np.fromfile(cloud_path, np.float32).size // 4
     import corruptkit as ck
 
     lo, hi = ck.get_mode("lidar/feature_noise").spec.train_K

@@ -73,19 +73,23 @@ def test_level_argument_errors():
     assert check_level(np.int64(4)) == 4
 
 
-def test_unreachable_level_names_mode_level_and_frame():
-    # a BEV with almost every cell occupied leaves local_speckle (spurious returns in empty cells) no room
-    bev = np.zeros((2, 256, 256), np.float32)
-    bev[0] = 1.0
-    bev[1] = 0.5
-    bev[0, :16, :] = 0.0
-    bev[1, :16, :] = 0.0  # 6.25 % of cells empty: level 1 (5 %) reachable, level 5 (20 %) not
-    ck.corrupt(bev, "lidar/local_speckle", level=1, seed=0)
+def test_unreachable_level_names_mode_level_and_frame(monkeypatch):
+    # feature_noise's mask is the range-noise level relative to the far corner's, so K tops out near
+    # 70 %; a level table reaching 80 % puts level 5 out of reach on every frame
+    import dataclasses
+
+    import corruptkit.levels as levels_mod
+
+    real = levels_mod.spec
+    steep = dataclasses.replace(real("lidar/feature_noise"), levels=(20.0, 30.0, 40.0, 50.0, 80.0))
+    monkeypatch.setattr(levels_mod, "spec", lambda mode: steep if mode == "lidar/feature_noise" else real(mode))
+    bev = lidar_bev(0)
+    ck.corrupt(bev, "lidar/feature_noise", level=1, seed=0)
     with pytest.raises(ck.SeverityError) as info:
-        ck.corrupt(bev, "lidar/local_speckle", level=5, seed=0)
+        ck.corrupt(bev, "lidar/feature_noise", level=5, seed=0)
     err = info.value
-    assert err.level == 5 and err.mode == "lidar/local_speckle" and err.frame is None
-    assert "level 5" in str(err) and "lidar/local_speckle" in str(err)
+    assert err.level == 5 and err.mode == "lidar/feature_noise" and err.frame is None
+    assert "level 5" in str(err) and "lidar/feature_noise" in str(err)
     named = err.with_context(frame="000042")
     assert "frame 000042" in str(named) and named.level == 5 and named.feasible == err.feasible
     import pickle

@@ -66,7 +66,7 @@ def test_occupancy_of_real_bevs_is_low(frame):
 def test_unreachable_target_names_the_feasible_range():
     x = lidar_bev(0, occupancy=0.3)
     with pytest.raises(ck.SeverityError) as info:
-        ck.corrupt(x, "lidar/local_speckle", K=95.0, seed=0)  # dust only lands on empty cells
+        ck.corrupt(x, "lidar/feature_noise", K=95.0, seed=0)  # M is the noise level relative to the far corner's
     lo, hi = info.value.feasible
     assert lo == 0.0 and hi < 95.0 and "feasible range" in str(info.value)
 

@@ -1,37 +1,129 @@
-"""lidar/feature_noise: channel-wise Gaussian noise on active cells only."""
+"""lidar/feature_noise: radial range noise growing with range and falling intensity, small angular
+jitter, points re-encoded into the BEV; the BEV form emulates the same process."""
+
+import math
 
 import numpy as np
 import pytest
 
 import corruptkit as ck
-from corruptkit.datasets.bev import occupancy_of
-from corruptkit.lidar.feature_noise import SIGMA_MAX
+from corruptkit.datasets.bev import MAX_RANGE_M, cell_index, encode_bev, normalised_range, occupancy_of
+from corruptkit.lidar import feature_noise as fn
 
 from _frames import lidar_bev, point_cloud
 
 
-def test_noise_only_on_active_cells_with_channel_sigmas():
-    x = lidar_bev(0, occupancy=0.3)
-    x[0][occupancy_of(x)] += 3.0  # keep heights away from the clip at 0
-    x[1][occupancy_of(x)] = 0.5
-    r = ck.corrupt(x, "lidar/feature_noise", K=40.0, seed=1)
+def _ring(n: int, R: float, intensity: float) -> np.ndarray:
+    az = np.linspace(-1.2, 1.2, n)
+    el = np.full(n, -0.05)
+    pts = np.stack([R * np.cos(el) * np.cos(az), R * np.cos(el) * np.sin(az), R * np.sin(el), np.full(n, intensity)], 1)
+    return pts.astype(np.float32)
+
+
+@pytest.mark.parametrize("R,intensity,factor", [(5.0, 0.3, 1.0), (25.0, 0.3, 1.0), (25.0, 0.3 / 9, 3.0), (25.0, 1.0, math.sqrt(0.3))])
+def test_range_noise_is_radial_and_grows_with_range_and_darkness(R, intensity, factor):
+    pts = _ring(40000, R, intensity)
+    s = 0.6
+    out = fn.jitter(pts[:, :3], pts[:, 3], s, noise_seed=3)
+    u = pts[:, :3] / np.linalg.norm(pts[:, :3], axis=1, keepdims=True)
+    d = out - pts[:, :3]
+    radial = (d * u).sum(1)
+    sigma = s * (fn.S0 + fn.S1 * R) * factor
+    assert abs(radial.std() / sigma - 1) < 0.03
+    assert abs(radial.mean()) < 4 * sigma / math.sqrt(pts.shape[0])
+    across = np.linalg.norm(d - radial[:, None] * u, axis=1)  # two angular components, Rayleigh
+    expect = R * s * fn.ANGLE * math.sqrt(math.pi / 2)
+    assert abs(across.mean() / expect - 1) < 0.03
+
+
+def test_mask_is_the_relative_noise_level_at_the_cell():
+    r = ck.corrupt(lidar_bev(0), "lidar/feature_noise", K=54.0, seed=1)
+    s = r.params["strength"]
+    rr = normalised_range()
+    expect = s * (fn.S0 + fn.S1 * rr * MAX_RANGE_M) / (fn.S0 + fn.S1 * MAX_RANGE_M)
+    assert np.allclose(r.mask, expect, rtol=1e-5)
+    assert r.mask.min() > 0.3 * s and r.mask.max() <= s, "global: the mask spans the frame"
+    assert abs(r.K - 54.0) <= 0.05
+
+
+@pytest.mark.parametrize("K", [20.0, 40.0, 54.0, 60.0])
+def test_targets_bev_and_points(K):
+    for x in (lidar_bev(2), point_cloud(2, 4000)):
+        r = ck.corrupt(x, "lidar/feature_noise", K=K, seed=2)
+        assert abs(r.K - K) <= 0.05
+
+
+def test_unreachable_target_names_the_range():
+    with pytest.raises(ck.SeverityError) as info:
+        ck.corrupt(lidar_bev(0), "lidar/feature_noise", K=90.0, seed=0)
+    lo, hi = info.value.feasible
+    assert lo == 0.0 and 60.0 < hi < 80.0
+
+
+def test_points_move_between_cells_by_centimetres():
+    pts = point_cloud(1, 20000)
+    r = ck.corrupt(pts, "lidar/feature_noise", K=54.0, seed=5, ground_z=-1.73)
+    d = r.data
+    assert d.shape == pts.shape and d.dtype == np.float32
+    assert np.array_equal(d[:, 3], pts[:, 3]), "intensity is not perturbed"
+    assert r.extras["kept"].all()
+    move = np.linalg.norm(d[:, :3] - pts[:, :3], axis=1)
+    assert 0.02 < np.median(move) < 0.3 and np.percentile(move, 99.9) < 1.5
+    assert np.percentile(np.abs(d[:, 2] - pts[:, 2]), 99.9) < 0.5, "no metre-scale height noise"
+    r0, c0, v0 = cell_index(pts)
+    r1, c1, v1 = cell_index(d)
+    both = v0 & v1
+    moved = ((r0 != r1) | (c0 != c1))[both].mean()
+    assert 0.1 < moved < 0.9
+    bev, occ = encode_bev(d, ground_z=-1.73)
+    assert np.array_equal(bev, r.extras["bev"]) and np.array_equal(occ, r.extras["occupancy"])
+    weaker = ck.corrupt(pts, "lidar/feature_noise", K=20.0, seed=5, ground_z=-1.73)
+    r2, c2, v2 = cell_index(weaker.data)
+    assert ((r0 != r2) | (c0 != c2))[v0 & v2].mean() < moved
+
+
+def test_bev_emulation_matches_jittered_points_statistics():
+    from corruptkit.datasets.synthetic import default_frame  # a ray-cast 64-beam sweep (~2 s with open3d)
+
+    frame = default_frame()
+    pts, g = frame.points, frame.ground_z
+    clean, occ = encode_bev(pts, ground_z=g)
+    for K in (20.0, 54.0):
+        p = ck.corrupt(pts, "lidar/feature_noise", K=K, seed=6, ground_z=g)
+        b = ck.replay(clean, {**p.params, "ground_z": None})
+        o_p, o_b = p.extras["occupancy"], occupancy_of(b.data)
+        iou_p = (o_p & occ).sum() / (o_p | occ).sum()
+        iou_b = (o_b & occ).sum() / (o_b | occ).sum()
+        assert abs(iou_p - iou_b) < 0.05, (K, iou_p, iou_b)
+        assert abs(o_b.sum() / o_p.sum() - 1) < 0.15, (K, o_p.sum(), o_b.sum())
+
+
+def test_bev_readings_move_locally_and_mix_intensities():
+    x = np.zeros((2, 256, 256), np.float32)
+    g = np.random.default_rng(0)
+    x[0, 100:112, 60:90] = g.uniform(0.2, 1.5, (12, 30))  # two objects, the rest of the scene empty
+    x[1, 100:112, 60:90] = g.uniform(0.2, 0.8, (12, 30))
+    x[0, 200:210, 150:156] = 0.8
+    x[1, 200:210, 150:156] = 0.4
+    r = ck.corrupt(x, "lidar/feature_noise", K=60.0, seed=3)
     occ = occupancy_of(x)
-    assert np.all(r.data[:, ~occ] == 0), "empty cells stay empty"
-    assert np.allclose(r.mask, 0.4)
-    d = r.data - x
-    c_h, c_i = r.params["channel_scale"]
-    assert abs(d[0][occ].std() / (0.4 * SIGMA_MAX[0] * c_h) - 1) < 0.05
-    inner = occ & (r.data[1] > 0) & (r.data[1] < 1)
-    assert abs(d[1][inner].std() / (0.4 * SIGMA_MAX[1] * c_i) - 1) < 0.15
-    assert (d[:, occ] != 0).mean() > 0.99
-    assert r.data[0].min() >= 0 and r.data[1].min() >= 0 and r.data[1].max() <= 1
+    s = r.params["strength"]
+    reach = math.ceil(6 * s * ((fn.S0 + fn.S1 * MAX_RANGE_M) * fn.F_MAX + MAX_RANGE_M * fn.ANGLE) * 8) + 1  # 6 sigma, cells
+    near = np.zeros_like(occ)
+    for dr in range(-reach, reach + 1):
+        for dc in range(-reach, reach + 1):
+            near |= np.roll(np.roll(occ, dr, 0), dc, 1)
+    assert near.mean() < 0.9
+    assert not occupancy_of(r.data)[~near].any(), "a reading moves a few cells at most"
+    i_in, i_out = x[1][occ], r.data[1][occupancy_of(r.data)]
+    assert i_out.min() >= i_in.min() - 1e-6 and i_out.max() <= i_in.max() + 1e-6, "means of the cells' own intensities"
+    assert r.data[0].min() >= 0.0
 
 
 def test_zero_strength_identity():
     x = lidar_bev(1)
     assert ck.corrupt(x, "lidar/feature_noise", K=0.0, seed=1).data.tobytes() == x.tobytes()
-
-
-def test_points_are_refused_with_a_clear_message():
-    with pytest.raises(ValueError, match="acts on BEV"):
-        ck.corrupt(point_cloud(0, 500), "lidar/feature_noise", seed=0)
+    pts = point_cloud(0, 3000)
+    r = ck.corrupt(pts, "lidar/feature_noise", K=0.0, seed=1)
+    assert r.data.tobytes() == pts.tobytes()
+    assert np.array_equal(r.extras["bev"], encode_bev(pts, ground_z=r.params["ground_z"])[0])

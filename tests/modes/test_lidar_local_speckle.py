@@ -1,34 +1,124 @@
-"""lidar/local_speckle: 2-5 oriented dust blobs, false returns only on empty cells."""
+"""lidar/local_speckle: dust clouds that echo with their Beer-Lambert interception probability and
+hide what lies behind them; the damage follows the mask in both forms."""
+
+import math
 
 import numpy as np
+import pytest
 
 import corruptkit as ck
-from corruptkit.datasets.bev import occupancy_of
+from corruptkit.datasets.bev import encode_bev, occupancy_of
+from corruptkit.lidar import local_speckle as ls
+from corruptkit.lidar._grid import grid
+from corruptkit.lidar._returns import DUST
 
-from _frames import lidar_bev
+from _frames import lidar_bev, point_cloud
 
 
-def test_speckle_only_on_empty_cells():
-    x = lidar_bev(0, occupancy=0.2)
+def _echo_part(r, occ):
+    return ls.speckle_mask(r.params, occ)[1]
+
+
+def test_interception_is_beer_lambert_along_the_ray():
+    # uniform dust of density 0.5 on range nodes 10..19 of one azimuth: tau grows linearly through
+    # it (midpoint rule) and stays at its total behind it
+    rho = np.zeros((ls.N_RANGE, ls.N_AZ), np.float32)
+    rho[10:20, 7] = 0.5
+    beta = 0.8
+    m = ls.interception(rho, beta)
+    dr = ls._D_R
+    for j in range(ls.N_RANGE):
+        inside = min(max(j - 10 + 0.5, 0.0), 10.0) if j < 20 else 10.0
+        tau = beta * 0.5 * dr * (inside if j >= 10 else 0.0)
+        assert m[j, 7] == pytest.approx(1 - math.exp(-tau), rel=1e-5, abs=1e-7)
+    assert np.all(m[:, :7] == 0) and np.all(m[:, 8:] == 0), "other rays cross no dust"
+
+
+def test_damage_follows_the_mask_at_table_ii_K():
+    x = lidar_bev(0)
     occ = occupancy_of(x)
     r = ck.corrupt(x, "lidar/local_speckle", K=18.0, seed=2)
-    assert np.all(r.mask[occ] == 0)
-    assert np.array_equal(r.data[:, occ], x[:, occ]), "occupied cells are left as they are"
+    assert abs(r.K - 18.0) <= 0.05
     changed = (r.data != x).any(axis=0)
-    assert changed.any() and not (changed & occ).any()
-    assert np.all(r.mask[changed] > 0)
-    assert r.data[1][changed].max() <= 0.1 and r.data[0][changed].min() > 0
+    assert not np.any(changed & (r.mask == 0))
+    assert changed.sum() >= 0.8 * r.mask.sum(), "a cell is damaged with its mask value (>= 20 % required)"
+    echo = _echo_part(r, occ)
+    dusty = changed & (r.data != 0).any(axis=0)
+    hidden = changed & ~dusty
+    assert np.all(echo[dusty] > 0), "dust echoes only inside the clouds"
+    assert np.all(occ[hidden]), "only a surface can be hidden"
+    lo_h, hi_h = DUST.height
+    assert r.data[0][dusty].min() >= lo_h - 1e-6 and r.data[0][dusty].max() <= hi_h + 1e-6
+    assert r.data[1][dusty].max() <= DUST.intensity[1] + 1e-6, "weak echoes"
+    # the mask is the interception probability: 0 on empty cells outside the clouds
+    assert np.all(r.mask[~occ & (echo == 0)] == 0)
 
 
-def test_blobs_are_local_and_false_returns_sparse():
-    x = lidar_bev(1)
-    for seed in range(5):
-        r = ck.corrupt(x, "lidar/local_speckle", K=10.0, seed=seed)
-        assert 2 <= len(r.params["blobs"]) <= 5
-        support = r.mask > 0
-        assert support.mean() < 0.4, "bounded support: most of the grid is untouched"
-        changed = (r.data != x).any(axis=0)
-        assert changed.sum() <= 0.03 * support.sum() + 5
+def test_echoes_dense_where_the_mask_is_high():
+    x = np.zeros((2, 256, 256), np.float32)  # an empty scene: every change is a dust echo
+    r = ck.corrupt(x, "lidar/local_speckle", K=15.0, seed=4)
+    changed = (r.data != 0).any(axis=0)
+    for lo, hi in [(0.05, 0.3), (0.3, 0.6), (0.6, 1.0)]:
+        sel = (r.mask > lo) & (r.mask <= hi)
+        if sel.sum() > 200:
+            freq = changed[sel].mean()
+            assert abs(freq - r.mask[sel].mean()) < 0.05 + 3 / math.sqrt(sel.sum()), (lo, hi, freq)
+
+
+def test_shadow_behind_a_cloud_hides_surfaces_with_the_same_probability():
+    x = np.zeros((2, 256, 256), np.float32)
+    x[0], x[1] = 1.0, 0.5  # a wall of returns everywhere
+    params = {"blobs": [[200.0, 128.0, 1.0, 1.0, 0.0, 1.0], [190.0, 40.0, 1.0, 0.8, 0.3, 0.8]], "scale": 8.0, "beta": 1.2,
+              "noise_seed": 5, "ground_z": None, "mode": "lidar/local_speckle"}
+    r = ck.replay(x, params)
+    echo = ls.speckle_mask(params, np.ones((256, 256), bool))[1]
+    shadow = (echo == 0) & (r.mask > 0)
+    assert shadow.sum() > 2000, "the cloud casts a shadow to the grid's edge"
+    g = grid()
+    dust_az, dust_r = g.azimuth[echo > 0], g.r[echo > 0]
+    for c in np.flatnonzero(shadow)[::50]:  # behind the cloud: dust lies nearer on the cell's own ray
+        az, rr = g.azimuth.ravel()[c], g.r.ravel()[c]
+        assert np.any((np.abs(dust_az - az) < 0.03) & (dust_r < rr)), c
+    emptied = ~(r.data != 0).any(axis=0)
+    assert abs(emptied[shadow].mean() - r.mask[shadow].mean()) < 0.03
+    # the same cloud over an empty scene: nothing to hide, so the shadow carries no mask
+    e = ck.replay(np.zeros_like(x), params)
+    assert np.all(e.mask[shadow] == 0) and np.array_equal(e.mask, echo)
+
+
+@pytest.mark.parametrize("K", [5.0, 18.0, 20.0, 45.0])
+def test_targets_bev_and_points(K):
+    for x in (lidar_bev(3), point_cloud(3, 6000)):
+        r = ck.corrupt(x, "lidar/local_speckle", K=K, seed=int(K))
+        assert abs(r.K - K) <= 0.05
+
+
+def test_unreachable_target_names_the_range():
+    with pytest.raises(ck.SeverityError) as info:
+        ck.corrupt(lidar_bev(1), "lidar/local_speckle", K=100.0, seed=0)
+    lo, hi = info.value.feasible
+    assert lo == 0.0 and 90.0 < hi < 100.0, "near the sensor the dust is too thin to intercept every ray"
+
+
+def test_point_form_agrees_with_bev_form_and_keeps_m0_cells():
+    pts = point_cloud(2, 20000)
+    r = ck.corrupt(pts, "lidar/local_speckle", K=18.0, seed=1)
+    g = r.params["ground_z"]
+    clean, clean_occ = encode_bev(pts, ground_z=g)
+    bev = r.extras["bev"]
+    untouched = r.mask == 0
+    assert np.array_equal(bev[:, untouched], clean[:, untouched]), "M == 0 cells bit-identical in the encoding"
+    changed = (bev != clean).any(axis=0)
+    assert changed.sum() >= 0.8 * r.mask.sum()
+    b = ck.replay(clean, {**r.params, "ground_z": None})
+    agree = occupancy_of(clean) == clean_occ
+    assert np.array_equal(r.mask[agree], b.mask[agree])
+    o1, o2 = r.extras["occupancy"], occupancy_of(b.data)
+    assert (o1 & o2).sum() / (o1 | o2).sum() > 0.97
+    n_kept = int(r.extras["kept"].sum())
+    assert np.array_equal(r.data[:n_kept], pts[r.extras["kept"]])
+    assert np.all(r.extras["point_damage"][n_kept:] == 1.0)
+    assert n_kept < pts.shape[0], "surfaces inside and behind the dust are lost"
 
 
 def test_envelope_scale_is_monotone():
