@@ -42,8 +42,47 @@ def evaluated(tmp_path_factory: pytest.TempPathFactory) -> tuple:
     run.mkdir()
     _fusion_run(run)
     settings = EvalSettings(routes=1, frames=2, K_grid=(0, 50, 100))
-    result = evaluate(run, root / "out", settings, progress=False)
+    result = evaluate(run, root / "out", settings, progress=False, keep_frames=True)
     return root / "out", result
+
+
+def test_per_frame_values_are_returned_not_written_and_agree_with_the_tables(evaluated: tuple) -> None:
+    out, result = evaluated
+    frames = result["per_frame"]
+    assert "per_frame" not in (out / "evaluation.json").read_text() and '"frames": [[' not in (out / "attention.json").read_text()
+    for r in result["modes"]:
+        f = frames["modes"][r["mode"]]
+        assert len(f["Vbar"]) == len(f["Vbar_clean"]) == 2
+        assert np.mean(f["Vbar"]) == pytest.approx(r["Vbar"]) and np.mean(f["Vbar_clean"]) == pytest.approx(r["Vbar_clean"])
+    for scenario, stats in result["curves"].items():
+        for stat, c in stats.items():
+            per_k = frames["sweep"][scenario][stat]
+            assert len(per_k) == 3 and all(len(v) == 2 * 2 for v in per_k)  # 2 schemes x 2 scenes
+            assert [float(np.median(v)) for v in per_k] == pytest.approx(c["median"])
+            assert [float(np.mean(v)) for v in per_k] == pytest.approx(c["mean"])
+
+
+def test_head_ratios_are_mask_weighted_sums(tmp_path) -> None:
+    from corruptkit.torch.evaluate.suite import head_ratios
+    from corruptkit.torch.train import load_model
+
+    _fusion_run(tmp_path)
+    model, _ = load_model(tmp_path)
+    scenes = EvalScenes(1, 2, model.config)
+    rows = head_ratios(model, scenes, seed=0)
+    assert [r["mode"] for r in rows] == MODES
+    for r in rows:
+        names = ("V", "V_seg", "V_dep") if r["modality"] == "camera" else ("V", "V_bev", "V_det")
+        for n in names:
+            a = np.asarray(r[n]["sums"]).sum(0)
+            assert np.asarray(r[n]["sums"]).shape == (2, 5)
+            assert r[n]["in_vs_clean"] == pytest.approx(a[0] / a[4])
+            if r[n]["in_vs_out"] is not None:
+                assert r[n]["in_vs_out"] == pytest.approx((a[0] / a[1]) / (a[2] / a[3]))
+        # the normalised sum's numerator is the heads' numerators added
+        assert np.asarray(r["V"]["sums"])[:, 0] == pytest.approx(sum(np.asarray(r[n]["sums"])[:, 0] for n in names[1:]))
+    drop = next(r for r in rows if r["mode"] == "camera/signal_drop")
+    assert drop["V"]["in_vs_out"] is None  # M = 1 everywhere: no intact cell to compare with
 
 
 def test_every_table_has_every_mode_and_scenario(evaluated: tuple) -> None:

@@ -85,13 +85,15 @@ def _synthetic_route(cfg: VGSAFConfig) -> Any:
 
 @dataclass(frozen=True)
 class View:
-    """A corrupted view: the data, the achieved K, the K target of the route, and whether that target
-    had to be moved into the mode's reach on the route's first frame (``clipped``)."""
+    """A corrupted view: the data, its damage mask M (H, W) float32, the achieved K, the K target of
+    the route, and whether that target had to be moved into the mode's reach on the route's first
+    frame (``clipped``)."""
 
     data: np.ndarray
     K: float
     K_target: float
     clipped: bool
+    mask: np.ndarray | None = None
 
 
 def _route_rng(seed: int, route: int, *codes: int) -> np.random.Generator:
@@ -154,7 +156,7 @@ class RouteViews:
             lo_f, hi_f = exc.feasible
             clipped = True
             rs = persistent_route(frames, self.mode, seed=mode_seed, K=float(min(max(K_target, lo_f), hi_f)), modality=self.modality)
-        return [View(data=r.data, K=float(r.K), K_target=K_target, clipped=clipped) for r in rs]
+        return [View(data=r.data, K=float(r.K), K_target=K_target, clipped=clipped, mask=r.mask) for r in rs]
 
     def __getitem__(self, index: int) -> View:
         route = self.scenes.route_of(index)

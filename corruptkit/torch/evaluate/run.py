@@ -129,7 +129,15 @@ def _spearman(x: list[float], y: list[float]) -> float:
     return float(spearmanr(x, y).statistic)
 
 
-def evaluate(checkpoint_dir: str | Path, out: str | Path, settings: EvalSettings = EvalSettings(), *, progress: bool = True, scenes: EvalScenes | None = None) -> dict[str, Any]:
+def evaluate(
+    checkpoint_dir: str | Path,
+    out: str | Path,
+    settings: EvalSettings = EvalSettings(),
+    *,
+    progress: bool = True,
+    scenes: EvalScenes | None = None,
+    keep_frames: bool = False,
+) -> dict[str, Any]:
     """Run the whole suite on the fusion run in ``checkpoint_dir`` and write it to ``out``.
 
     Args:
@@ -138,9 +146,12 @@ def evaluate(checkpoint_dir: str | Path, out: str | Path, settings: EvalSettings
         settings: sizes and seeds.
         progress: progress bars on stderr.
         scenes: a pre-built :class:`~corruptkit.torch.evaluate.data.EvalScenes` (default: from settings).
+        keep_frames: also return (not write) the per-frame values under ``"per_frame"``:
+            ``{"modes": {mode: {"Vbar": [...], "Vbar_clean": [...]}}, "sweep": {scenario: {stat:
+            [[...] per K]}}}``, for intervals over scenes.
 
     Returns:
-        the contents of ``evaluation.json``.
+        the contents of ``evaluation.json`` (plus ``per_frame`` with ``keep_frames``).
     """
     t0 = time.perf_counter()
     out = Path(out)
@@ -154,8 +165,15 @@ def evaluate(checkpoint_dir: str | Path, out: str | Path, settings: EvalSettings
             items = [scenes[i] for i in range(start, min(len(scenes), start + settings.batch_size))]
             parts.append(forward_all(model, [it["image"] for it in items], [it["bev"] for it in items], [it["goal"] for it in items], [it["waypoints"] for it in items]))
         clean = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-        rows = mode_table(model, scenes, seed=settings.seed, batch_size=settings.batch_size, progress=progress, clean=clean)
-        curves = sweep(model, scenes, settings.K_grid, schemes=settings.schemes, seed=settings.seed, batch_size=settings.batch_size, progress=progress, clean=clean)
+        rows = mode_table(model, scenes, seed=settings.seed, batch_size=settings.batch_size, progress=progress, clean=clean, per_frame=keep_frames)
+        curves = sweep(
+            model, scenes, settings.K_grid, schemes=settings.schemes, seed=settings.seed, batch_size=settings.batch_size, progress=progress, clean=clean,
+            per_frame=keep_frames,
+        )
+    per_frame = {
+        "modes": {r["mode"]: r.pop("per_frame") for r in rows if "per_frame" in r},
+        "sweep": {sc: {st: c.pop("frames") for st, c in stats.items() if "frames" in c} for sc, stats in curves.items()},
+    }
     verdict = claims(rows, curves)
 
     att_stats, l1_stats = ["A_rgb", "A_lid", "t_rgb"], [f"l1_{c}" for c in ATTENTION_CONFIGS]
@@ -183,6 +201,8 @@ def evaluate(checkpoint_dir: str | Path, out: str | Path, settings: EvalSettings
     }
     atomic_write(out / "evaluation.json", (json.dumps(result, indent=2, default=str) + "\n").encode())
     atomic_write(out / "evaluation.md", _summary(result, {k: v[0] for k, v in tables.items()}).encode())
+    if keep_frames:
+        result["per_frame"] = per_frame
     return result
 
 

@@ -28,7 +28,7 @@ from corruptkit.torch.config import ATTENTION_CONFIGS
 from corruptkit.torch.evaluate.data import EvalScenes, RouteViews, tertile
 from corruptkit.torch.train.state import Progress
 
-__all__ = ["SCENARIOS", "forward_all", "mode_table", "sweep", "clean_stats"]
+__all__ = ["SCENARIOS", "forward_all", "head_ratios", "mode_table", "sweep", "clean_stats"]
 
 #: Which modalities each sweep scenario corrupts.
 SCENARIOS = {"camera": ("camera",), "lidar": ("lidar",), "both": ("camera", "lidar")}
@@ -88,13 +88,17 @@ def clean_stats(model: Any, scenes: EvalScenes, batch_size: int = 8) -> dict[str
     return _batched(model, len(scenes), lambda i: (scenes[i]["image"], scenes[i]["bev"]), scenes, batch_size, ("full",))
 
 
-def mode_table(model: Any, scenes: EvalScenes, *, seed: int = 0, batch_size: int = 8, progress: bool = False, clean: dict[str, np.ndarray] | None = None) -> list[dict[str, Any]]:
+def mode_table(
+    model: Any, scenes: EvalScenes, *, seed: int = 0, batch_size: int = 8, progress: bool = False, clean: dict[str, np.ndarray] | None = None, per_frame: bool = False
+) -> list[dict[str, Any]]:
     """Table II: one row per catalog mode (see the module docstring).
 
     Returns:
         rows with ``mode``, ``modality``, ``K`` (mean achieved), ``K_range`` (the tertile sampled),
         ``Vbar``, ``Vbar_clean``, ``v_ratio``, ``delta_t``, ``frames``, ``K_clipped`` (frames whose
-        target lay outside the mode's reach on that frame and was moved to the nearest reachable K).
+        target lay outside the mode's reach on that frame and was moved to the nearest reachable K);
+        with ``per_frame``, also ``per_frame``: the scene-by-scene ``Vbar`` and ``Vbar_clean`` lists
+        (scene order, for bootstrap intervals).
     """
     clean = clean if clean is not None else clean_stats(model, scenes, batch_size)
     specs = ck.catalog()
@@ -129,6 +133,8 @@ def mode_table(model: Any, scenes: EvalScenes, *, seed: int = 0, batch_size: int
                 "K_clipped": int(sum(r.clipped for r in records)),
             }
         )
+        if per_frame:
+            rows[-1]["per_frame"] = {"Vbar": stats[f"Vbar_{key}"].tolist(), "Vbar_clean": clean[f"Vbar_{key}"].tolist()}
         bar.update(ratio=rows[-1]["v_ratio"])
     bar.close()
     return rows
@@ -144,22 +150,33 @@ def sweep(
     batch_size: int = 8,
     progress: bool = False,
     clean: dict[str, np.ndarray] | None = None,
-) -> dict[str, dict[str, dict[str, list[float]]]]:
+    per_frame: bool = False,
+    scenarios: Sequence[str] = tuple(SCENARIOS),
+    configs: Sequence[str] = ATTENTION_CONFIGS,
+) -> dict[str, dict[str, dict[str, Any]]]:
     """The generic-mask sweep (see the module docstring), pooled over the schemes.
+
+    Args:
+        per_frame: also keep each K's per-frame values under ``"frames"`` (scheme by scheme, each
+            in scene order), for bootstrap intervals.
+        scenarios: which of :data:`SCENARIOS` to sweep. configs: the attention settings whose
+            ``l1_<setting>`` is measured.
 
     Returns:
         ``{scenario: {statistic: {"K": [...], "mean": [...], "median": [...]}}}`` with statistics
         ``A_rgb``, ``A_lid``, ``V_wp``, ``Vbar_rgb``, ``Vbar_lid``, ``t_rgb`` and ``l1_<setting>``;
-        K = 0 is the clean frames.
+        K = 0 is the clean frames (repeated once per scheme in ``"frames"``).
     """
-    clean = clean if clean is not None else _batched(model, len(scenes), lambda i: (scenes[i]["image"], scenes[i]["bev"]), scenes, batch_size, ATTENTION_CONFIGS)
-    bar = Progress(len(SCENARIOS) * len(K_grid), "evaluate: generic-mask sweep", enabled=progress)
-    out: dict[str, dict[str, dict[str, list[float]]]] = {}
-    for scenario, corrupted in SCENARIOS.items():
+    clean = clean if clean is not None else _batched(model, len(scenes), lambda i: (scenes[i]["image"], scenes[i]["bev"]), scenes, batch_size, configs)
+    bar = Progress(len(scenarios) * len(K_grid), "evaluate: generic-mask sweep", enabled=progress)
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for scenario in scenarios:
+        corrupted = SCENARIOS[scenario]
         per_k: list[dict[str, np.ndarray]] = []
         for K in K_grid:
             if K == 0:
-                per_k.append(clean)
+                # the clean frames stand for every scheme, so K = 0 weighs like the other Ks
+                per_k.append({k: np.concatenate([v] * len(schemes)) for k, v in clean.items()} if per_frame else clean)
             else:
                 pooled = []
                 for scheme in schemes:
@@ -173,7 +190,7 @@ def sweep(
                             bev = views["lidar"][i].data
                         return img, bev
 
-                    pooled.append(_batched(model, len(scenes), frame, scenes, batch_size, ATTENTION_CONFIGS))
+                    pooled.append(_batched(model, len(scenes), frame, scenes, batch_size, configs))
                 per_k.append({k: np.concatenate([p[k] for p in pooled]) for k in pooled[0]})
             bar.update()
         out[scenario] = {
@@ -181,8 +198,86 @@ def sweep(
                 "K": [float(k) for k in K_grid],
                 "mean": [float(np.mean(s[stat])) for s in per_k],
                 "median": [float(np.median(s[stat])) for s in per_k],
+                **({"frames": [s[stat].tolist() for s in per_k]} if per_frame else {}),
             }
             for stat in per_k[0]
         }
     bar.close()
     return out
+
+
+#: The variance heads of each expert and the normaliser each is divided by (the fusion stage's sum).
+HEADS = {"camera": (("V_seg", "seg_rgb"), ("V_dep", "dep")), "lidar": (("V_bev", "seg_lid"), ("V_det", "det"))}
+
+
+@torch.no_grad()
+def head_ratios(model: Any, scenes: EvalScenes, *, seed: int = 0, batch_size: int = 8, progress: bool = False) -> list[dict[str, Any]]:
+    """Mask-weighted variance at head resolution, per mode, on the frames of Table II.
+
+    Table II's statistic is a worst-case max-pool of V over coarse windows, averaged and compared with
+    the clean frame's: a clean window is already represented by its highest-variance cell (an edge,
+    an object peak), so a rise inside a damaged region can vanish in it. This statistic looks at the
+    head's own cells instead, weighting each by its damage M (area-averaged to the head,
+    :func:`corruptkit.torch.losses.resize_mask`), for V = the sum of the expert's two variance maps,
+    each divided by its frozen normaliser (what Vbar pools), and for each head alone:
+
+    - ``in_vs_out``: (sum M V_n / sum M) / (sum (1 - M) V_n / sum (1 - M)) on the corrupted frames,
+      the damaged cells against the intact ones of the same frames (None where fewer than 1 % of the
+      cells are intact, e.g. signal_drop's uniform M = 1);
+    - ``in_vs_clean``: sum M V_n / sum M V_c, the damaged cells against the same cells clean.
+
+    Sums run over all cells of all frames (a ratio of pooled sums). The frames are the ones
+    :func:`mode_table` draws (same seed, same route-persistent parameters).
+
+    Returns:
+        one row per catalog mode: ``mode``, ``modality``, and per statistic name (``"V"``, then the
+        head names) ``{"in_vs_out", "in_vs_clean", "sums"}``, ``sums`` holding the per-frame
+        [sum M V_n, sum M, sum (1-M) V_n, sum (1-M), sum M V_c] lists (for bootstrap intervals).
+    """
+    from corruptkit.torch.losses import resize_mask
+
+    norms = model.fusion.get_normalisers()
+    specs = ck.catalog()
+    bar = Progress(len(specs), "evaluate: head-level ratios", enabled=progress)
+    rows = []
+    for spec in specs:
+        m = spec.modality
+        expert = model.camera if m == "camera" else model.lidar
+        views = RouteViews(scenes, m, spec.qualified, seed=seed)
+        key = "image" if m == "camera" else "bev"
+        names = ("V", *(h for h, _ in HEADS[m]))
+        sums: dict[str, list[list[float]]] = {n: [] for n in names}
+        for start in range(0, len(scenes), batch_size):
+            idx = list(range(start, min(len(scenes), start + batch_size)))
+            vs = [views[i] for i in idx]
+            clean_x = [scenes[i][key] for i in idx]
+            noisy_x = [v.data for v in vs]
+            if m == "camera":
+                xc, xn = _images(clean_x), _images(noisy_x)
+            else:
+                xc = torch.from_numpy(np.stack(clean_x)).float().contiguous()
+                xn = torch.from_numpy(np.stack(noisy_x)).float().contiguous()
+            oc, on = expert(xc), expert(xn)
+            maps_c = {h: getattr(oc, h) / norms[n] for h, n in HEADS[m]}
+            maps_n = {h: getattr(on, h) / norms[n] for h, n in HEADS[m]}
+            maps_c["V"] = sum(maps_c.values())
+            maps_n["V"] = sum(maps_n.values())
+            size = tuple(maps_n["V"].shape[-2:])
+            M = resize_mask(torch.from_numpy(np.stack([v.mask for v in vs])), size).double()
+            for n in names:
+                vn, vc = maps_n[n].double(), maps_c[n].double()
+                per = torch.stack([(M * vn).sum((1, 2)), M.sum((1, 2)), ((1 - M) * vn).sum((1, 2)), (1 - M).sum((1, 2)), (M * vc).sum((1, 2))], 1)
+                sums[n] += per.tolist()
+        row: dict[str, Any] = {"mode": spec.qualified, "modality": m}
+        for n in names:
+            a = np.asarray(sums[n]).sum(0)
+            cells = len(scenes) * size[0] * size[1]
+            row[n] = {
+                "in_vs_out": float((a[0] / a[1]) / (a[2] / a[3])) if a[1] > 0 and a[3] > 0.01 * cells else None,
+                "in_vs_clean": float(a[0] / a[4]) if a[4] > 0 else None,
+                "sums": sums[n],
+            }
+        rows.append(row)
+        bar.update()
+    bar.close()
+    return rows
