@@ -34,7 +34,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 import corruptkit as ck  # noqa: E402
-from corruptkit.camera.motion_blur import LMAX_FRACTION  # noqa: E402
+from corruptkit.camera.motion_blur import max_length  # noqa: E402
 
 REAL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "kitti" / "000000" / "image_2.png"
 H, W = 160, 704
@@ -89,7 +89,7 @@ def counterparts(x: np.ndarray) -> dict[str, list[tuple[str, list[Callable[[int]
 
     blur = [
         run(A.MotionBlur(blur_limit=(odd(k), odd(k)), p=1.0))
-        for k in (K / 100 * LMAX_FRACTION * min(H, W) for K in targets("camera/motion_blur"))
+        for k in (K / 100 * max_length(W) for K in targets("camera/motion_blur"))
     ]
     return {
         "camera/local_noise": [("GaussNoise", [run(A.GaussNoise(p=1.0))]), ("ISONoise", [run(A.ISONoise(p=1.0))])],

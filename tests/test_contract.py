@@ -240,7 +240,8 @@ def test_replay_with_incomplete_params_names_the_missing_key(mode):
     params = dict(ck.corrupt(x, mode, seed=1).params)
     key = sorted(k for k in params if k != "mode")[0]
     del params[key]
-    with pytest.raises(ValueError, match=f"missing '{key}'"):
+    # the declared params_schema names it as params['key'] (corruptkit.params); a mode without one, as 'key'
+    with pytest.raises(ValueError, match=rf"missing '{key}'|params\['{key}'\] is missing"):
         ck.replay(x, params)
     with pytest.raises(TypeError, match="params must be a dict"):
         ck.replay(x, [1, 2])

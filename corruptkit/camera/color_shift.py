@@ -1,16 +1,23 @@
-"""Camera ``color_shift``: white-balance / colour-calibration drift as an affine colour transform.
+"""Camera ``color_shift``: white-balance error along the Planckian locus, plus tone-curve drift.
 
-Physical fault: the colour pipeline's calibration drifts (a wrong white-balance preset, an ageing
-IR-cut filter, a mis-set colour correction matrix). The mode applies, per channel, a gamma error
-(``gamma_c = exp(s * G_c)``, one 256-entry table per channel), then one affine 3 x 4 transform
-(``cv2.transform``): white-balance gains ``exp(s * L_c)`` with a warm (red up, blue down) or cool
-(the reverse) sign plus a green/magenta tint, a small colour cross-talk matrix ``s * X``, and a
-contrast roll-off ``exp(-s * C)`` about mid-grey.
+Physical fault: the camera's white balance is set for the wrong illuminant (a stuck preset, an
+auto-white-balance fooled by a dominant colour), so neutral surfaces render as the white of another
+light. Modelled as von Kries adaptation gone wrong: in linear light (inverse sRGB) each channel is
+scaled by the ratio of the wrongly assumed white to the true one, a diagonal gain
+``W(T_cast, duv) / W(6504 K)``. ``W`` is the linear-sRGB colour of the Planckian white at correlated
+colour temperature T (Kim et al. 2002 cubic fit of the Planckian locus in CIE xy, 1667-25000 K),
+moved by ``duv`` perpendicular to the locus in CIE 1960 uv (positive = green, negative = magenta);
+the gains are normalised to keep luminance (Rec. 709 Y). The cast is an offset in mireds,
+``1e6 / T_cast = 1e6 / 6504 + s * mired`` (positive = warm, negative = cool; clamped to the locus
+fit's range), and ``duv = s * tint``. A white-balance error is diagonal: it mixes no channels.
+
+After re-encoding, the paper's tone drift follows, per channel: a gamma error ``exp(s * log_gamma_c)``
+and a contrast roll-off ``exp(-s * log_contrast)`` about mid-grey. Every step is a function of one
+channel's code, so the fault is one exact 256-entry table per channel (``cv2.LUT``).
 
 Mask: the drift magnitude s, uniform over the frame (every pixel goes through the same wrong
-pipeline); K = 100 * s exactly. The magnitudes at s = 1 describe a completely wrong pipeline, so the
-catalog's training range (1-7 %) is a visible but plausible miscalibration: at s = 0.05 the red and
-blue gains are off by 10-28 % and the gammas by up to 16 %.
+pipeline); K = 100 * s exactly. At the training range's top (s = 0.07) the white is off by 28-70
+mireds (6504 K read as 5000-5800 K or 7400-10000 K), the gammas by up to 7 %.
 """
 
 from __future__ import annotations
@@ -21,59 +28,114 @@ from typing import Any
 import cv2
 import numpy as np
 
+from corruptkit.camera._ops import srgb_eotf, srgb_oetf
+from corruptkit.params import Num, Seq
+from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
 from corruptkit.severity import draw_target, unit_strength
 
-#: Log white-balance gain magnitude of red and blue (opposite signs), green tint, per unit s.
-WB, TINT = (2.0, 5.0), (-1.5, 1.5)
-#: Log gamma error per channel, colour cross-talk, and log contrast loss, per unit s.
-GAMMA, CROSSTALK, CONTRAST = 3.0, 2.0, (1.5, 4.0)
-_PIVOT = 127.5
+#: Mired offset of the cast per unit s (magnitude; the sign picks warm or cool), Duv tint per unit s.
+MIRED, TINT = (400.0, 1000.0), (-0.08, 0.08)
+#: Log gamma error per channel and log contrast loss, per unit s.
+GAMMA, CONTRAST = 1.0, (0.5, 2.0)
+#: The true white (sRGB's D65 correlated colour temperature) and the range of the locus fit.
+T_REF, T_RANGE = 6504.0, (1667.0, 25000.0)
+_PIVOT = 0.5
+#: CIE XYZ -> linear sRGB (IEC 61966-2-1).
+_XYZ_TO_RGB = np.array([[3.2404542, -1.5371385, -0.4985314], [-0.9692660, 1.8760108, 0.0415560], [0.0556434, -0.2040259, 1.0572252]])
+_LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
-def gamma_lut(s: float, log_gamma: list[float]) -> np.ndarray:
-    """(1, 256, 3) uint8 per-channel gamma tables with exponents exp(s * log_gamma_c)."""
-    y = np.arange(256, dtype=np.float64)[:, None] / 255.0
-    g = np.exp(s * np.asarray(log_gamma))[None, :]
-    return np.clip(np.rint(255.0 * y**g), 0, 255).astype(np.uint8).reshape(1, 256, 3)
+def planckian_xy(T: float) -> tuple[float, float]:
+    """CIE 1931 xy of the Planckian radiator at T kelvin (Kim et al. 2002, 1667-25000 K)."""
+    T = min(max(T, T_RANGE[0]), T_RANGE[1])
+    t = 1e3 / T
+    if T <= 4000.0:
+        x = -0.2661239 * t**3 - 0.2343589 * t**2 + 0.8776956 * t + 0.179910
+    else:
+        x = -3.0258469 * t**3 + 2.1070379 * t**2 + 0.2226347 * t + 0.240390
+    if T <= 2222.0:
+        y = -1.1063814 * x**3 - 1.34811020 * x**2 + 2.18555832 * x - 0.20219683
+    elif T <= 4000.0:
+        y = -0.9549476 * x**3 - 1.37418593 * x**2 + 2.09137015 * x - 0.16748867
+    else:
+        y = 3.0817580 * x**3 - 5.87338670 * x**2 + 3.75112997 * x - 0.37001483
+    return x, y
 
 
-def affine(s: float, p: dict[str, Any]) -> np.ndarray:
-    """(3, 4) float32 matrix: contrast * diag(WB gains) @ (I + s X), offset keeping mid-grey."""
-    gains = np.exp(s * np.asarray(p["log_wb"]))
-    mix = np.eye(3) + s * np.asarray(p["crosstalk"]).reshape(3, 3)
+def _uv(x: float, y: float) -> np.ndarray:
+    d = -2.0 * x + 12.0 * y + 3.0
+    return np.array([4.0 * x / d, 6.0 * y / d])
+
+
+def white_rgb(T: float, duv: float = 0.0) -> np.ndarray:
+    """(3,) linear sRGB of the white at CCT T (kelvin), ``duv`` off the Planckian locus (Y = 1)."""
+    uv = _uv(*planckian_xy(T))
+    # unit normal to the locus in uv, pointing to the green side (+v)
+    tangent = _uv(*planckian_xy(T * 1.01)) - _uv(*planckian_xy(T / 1.01))
+    normal = np.array([-tangent[1], tangent[0]]) / np.hypot(*tangent)
+    if normal[1] < 0:
+        normal = -normal
+    u, v = uv + duv * normal
+    d = 2.0 * u - 8.0 * v + 4.0
+    x, y = 3.0 * u / d, 2.0 * v / d
+    return _XYZ_TO_RGB @ np.array([x / y, 1.0, (1.0 - x - y) / y])
+
+
+def wb_gains(s: float, mired: float, tint: float) -> np.ndarray:
+    """(3,) diagonal linear-light gains of the white-balance error at drift s (luminance kept)."""
+    m_ref = 1e6 / T_REF
+    m = min(max(m_ref + s * mired, 1e6 / T_RANGE[1]), 1e6 / T_RANGE[0])
+    g = white_rgb(1e6 / m, s * tint) / white_rgb(T_REF)
+    return g / float(_LUMA @ g)
+
+
+def shift_lut(s: float, p: dict[str, Any]) -> np.ndarray:
+    """(1, 256, 3) uint8: the wrong pipeline for each code of each channel."""
+    lin = srgb_eotf(np.arange(256, dtype=np.float64) / 255.0)[:, None]
+    e = srgb_oetf(lin * wb_gains(s, p["mired"], p["tint"])[None, :])
+    e = e ** np.exp(s * np.asarray(p["log_gamma"], np.float64))[None, :]
     c = math.exp(-s * p["log_contrast"])
-    A = c * gains[:, None] * mix
-    return np.hstack([A, (1.0 - c) * _PIVOT * np.ones((3, 1))]).astype(np.float32)
+    e = _PIVOT + (e - _PIVOT) * c
+    return np.clip(np.rint(255.0 * e), 0, 255).astype(np.uint8).reshape(1, 256, 3)
 
 
 @register_mode("camera/color_shift")
-class ColorShift:
+class ColorShift(Mode):
+    params_schema = {
+        "mired": Num(-5000.0, 5000.0),
+        "tint": Num(-1.0, 1.0),
+        "log_gamma": Seq(Num(-10.0, 10.0), min_len=3, max_len=3),
+        "log_contrast": Num(0.0, 20.0),
+        "strength": Num(0.0, 1.0),
+    }
+
     @staticmethod
     def sample(image: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
         warm = 1.0 if rng.uniform() < 0.5 else -1.0
-        r, b, tint, contrast = rng.uniform(size=4)
-        log_wb = [warm * (WB[0] + r * (WB[1] - WB[0])), TINT[0] + tint * (TINT[1] - TINT[0]), -warm * (WB[0] + b * (WB[1] - WB[0]))]
+        mired, tint, contrast = rng.uniform(size=3)
         log_gamma = rng.uniform(-GAMMA, GAMMA, size=3)
-        crosstalk = rng.uniform(-CROSSTALK, CROSSTALK, size=(3, 3))
-        np.fill_diagonal(crosstalk, 0.0)
         K = draw_target(ColorShift.spec.train_K, rng, K_target)
         return {
-            "log_wb": [float(v) for v in log_wb],
+            "mired": float(warm * (MIRED[0] + mired * (MIRED[1] - MIRED[0]))),
+            "tint": float(TINT[0] + tint * (TINT[1] - TINT[0])),
             "log_gamma": [float(v) for v in log_gamma],
-            "crosstalk": [float(v) for v in crosstalk.ravel()],
             "log_contrast": float(CONTRAST[0] + contrast * (CONTRAST[1] - CONTRAST[0])),
             "strength": K / 100.0,
         }
 
     @staticmethod
     def apply(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        """Re-render a uint8 (H, W, 3) frame through the miscalibrated pipeline.
+
+        Returns:
+            (H, W, 3) uint8 output and the (H, W) float32 mask, uniform = strength.
+        """
         H, W, _ = image.shape
         s = unit_strength(params)
-        if len(params["log_wb"]) != 3 or len(params["log_gamma"]) != 3 or len(params["crosstalk"]) != 9:
-            raise ValueError("params['log_wb'] and ['log_gamma'] need 3 entries and ['crosstalk'] 9")
+        if len(params["log_gamma"]) != 3:
+            raise ValueError(f"params['log_gamma'] needs 3 entries; got {len(params['log_gamma'])}")
         mask = np.full((H, W), s, np.float32)
         if s == 0.0:
             return image.copy(), mask
-        # cv2.transform on uint8 keeps uint8 and saturates, so both steps stay in 8 bits
-        return cv2.transform(cv2.LUT(image, gamma_lut(s, params["log_gamma"])), affine(s, params)), mask
+        return cv2.LUT(image, shift_lut(s, params)), mask

@@ -1,19 +1,35 @@
-"""Camera ``motion_blur``: directional convolution with a randomly oriented line kernel.
+"""Camera ``motion_blur``: the exposure integrates light along the camera's motion, in linear light.
 
-Physical fault: the camera moves (ego-motion, vibration of a loose mount) during the exposure, so
-each pixel integrates the scene along a short straight path; the image is the clean frame convolved
-with a normalised line segment of length L at angle theta. L = s * L_max with
-``L_max = LMAX_FRACTION * min(H, W)``.
+Physical fault: the camera rotates (vibration of a loose mount, pitch on a rough road, a sharp turn)
+during the exposure, so each pixel integrates the scene along a short straight path: the image is
+the clean frame convolved with a normalised line segment of length L at angle theta. The sum is one
+of light, so it runs in linear light (inverse sRGB, blur, sRGB): a bright lamp streaks into a bright
+line instead of a dim grey smear, as in a real long exposure.
+
+Length cap (the stated physical assumption): the path is the angular rate times the exposure time
+times the focal length in pixels, ``L_max = OMEGA_MAX * T_EXPOSURE * f_px`` with OMEGA_MAX = 2 rad/s
+(115 deg/s, a violent shake: car yaw rates stay below 0.5 rad/s), T_EXPOSURE = 1/30 s (the longest
+exposure of a 30 fps camera) and ``f_px = W / (2 tan(HFOV / 2))`` for an assumed 90 deg horizontal
+field of view: L_max = W / 30, 23.5 px on the 704-px-wide network input, 41 px on a 1242-px KITTI
+frame. L = s * L_max.
+
+Optional forward ego-motion (``radial`` > 0): driving forward at speed v toward scenery at depth Z
+magnifies the image by v t / Z during the exposure, so points also streak radially away from the
+vanishing point ``(vp_x, vp_y)`` (fractions of W, H) with a length growing with the distance from it;
+``radial`` is that length at the farthest frame corner as a share of L. It is applied after the shake
+as an average of magnified copies (exactly uniform over a geometric series of scales, built by
+repeated doubling; the two blurs compose, where a single exposure would add their velocities).
 
 Mask: uniform blur extent s = L / L_max over the frame (every pixel's reading is smeared, whether or
 not the local texture shows it), so K = 100 * s exactly.
 
 The kernel is anti-aliased: the segment is integrated against linear interpolation (exactly along its
 major axis, by splitting between the two nearest rows across it), so the kernel, and the output,
-vary continuously with L and theta and tend to the identity as L -> 0.
-``cv2.filter2D`` switches to a DFT for kernels of 130 taps or more (3-4 ms at 160 x 704); the
-kernel is therefore cut into pieces under that size, each run directly (its cost grows with the
-non-zero taps only, about two per pixel of length) and summed exactly in int16.
+vary continuously with L and theta and tend to the identity as L -> 0. It is run as direct taps:
+``cv2.filter2D`` switches to a DFT for kernels of 130 taps or more, which costs more than the direct
+sum at every length this cap allows (3.5 ms at 160 x 704 against 0.3 ms for 20 taps), so the kernel
+is cut into pieces under that size, each run directly (its cost grows with the non-zero taps only,
+about two per pixel of length) and summed in float32.
 """
 
 from __future__ import annotations
@@ -25,15 +41,26 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import scratch
+from corruptkit.camera._ops import decode_srgb, encode_srgb
+from corruptkit.params import Num
+from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
 from corruptkit.severity import draw_target, unit_strength
 
-#: Longest blur at full severity, as a fraction of the frame's shorter side.
-LMAX_FRACTION = 0.15
-#: Fixed-point scale of the int16 partial sums (255 * 128 < 32767).
-_FIX = 128.0
+#: Largest angular rate of the camera (rad/s), longest exposure (s), assumed horizontal field of view.
+OMEGA_MAX, T_EXPOSURE, HFOV_DEG = 2.0, 1.0 / 30.0, 90.0
+#: Share of draws with forward ego-motion, its radial length range (share of L), vanishing point range.
+RADIAL_SHARE, RADIAL, VP_X, VP_Y = 0.3, (0.3, 1.0), (0.4, 0.6), (0.35, 0.55)
 #: OpenCV runs filter2D as a DFT from this kernel area on; pieces stay below it.
 _DFT_AREA = 130
+#: Most magnified copies of the radial blur (2 ** 4).
+_RADIAL_STEPS = 4
+
+
+def max_length(width: int) -> float:
+    """L_max in pixels for a frame ``width`` pixels wide: OMEGA_MAX * T_EXPOSURE * f_px."""
+    f_px = width / (2.0 * math.tan(math.radians(HFOV_DEG) / 2.0))
+    return OMEGA_MAX * T_EXPOSURE * f_px
 
 
 def _tent_cdf(x: float) -> float:
@@ -113,37 +140,90 @@ def _pieces(kernel: np.ndarray) -> list[tuple[int, int, np.ndarray]]:
     return pieces
 
 
-def directional_blur(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
-    """Convolve a uint8 (H, W, 3) frame with ``kernel`` (reflect-101 borders), returning uint8."""
-    if kernel.shape[0] * kernel.shape[1] < _DFT_AREA:
-        return cv2.filter2D(image, -1, kernel, borderType=cv2.BORDER_REFLECT_101)
-    H, W, _ = image.shape
+def directional_blur(linear: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """Convolve a float32 (H, W, 3) frame with ``kernel`` (reflect-101 borders), as direct taps.
+
+    The kernel is cropped to its non-zero taps first (a line's bounding box, not the square), so most
+    kernels run as one ``cv2.filter2D`` call. Returns a float32 (H, W, 3) array (a scratch array
+    when the kernel needs several pieces)."""
+    rows, cols = np.nonzero(kernel)
+    r_lo, r_hi, c_lo, c_hi = rows.min(), rows.max(), cols.min(), cols.max()
     R = kernel.shape[0] // 2
-    padded = cv2.copyMakeBorder(image, R, R, R, R, cv2.BORDER_REFLECT_101, dst=scratch("blur.pad", (H + 2 * R, W + 2 * R, 3), np.uint8))
-    part = scratch("blur.part", padded.shape, np.int16)
-    acc = scratch("blur.acc", image.shape, np.int16)
+    if (r_hi - r_lo + 1) * (c_hi - c_lo + 1) < _DFT_AREA:
+        crop = np.ascontiguousarray(kernel[r_lo : r_hi + 1, c_lo : c_hi + 1])
+        return cv2.filter2D(linear, -1, crop, anchor=(int(R - c_lo), int(R - r_lo)), borderType=cv2.BORDER_REFLECT_101)
+    H, W, _ = linear.shape
+    padded = cv2.copyMakeBorder(linear, R, R, R, R, cv2.BORDER_REFLECT_101, dst=scratch("blur.pad", (H + 2 * R, W + 2 * R, 3), np.float32))
+    part = scratch("blur.part", padded.shape, np.float32)
+    acc = scratch("blur.acc", linear.shape, np.float32)
     for i, (r0, c0, sub) in enumerate(_pieces(kernel)):
         # anchor (0, 0): dst(p) = sum sub(i, j) * padded(p + (i, j)); kernel tap (r0 + i, c0 + j)
         # reads image(p + (r0 + i - R, c0 + j - R)) = padded(p + (r0 + i, c0 + j))
-        cv2.filter2D(padded, cv2.CV_16S, sub * np.float32(_FIX), dst=part, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT)
+        cv2.filter2D(padded, -1, np.ascontiguousarray(sub), dst=part, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT)
         view = part[r0 : r0 + H, c0 : c0 + W]
         if i == 0:
             np.copyto(acc, view)
         else:
             cv2.add(acc, view, dst=acc)
-    return cv2.convertScaleAbs(acc, alpha=1.0 / _FIX)
+    return acc
+
+
+def radial_blur(linear: np.ndarray, zoom: float, vp: tuple[float, float]) -> np.ndarray:
+    """Average of magnified copies of a float32 (H, W, 3) frame about ``vp`` (pixels).
+
+    The copies' scales form a geometric series from ``(1 + zoom) ** -0.5`` to ``(1 + zoom) ** 0.5``;
+    2 ** n of them (n <= 4, about one per pixel of streak at the frame's edge), built by doubling:
+    each step averages the frame so far with itself magnified by the series' current span."""
+    H, W, _ = linear.shape
+    r_max = max(math.hypot(x - vp[0], y - vp[1]) for x in (0, W) for y in (0, H))
+    n = min(_RADIAL_STEPS, max(1, math.ceil(math.log2(max(zoom * r_max, 2.0)))))
+    step = (1.0 + zoom) ** (1.0 / (2**n - 1)) if zoom > 0 else 1.0
+
+    def warp(img: np.ndarray, scale: float) -> np.ndarray:
+        A = np.array([[scale, 0.0, (1.0 - scale) * vp[0]], [0.0, scale, (1.0 - scale) * vp[1]]])
+        # inverse map: dst(p) = img(vp + (p - vp) * scale), i.e. img magnified by 1 / scale
+        return cv2.warpAffine(img, A, (W, H), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+
+    # first step: the two ends of the centred span, so the series stays centred on scale 1
+    first = (1.0 + zoom) ** -0.5
+    out = warp(linear, 1.0 / first)
+    out = cv2.addWeighted(out, 0.5, warp(linear, 1.0 / (first * step)), 0.5, 0.0)
+    for j in range(1, n):
+        span = step ** (2**j)
+        out = cv2.addWeighted(out, 0.5, warp(out, 1.0 / span), 0.5, 0.0)
+    return out
 
 
 @register_mode("camera/motion_blur")
-class MotionBlur:
+class MotionBlur(Mode):
+    params_schema = {
+        "angle": Num(-10.0, 10.0),
+        "radial": Num(0.0, 2.0),
+        "vp_x": Num(0.0, 1.0),
+        "vp_y": Num(0.0, 1.0),
+        "strength": Num(0.0, 1.0),
+    }
+
     @staticmethod
     def sample(image: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
         angle = float(rng.uniform(0.0, math.pi))
+        forward, radial, vx, vy = rng.uniform(size=4)
         K = draw_target(MotionBlur.spec.train_K, rng, K_target)
-        return {"angle": angle, "strength": K / 100.0}
+        return {
+            "angle": angle,
+            "radial": float(RADIAL[0] + radial * (RADIAL[1] - RADIAL[0])) if forward < RADIAL_SHARE else 0.0,
+            "vp_x": float(VP_X[0] + vx * (VP_X[1] - VP_X[0])),
+            "vp_y": float(VP_Y[0] + vy * (VP_Y[1] - VP_Y[0])),
+            "strength": K / 100.0,
+        }
 
     @staticmethod
     def apply(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        """Blur a uint8 (H, W, 3) frame along the camera's motion, in linear light.
+
+        Returns:
+            (H, W, 3) uint8 output and the (H, W) float32 mask, uniform = strength.
+        """
         H, W, _ = image.shape
         s, angle = unit_strength(params), float(params["angle"])
         if not math.isfinite(angle):
@@ -151,5 +231,11 @@ class MotionBlur:
         mask = np.full((H, W), s, np.float32)
         if s == 0.0:
             return image.copy(), mask
-        kernel = line_kernel(s * LMAX_FRACTION * min(H, W), angle)
-        return directional_blur(image, kernel), mask
+        L = s * max_length(W)
+        linear = directional_blur(decode_srgb(image, slot="blur.lin"), line_kernel(L, angle))
+        radial = float(params["radial"])
+        if radial > 0.0:
+            vp = (float(params["vp_x"]) * W, float(params["vp_y"]) * H)
+            r_max = max(math.hypot(x - vp[0], y - vp[1]) for x in (0, W) for y in (0, H))
+            linear = radial_blur(linear, radial * L / r_max, vp)
+        return encode_srgb(linear), mask

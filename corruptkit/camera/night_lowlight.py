@@ -1,22 +1,43 @@
-"""Camera ``night_lowlight``: frame-wide gain loss, gamma, warm shift and contrast roll-off.
+"""Camera ``night_lowlight``: exposure loss, the sensor noise of the gain that recovers it, then tone.
 
-Physical fault: dusk or night driving. Less light reaches the sensor (an exposure loss of several
-stops: ``gain = floor ** s``), the camera's tone curve crushes the shadows (gamma ``1 + s * G``),
-sodium and tungsten street lighting shifts the white balance warm (red up, blue down), and veiling
-glare plus the black-level floor roll the contrast off toward a dim grey. Every step is a per-channel
-function of the pixel value, so the whole fault is one 256-entry table per channel (``cv2.LUT``).
+Physical fault: dusk or night driving. In linear light (inverse sRGB of the 8-bit input) the frame
+ends up a fraction ``floor ** s`` as bright as by day (the paper's gain reduction), under warm sodium / tungsten
+illumination (per-channel gains ``1 + s warm_r``, ``1 + s warm_g``, ``1 - s warm_b``), and the loss is
+not even: the sky's fill light goes, the lit parts stay, so the shadows lose more (the paper's gamma
+``1 + s G``, applied here to the scene radiance, ``lin ** (1 + s G)``, before the sensor). That is
+after auto-exposure has already won back what it could: the light on the sensor fell by a further
+factor g, the ISO gain it applies, ``g = max_gain ** s`` (8-32x at s = 1), and that gain lifts the
+sensor's noise with it: Poisson-Gaussian with variance ``shot * y + read`` on the output-referred signal y
+(Foi et al. 2008), ``shot = g / electrons`` (electrons: photo-electrons at daylight white) and the
+read term on Brooks et al. 2019's log-linear ISO relation, ``log read = 2.18 log shot + 1.20 + e``
+("Unprocessing images for learned raw denoising", CVPR). So the darker the scene, the higher the gain
+and the noisier the frame; one standard-normal field per ``noise_seed``, drawn independently of s, so
+a higher K scales the same noise. The noisy signal is clipped to the sensor's range, re-encoded to
+sRGB, and the contrast rolls off toward the dimmed mid-grey over a lifted black level (veiling glare
+and the camera's night tone curve), as in the paper. Because the gamma acts on the light rather than
+on the encoded noisy values, the encoded noise is larger in the shadows than in the highlights, as
+encoded shot noise is (a gamma after the noise would crush it there instead).
+
+Everything after the noise is one monotone curve of the noisy linear value, evaluated through a
+4096-entry table indexed by ``sqrt(y)`` (finer than the 8-bit step at every level).
 
 Mask: the darkness level s in [0, 1], uniform over the frame (the fault is sensor-wide); K = 100 * s
-exactly. s = 0 is daylight (the identity), s = 1 leaves only a few percent of the light.
+exactly. s = 0 is daylight (the identity); at s = 1 a few percent of the light is left and the frame
+carries the noise of an 8-32x gain.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import cv2
 import numpy as np
 
+from corruptkit._kernels import new_noise_seed, noise_field8, scratch
+from corruptkit.camera._ops import decode_lut, srgb_eotf, srgb_oetf
+from corruptkit.params import Int, Num
+from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
 from corruptkit.severity import draw_target, unit_strength
 
@@ -25,40 +46,99 @@ from corruptkit.severity import draw_target, unit_strength
 FLOOR, GAMMA = (0.04, 0.10), (0.6, 1.4)
 WARM_R, WARM_G, WARM_B = (0.10, 0.30), (0.0, 0.10), (0.30, 0.60)
 CONTRAST, LIFT = (0.30, 0.60), (0.01, 0.04)
+#: ISO gain auto-exposure applies at s = 1 (log-uniform; the gain is max_gain ** s).
+MAX_GAIN = (8.0, 32.0)
+#: Photo-electrons at daylight white (log-uniform): small automotive pixels, 1.5k-8k e-.
+ELECTRONS = (1500.0, 8000.0)
+#: Brooks et al. 2019: log read variance = 2.18 log shot variance + 1.20 + N(0, 0.26).
+READ_SLOPE, READ_OFFSET, READ_SPREAD = 2.18, 1.20, 0.26
+#: Entries of the tone table, indexed by round((TABLE - 1) * sqrt(y)).
+TABLE = 4096
 
 _NAMES = ("floor", "gamma", "warm_r", "warm_g", "warm_b", "contrast", "lift")
 _RANGES = (FLOOR, GAMMA, WARM_R, WARM_G, WARM_B, CONTRAST, LIFT)
 
 
-def night_lut(s: float, p: dict[str, Any]) -> np.ndarray:
-    """(1, 256, 3) uint8 table: the night response of each channel at darkness level s."""
-    y = np.arange(256, dtype=np.float64) / 255.0
-    gain = p["floor"] ** s
-    y = gain * y ** (1.0 + s * p["gamma"])
+def sensor_model(s: float, p: dict[str, Any]) -> tuple[float, np.ndarray, float, float]:
+    """(brightness, (3,) channel gains, shot, read) of the night exposure at darkness level s.
+
+    ``brightness`` is the output's share of the daylight level, ``floor ** s``; the noise variance of
+    an output-referred linear value y is ``shot * y + read`` at the ISO gain ``max_gain ** s``."""
+    g = float(p["max_gain"]) ** s
     warm = np.array([1.0 + s * p["warm_r"], 1.0 + s * p["warm_g"], 1.0 - s * p["warm_b"]])
-    y = y[:, None] * warm[None, :]
-    # contrast rolls off toward the dimmed mid-grey, and the black level lifts
-    pivot = gain * 0.5 ** (1.0 + s * p["gamma"])
-    y = pivot + (y - pivot) * (1.0 - s * p["contrast"]) + s * p["lift"]
-    return np.clip(np.rint(255.0 * y), 0, 255).astype(np.uint8).reshape(1, 256, 3)
+    shot = g / float(p["electrons"])
+    read = math.exp(READ_SLOPE * math.log(shot) + READ_OFFSET + float(p["read_offset"]))
+    return float(p["floor"]) ** s, warm, shot, read
+
+
+def tone_table(s: float, brightness: float, p: dict[str, Any]) -> np.ndarray:
+    """(TABLE,) uint8: the 8-bit output for a noisy linear value y = (i / (TABLE - 1)) ** 2.
+
+    sRGB encoding, then the paper's contrast roll-off about the dimmed mid-grey and black-level lift."""
+    y = (np.arange(TABLE, dtype=np.float64) / (TABLE - 1)) ** 2
+    e = srgb_oetf(y)
+    pivot = float(srgb_oetf(brightness * srgb_eotf(0.5) ** (1.0 + s * p["gamma"])))
+    e = pivot + (e - pivot) * (1.0 - s * p["contrast"]) + s * p["lift"]
+    return np.clip(np.rint(255.0 * e), 0, 255).astype(np.uint8)
 
 
 @register_mode("camera/night_lowlight")
-class NightLowlight:
+class NightLowlight(Mode):
+    params_schema = {
+        "floor": Num(1e-4, 1.0),
+        "gamma": Num(0.0, 4.0),
+        "warm_r": Num(0.0, 1.0),
+        "warm_g": Num(0.0, 1.0),
+        "warm_b": Num(0.0, 0.95),
+        "contrast": Num(0.0, 1.0),
+        "lift": Num(0.0, 0.2),
+        "max_gain": Num(1.0, 1e4),
+        "electrons": Num(10.0, 1e6),
+        "read_offset": Num(-2.0, 2.0),
+        "noise_seed": Int(0, 2**63 - 1),
+        "strength": Num(0.0, 1.0),
+    }
+
     @staticmethod
     def sample(image: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
         u = rng.uniform(size=len(_NAMES))
         params: dict[str, Any] = {n: float(lo + v * (hi - lo)) for n, (lo, hi), v in zip(_NAMES, _RANGES, u)}
+        for name, (lo, hi) in (("max_gain", MAX_GAIN), ("electrons", ELECTRONS)):
+            params[name] = float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+        params["read_offset"] = float(np.clip(rng.normal(0.0, READ_SPREAD), -3 * READ_SPREAD, 3 * READ_SPREAD))
+        params["noise_seed"] = new_noise_seed(rng)
         params["strength"] = draw_target(NightLowlight.spec.train_K, rng, K_target) / 100.0
         return params
 
     @staticmethod
     def apply(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        """Night exposure of a uint8 (H, W, 3) frame.
+
+        Returns:
+            (H, W, 3) uint8 output and the (H, W) float32 mask, uniform = strength.
+        """
         H, W, _ = image.shape
         s = unit_strength(params)
-        if not 0.0 < float(params["floor"]) <= 1.0:
-            raise ValueError(f"params['floor'] must be in (0, 1]; got {params['floor']}")
         mask = np.full((H, W), s, np.float32)
         if s == 0.0:
             return image.copy(), mask
-        return cv2.LUT(image, night_lut(s, params)), mask
+        brightness, warm, shot, read = sensor_model(s, params)
+        # mean and noise std of the output-referred linear signal, per 8-bit code and channel
+        lin = decode_lut().reshape(256, 1).astype(np.float64)
+        mean = brightness * lin ** (1.0 + s * float(params["gamma"])) * warm[None, :]
+        std = np.sqrt(shot * mean + read)
+        y = cv2.LUT(image, mean.astype(np.float32).reshape(1, 256, 3), dst=scratch("night.y", image.shape, np.float32))
+        noise = cv2.LUT(image, std.astype(np.float32).reshape(1, 256, 3), dst=scratch("night.n", image.shape, np.float32))
+        cv2.multiply(noise, noise_field8(image.shape, int(params["noise_seed"]), slot="night.z"), dst=noise)
+        cv2.add(y, noise, dst=y)
+        np.maximum(y, 0.0, out=y)
+        cv2.sqrt(y, dst=y)
+        # saturating conversion: values above the sensor's white (sqrt(y) > 1) index the flat tail
+        idx = scratch("night.idx", (H, 3 * W), np.uint16)
+        cv2.multiply(y.reshape(H, -1), float(TABLE - 1), dst=idx, dtype=cv2.CV_16U)
+        table = np.empty(65536, np.uint8)
+        table[:TABLE] = tone_table(s, brightness, params)
+        table[TABLE:] = table[TABLE - 1]
+        out = np.empty((H, W, 3), np.uint8)
+        np.take(table, idx, out=out.reshape(H, 3 * W))
+        return out, mask

@@ -1,9 +1,11 @@
-"""camera/color_shift: per-channel gamma then an affine white-balance / cross-talk / contrast transform."""
+"""camera/color_shift: a white-balance error along the Planckian locus (diagonal, in linear light) plus tone drift."""
 
 import numpy as np
+import pytest
 
 import corruptkit as ck
-from corruptkit.camera.color_shift import affine, gamma_lut
+from corruptkit.camera._ops import srgb_eotf
+from corruptkit.camera.color_shift import _LUMA, planckian_xy, shift_lut, wb_gains, white_rgb
 
 from _frames import camera_frame
 
@@ -16,7 +18,7 @@ def test_warm_or_cool_shift_changes_the_channel_balance():
     for seed in range(12):
         r = ck.corrupt(x, MODE, K=7.0, seed=seed)
         red_minus_blue = r.data[..., 0].mean() - r.data[..., 2].mean()
-        warm = r.params["log_wb"][0] > 0
+        warm = r.params["mired"] > 0
         seen.add(warm)
         assert (red_minus_blue > 3) if warm else (red_minus_blue < -3)
     assert seen == {True, False}
@@ -29,15 +31,41 @@ def test_larger_K_drifts_further():
     assert dev[0] > 0.5  # even K = 1 % is a visible calibration error
 
 
-def test_transform_is_affine_and_identity_at_zero():
-    p = {"log_wb": [3.0, 0.5, -3.0], "log_gamma": [1.0, -1.0, 0.0], "crosstalk": [0, 1, -1, 0.5, 0, 0, 0, 0.3, 0], "log_contrast": 2.0}
-    assert np.allclose(affine(0.0, p), np.hstack([np.eye(3), np.zeros((3, 1))]))
-    assert np.array_equal(gamma_lut(0.0, p["log_gamma"])[0, :, 0], np.arange(256))
-    M = affine(0.1, p)
-    c = np.exp(-0.1 * 2.0)
-    # contrast roll-off about mid-grey: the offset keeps 127.5 fixed for a neutral matrix
-    assert np.allclose(M[:, 3], (1 - c) * 127.5, atol=1e-4)
-    assert M[0, 0] > 1.0 > M[2, 2]  # warm gains
+def test_planckian_locus_hand_values():
+    # Kim et al. 2002 at 6500 K and CIE illuminant A (2856 K): x, y to 1e-3
+    assert np.allclose(planckian_xy(6500.0), (0.3135, 0.3237), atol=1e-3)
+    assert np.allclose(planckian_xy(2856.0), (0.4476, 0.4074), atol=1e-3)
+    # linear sRGB of D65's temperature is nearly neutral; a tungsten white is red-heavy
+    w = white_rgb(6504.0)
+    assert np.abs(w / w.mean() - 1).max() < 0.05
+    a = white_rgb(2856.0)
+    assert a[0] > a[1] > a[2]
+
+
+def test_gains_are_diagonal_luminance_neutral_and_follow_the_mired_sign():
+    assert np.allclose(wb_gains(0.0, 700.0, 0.05), 1.0)
+    for s, mired in ((0.05, 700.0), (0.05, -700.0), (0.11, 1000.0)):
+        g = wb_gains(s, mired, 0.0)
+        assert float(_LUMA @ g) == pytest.approx(1.0)
+        assert (g[0] > 1 > g[2]) if mired > 0 else (g[0] < 1 < g[2])
+    # a green tint raises green against red and blue
+    g = wb_gains(0.1, 0.0, 0.08)
+    assert g[1] > g[0] and g[1] > g[2]
+
+
+def test_the_fault_is_a_per_channel_gain_in_linear_light_without_cross_talk():
+    p = {"mired": 600.0, "tint": 0.03, "log_gamma": [0.0, 0.0, 0.0], "log_contrast": 0.0}
+    lut = shift_lut(0.05, p)[0].astype(float)  # (256, 3)
+    codes = np.arange(40, 200)
+    ratio = srgb_eotf(lut[codes] / 255.0) / srgb_eotf(codes / 255.0)[:, None]
+    assert np.allclose(ratio, wb_gains(0.05, 600.0, 0.03)[None, :], rtol=0.03)
+    # each output channel is a function of its own input channel only
+    x = camera_frame(3)
+    y = x.copy()
+    y[..., 0] = 255 - y[..., 0]
+    p = {**p, "strength": 0.07, "mode": MODE}
+    a, b = ck.replay(x, p).data, ck.replay(y, p).data
+    assert np.array_equal(a[..., 1:], b[..., 1:]) and not np.array_equal(a[..., 0], b[..., 0])
 
 
 def test_uniform_mask():

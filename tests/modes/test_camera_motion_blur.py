@@ -1,4 +1,4 @@
-"""camera/motion_blur: an anti-aliased line kernel blurs along its angle and not across it."""
+"""camera/motion_blur: an anti-aliased line kernel in linear light, capped by angular rate x exposure."""
 
 import math
 
@@ -7,41 +7,61 @@ import numpy as np
 import pytest
 
 import corruptkit as ck
-from corruptkit.camera.motion_blur import LMAX_FRACTION, directional_blur, line_kernel
+from corruptkit.camera._ops import decode_srgb
+from corruptkit.camera.motion_blur import directional_blur, line_kernel, max_length
 
 from _frames import camera_frame
 
 MODE = "camera/motion_blur"
 
 
+def _blur(x, s, angle, **over):
+    return ck.replay(x, {"mode": MODE, "angle": angle, "radial": 0.0, "vp_x": 0.5, "vp_y": 0.45, **over, "strength": s}).data
+
+
 def _lines():
-    x = np.zeros((120, 160, 3), np.uint8)
+    x = np.zeros((120, 600, 3), np.uint8)
     x[60, :] = 255  # a horizontal line
-    x[:, 80] = 255  # a vertical line
+    x[:, 300] = 255  # a vertical line
     return x
+
+
+def test_length_cap_is_angular_rate_times_exposure_times_focal_length():
+    # 2 rad/s x 1/30 s x f, f = W / 2 for a 90 deg field of view
+    assert max_length(704) == pytest.approx(2.0 / 30.0 * 352.0)
+    assert max_length(1242) == pytest.approx(1242 / 30.0)
 
 
 def test_blurs_along_its_angle_and_not_across():
     x = _lines()
-    horizontal = ck.replay(x, {"mode": MODE, "angle": 0.0, "strength": 0.8}).data[..., 0].astype(int)
-    vertical = ck.replay(x, {"mode": MODE, "angle": math.pi / 2, "strength": 0.8}).data[..., 0].astype(int)
+    horizontal = _blur(x, 0.8, 0.0)[..., 0].astype(int)
+    vertical = _blur(x, 0.8, math.pi / 2)[..., 0].astype(int)
     # a horizontal blur leaves the horizontal line sharp (one row) and smears the vertical one sideways
-    assert np.all(horizontal[60, 10:70] == 255) and np.all(horizontal[57, 10:70] == 0)
-    assert horizontal[30, 78:83].min() > 0 and horizontal[30, 80] < 128
+    assert np.all(horizontal[60, 10:250] == 255) and np.all(horizontal[57, 10:250] == 0)
+    assert horizontal[30, 297:304].min() > 0 and horizontal[30, 300] < 200
     # and the vertical blur does the opposite
-    assert np.all(vertical[10:50, 80] == 255) and np.all(vertical[10:50, 77] == 0)
-    assert vertical[58:63, 30].min() > 0 and vertical[60, 30] < 128
+    assert np.all(vertical[10:50, 300] == 255) and np.all(vertical[10:50, 297] == 0)
+    assert vertical[58:63, 100].min() > 0 and vertical[60, 100] < 200
     # the smear length is L = s * L_max
-    L = 0.8 * LMAX_FRACTION * 120
+    L = 0.8 * max_length(600)
     assert abs((horizontal[30] > 0).sum() - L) <= 3
 
 
+def test_highlights_streak_in_linear_light():
+    # a white line blurred over L pixels keeps 1/L of its light per pixel: encoded, far above 255/L
+    x = _lines()
+    L = 0.8 * max_length(600)
+    streak = _blur(x, 0.8, 0.0)[30, 290:310, 0].astype(float)
+    linear = ((streak / 255 + 0.055) / 1.055) ** 2.4
+    assert streak.max() > 2 * 255 / L
+    assert linear.sum() == pytest.approx(1.0, rel=0.1)  # light is conserved in linear, not in codes
+
+
 def test_diagonal_blur_follows_the_diagonal():
-    x = np.zeros((101, 101, 3), np.uint8)
-    x[50, 50] = 255
-    k = line_kernel(20.0, math.pi / 4)
-    out = directional_blur(x, k)[..., 0].astype(float)
-    ys, xs = np.nonzero(out)
+    x = np.zeros((101, 101, 3), np.float32)
+    x[50, 50] = 1.0
+    out = directional_blur(x, line_kernel(20.0, math.pi / 4))[..., 0]
+    ys, xs = np.nonzero(out > 1e-6)
     # the point spreads along y = x (image rows grow downward: angle pi/4 is down-right)
     assert np.corrcoef(ys, xs)[0, 1] > 0.95
 
@@ -49,11 +69,11 @@ def test_diagonal_blur_follows_the_diagonal():
 @pytest.mark.parametrize("angle", [0.0, 0.3, math.pi / 4, 1.2, math.pi / 2, 2.6])
 @pytest.mark.parametrize("length", [0.0, 0.7, 6.5, 21.0, 40.0])
 def test_kernel_pieces_match_a_plain_convolution(angle, length):
-    x = camera_frame(2, 90, 130)
+    x = decode_srgb(camera_frame(2, 90, 130))
     k = line_kernel(length, angle)
     assert k.sum() == pytest.approx(1.0, abs=1e-5) and k.min() >= 0
-    ref = cv2.filter2D(x.astype(np.float32), -1, k, borderType=cv2.BORDER_REFLECT_101)
-    assert np.abs(directional_blur(x, k).astype(np.float32) - ref).max() <= 0.52
+    ref = cv2.filter2D(x.astype(np.float64), -1, k.astype(np.float64), borderType=cv2.BORDER_REFLECT_101)
+    assert np.abs(directional_blur(x, k) - ref).max() <= 1e-5
 
 
 def test_kernel_is_continuous_in_length_and_identity_at_zero():
@@ -63,6 +83,26 @@ def test_kernel_is_continuous_in_length_and_identity_at_zero():
         a, b = line_kernel(L, 0.4), line_kernel(L + 1e-3, 0.4)
         if a.shape == b.shape:
             assert np.abs(a - b).max() < 1e-3
+
+
+def test_radial_component_streaks_away_from_the_vanishing_point():
+    x = np.zeros((200, 600, 3), np.uint8)
+    x[100, 300] = 255  # at the vanishing point: no radial streak
+    x[100, 560] = 255  # right of it: streaks horizontally (radially)
+    x[20, 300] = 255  # above it: streaks vertically
+
+    def extent(img, rows, cols):
+        patch = img[rows, cols, 0] > 0
+        return (patch.any(axis=1)).sum(), (patch.any(axis=0)).sum()  # (vertical, horizontal)
+
+    shake = _blur(x, 0.3, math.pi / 2)  # a vertical shake of 6 px
+    both = _blur(x, 0.3, math.pi / 2, radial=2.0, vp_x=0.5, vp_y=0.5)
+    right, up, centre = (slice(80, 121), slice(520, 600)), (slice(0, 60), slice(270, 331)), (slice(90, 111), slice(290, 311))
+    assert extent(both, *right)[1] >= extent(shake, *right)[1] + 6  # longer along the radius (x)
+    assert extent(both, *right)[0] <= extent(shake, *right)[0] + 3  # bilinear resampling: +-1 px
+    assert extent(both, *up)[0] >= extent(shake, *up)[0] + 3  # longer along the radius (y)
+    assert extent(both, *up)[1] <= extent(shake, *up)[1] + 3
+    assert extent(both, *centre) == pytest.approx(extent(shake, *centre), abs=2)
 
 
 def test_mask_is_the_uniform_blur_extent():

@@ -1,13 +1,22 @@
-"""camera/night_lowlight: gain loss, gamma, warm white balance and contrast roll-off, one LUT."""
+"""camera/night_lowlight: exposure loss in linear light, the noise of the auto-exposure gain, tone roll-off."""
+
+import math
 
 import numpy as np
+import pytest
 
 import corruptkit as ck
-from corruptkit.camera.night_lowlight import night_lut
+from corruptkit.camera.night_lowlight import READ_OFFSET, READ_SLOPE, sensor_model, tone_table
 
 from _frames import camera_frame
 
 MODE = "camera/night_lowlight"
+P = {"floor": 0.05, "gamma": 1.0, "warm_r": 0.2, "warm_g": 0.05, "warm_b": 0.4, "contrast": 0.4, "lift": 0.02,
+     "max_gain": 16.0, "electrons": 3000.0, "read_offset": 0.0, "noise_seed": 11}
+
+
+def _night(x, s, **over):
+    return ck.replay(x, {"mode": MODE, **P, **over, "strength": s})
 
 
 def test_darkens_monotonically_with_K_and_mask_is_uniform():
@@ -18,12 +27,12 @@ def test_darkens_monotonically_with_K_and_mask_is_uniform():
         assert np.all(r.mask == np.float32(K / 100))
         means.append(r.data.mean())
     assert x.mean() > means[0] > means[1] > means[2]
-    assert means[2] < 0.4 * x.mean()
+    assert means[2] < 0.5 * x.mean()
 
 
 def test_warm_shift_raises_red_over_blue():
     x = np.full((32, 32, 3), 200, np.uint8)
-    r = ck.corrupt(x, MODE, K=50.0, seed=3)
+    r = _night(x, 0.5)
     red, green, blue = (r.data[..., c].mean() for c in range(3))
     assert red > green > blue
 
@@ -31,17 +40,40 @@ def test_warm_shift_raises_red_over_blue():
 def test_black_level_lifts_and_contrast_rolls_off():
     x = np.zeros((8, 16, 3), np.uint8)
     x[:, 8:] = 255
-    r = ck.corrupt(x, MODE, K=60.0, seed=4)
+    r = _night(x, 0.6)
     dark, bright = r.data[:, :8, 1].mean(), r.data[:, 8:, 1].mean()
     assert dark > 0  # veiling glare / black floor
     assert (bright - dark) / (bright + dark) < 0.95  # Michelson contrast below 1
 
 
-def test_lut_is_identity_at_zero_and_nonlinear_in_between():
-    p = {"floor": 0.05, "gamma": 1.0, "warm_r": 0.2, "warm_g": 0.05, "warm_b": 0.4, "contrast": 0.4, "lift": 0.02}
-    assert np.array_equal(night_lut(0.0, p)[0, :, 1], np.arange(256))
-    g = night_lut(0.5, p)[0, :, 1].astype(float)
-    assert np.all(np.diff(g) >= 0)  # still a monotone response
-    # not an affine map of the input: the gamma bends it
-    fit = np.polyval(np.polyfit(np.arange(256), g, 1), np.arange(256))
-    assert np.abs(fit - g).max() > 2
+def test_sensor_model_hand_values():
+    brightness, warm, shot, read = sensor_model(0.5, P)
+    assert brightness == pytest.approx(0.05**0.5)
+    assert shot == pytest.approx(16.0**0.5 / 3000.0)
+    assert read == pytest.approx(math.exp(READ_SLOPE * math.log(shot) + READ_OFFSET))
+    assert np.allclose(warm, [1.1, 1.025, 0.8])
+
+
+def test_tone_table_is_a_monotone_response():
+    t = tone_table(0.5, 0.2, P).astype(int)
+    assert np.all(np.diff(t) >= 0) and t[0] > 0 and t[-1] < 255
+
+
+def test_noise_grows_as_the_scene_darkens():
+    # a flat grey wall: relative noise (std / mean) rises with the gain auto-exposure applies
+    x = np.full((96, 128, 3), 120, np.uint8)
+    cv = [(d.std() / d.mean()) for d in (_night(x, s).data[..., 1].astype(float) for s in (0.2, 0.4, 0.6, 0.8))]
+    assert all(a < b for a, b in zip(cv, cv[1:]))
+    assert cv[0] > 0.01  # real sensor noise, not quantisation only
+
+
+def test_same_seed_higher_K_scales_the_same_noise():
+    x = np.full((64, 64, 3), 140, np.uint8)
+    a, b = _night(x, 0.4).data.astype(float), _night(x, 0.6).data.astype(float)
+    na, nb = a - np.median(a, axis=(0, 1)), b - np.median(b, axis=(0, 1))
+    sel = (np.abs(na) >= 1) & (np.abs(nb) >= 1)
+    assert (np.sign(na[sel]) == np.sign(nb[sel])).mean() > 0.9
+    other = _night(x, 0.6, noise_seed=12).data.astype(float)
+    no = other - np.median(other, axis=(0, 1))
+    sel = (np.abs(no) >= 1) & (np.abs(nb) >= 1)
+    assert abs((np.sign(no[sel]) == np.sign(nb[sel])).mean() - 0.5) < 0.1  # another seed: independent
