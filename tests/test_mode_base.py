@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import importlib
 
 import numpy as np
@@ -56,8 +58,7 @@ def test_registration_takes_everything_from_the_catalog(qualified):
 def test_which_inputs_each_mode_accepts():
     accepts = {s.qualified: s.inputs for s in ck.catalog()}
     assert all(v == ("image",) for q, v in accepts.items() if q.startswith("camera/"))
-    assert accepts["lidar/feature_noise"] == ("bev",)
-    assert all(v == ("bev", "points") for q, v in accepts.items() if q.startswith("lidar/") and q != "lidar/feature_noise")
+    assert all(v == ("bev", "points") for q, v in accepts.items() if q.startswith("lidar/")), "all five LiDAR modes take clouds"
 
 
 def test_input_form():
@@ -67,8 +68,8 @@ def test_input_form():
 
 
 def test_base_accepts_reads_the_catalog_row():
-    class Probe(Mode):
-        spec = catalog_module.spec("lidar/feature_noise")
+    class Probe(Mode):  # a BEV-only row
+        spec = dataclasses.replace(catalog_module.spec("lidar/feature_noise"), inputs=("bev",))
 
     assert Probe.accepts("bev") and not Probe.accepts("points") and not Probe.accepts("image")
     with pytest.raises(NotImplementedError):
@@ -77,7 +78,7 @@ def test_base_accepts_reads_the_catalog_row():
 
 def test_a_declared_accepts_points_must_agree_with_the_catalog():
     class Wrong:
-        accepts_points = True
+        accepts_points = False
 
     with pytest.raises(ValueError, match="contradicts catalog inputs"):
         register_mode("lidar/feature_noise")(Wrong)
