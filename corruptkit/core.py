@@ -13,7 +13,7 @@ from corruptkit.levels import level_K
 from corruptkit.params import check_params
 from corruptkit.registry import get_mode, validator
 from corruptkit.rng import fresh_seed, make_rng
-from corruptkit.severity import K_TOLERANCE, check_K, severity_of
+from corruptkit.severity import K_TOLERANCE, check_K, settle_mask
 
 __all__ = ["Corruption", "corrupt", "replay", "normalise_params"]
 
@@ -61,11 +61,49 @@ class Corruption:
 
 
 def normalise_params(params: dict[str, Any]) -> dict[str, Any]:
-    """Round-trip params through JSON, so what is applied is exactly what a replay will read."""
+    """Params as JSON will store them, so what is applied is exactly what a replay will read.
+
+    Params made only of dicts with str keys, lists, str, int, bool, None and finite floats (of
+    exactly those types, as modes emit them) come back as a copy of themselves: the JSON round
+    trip is the identity on them (floats print as their shortest repr, which reads back to the
+    same double). Anything else (tuples, numpy scalars, int keys) takes the round trip itself.
+    """
+    try:
+        return _plain_copy(params)
+    except _NotPlain:
+        pass
     try:
         return json.loads(json.dumps(params, allow_nan=False))
     except (TypeError, ValueError) as exc:  # a mode bug, not a user error
         raise RuntimeError(f"mode parameters are not plain JSON data: {exc}") from exc
+
+
+class _NotPlain(Exception):
+    pass
+
+
+_SCALARS = (str, int, bool, type(None))
+_FINITE = 1.7976931348623157e308
+
+
+def _plain_copy(v: Any) -> Any:
+    t = type(v)
+    if t is float:
+        if not -_FINITE <= v <= _FINITE:  # NaN or infinite: the round trip names it
+            raise _NotPlain
+        return v
+    if t in _SCALARS:
+        return v
+    if t is list:
+        return [_plain_copy(x) for x in v]
+    if t is dict:
+        out = {}
+        for k, x in v.items():
+            if type(k) is not str:
+                raise _NotPlain
+            out[k] = _plain_copy(x)
+        return out
+    raise _NotPlain
 
 
 def _run(cls: type, x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
@@ -131,7 +169,7 @@ def corrupt(
         raise exc.with_context(level=level) from None
     params = normalise_params({"mode": cls.qualified, **params})
     data, mask, extras = _run(cls, x, params)
-    K_achieved = severity_of(mask)
+    mask, K_achieved = settle_mask(mask)
     if K_target is not None and not abs(K_achieved - K_target) <= K_TOLERANCE:
         # a solver that misses is a bug in the mode, never something to hand back silently
         raise RuntimeError(f"{cls.qualified} reached K={K_achieved:.3f}% for a target of {K_target}%")
@@ -174,10 +212,11 @@ def replay(x: np.ndarray, params: dict[str, Any]) -> Corruption:
         data, mask, extras = _run(cls, x, params)
     except KeyError as exc:
         raise ValueError(f"params for {cls.qualified} are incomplete: missing {exc.args[0]!r} (pass Corruption.params as returned)") from None
+    mask, K_replayed = settle_mask(mask)
     return Corruption(
         data=data,
         mask=mask,
-        K=severity_of(mask),
+        K=K_replayed,
         K_target=None,
         mode=cls.qualified,
         modality=cls.spec.modality,

@@ -16,7 +16,8 @@ import numpy as np
 
 from corruptkit.errors import SeverityError
 
-__all__ = ["K_TOLERANCE", "SOLVE_TOLERANCE", "solve_strength", "severity_of", "check_K", "draw_target", "unit_strength"]
+__all__ = ["K_TOLERANCE", "SOLVE_TOLERANCE", "solve_strength", "severity_of", "uniform_mask", "settle_mask", "check_K",
+           "draw_target", "unit_strength"]
 
 #: The contract: an achieved K is within this many percentage points of the target.
 K_TOLERANCE = 0.25
@@ -27,6 +28,26 @@ SOLVE_TOLERANCE = 0.05
 def severity_of(mask: np.ndarray) -> float:
     """K = 100 * mean(M), computed in float64 from the mask exactly as given."""
     return float(100.0 * np.mean(mask, dtype=np.float64))
+
+
+def uniform_mask(shape: tuple[int, int], value: float) -> np.ndarray:
+    """A mask holding one value everywhere (a global mode's uniform strength), as a read-only
+    zero-stride view: no memory, and its K is known without reading it (:func:`settle_mask`)."""
+    return np.broadcast_to(np.float32(value), tuple(shape))
+
+
+def settle_mask(mask: np.ndarray) -> tuple[np.ndarray, float]:
+    """The mask to hand back and its K = 100 * mean(M).
+
+    A zero-stride mask (from :func:`uniform_mask`) is one float32 value m by construction: its K
+    is ``100 * float64(m)``, bit-identical to :func:`severity_of` of its fill (every partial sum
+    k * m of the float64 mean is exact below 2**29 cells), and it is handed back as a fresh
+    writable fill. Any other mask is returned as it is with :func:`severity_of`.
+    """
+    if mask.ndim and mask.size and not any(mask.strides) and mask.dtype == np.float32 and mask.size < 2**29:
+        value = mask[(0,) * mask.ndim]
+        return np.full(mask.shape, value, np.float32), float(100.0 * np.float64(value))
+    return mask, severity_of(mask)
 
 
 def check_K(K: object, name: str = "K") -> float:

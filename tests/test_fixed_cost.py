@@ -1,0 +1,68 @@
+"""The fixed cost around a mode's kernel, kept exact: normalise_params' plain-type fast path is the
+JSON round trip, and a uniform (zero-stride) mask's analytic K is severity_of of its fill."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import corruptkit as ck
+from corruptkit.core import normalise_params
+from corruptkit.severity import settle_mask, severity_of, uniform_mask
+
+_json = st.recursive(
+    st.none() | st.booleans() | st.integers(min_value=-(2**80), max_value=2**80)
+    | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=6),
+    lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=4), kids, max_size=4),
+    max_leaves=20,
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(_json)
+def test_fast_path_is_the_json_round_trip(value):
+    params = {"mode": "camera/x", "v": value}
+    fast, slow = normalise_params(params), json.loads(json.dumps(params, allow_nan=False))
+    assert repr(fast) == repr(slow)  # repr tells -0.0 from 0.0 and 1 from 1.0 and True
+    if isinstance(value, (list, dict)):
+        assert fast["v"] is not value  # a copy: later changes to the mode's own objects cannot leak in
+
+
+def test_non_plain_params_take_the_round_trip_and_bad_ones_are_a_mode_bug():
+    assert normalise_params({"a": (1, 2), "b": np.float64(0.25), 3: [4]}) == {"a": [1, 2], "b": 0.25, "3": [4]}
+    for bad in ({"a": float("nan")}, {"a": [float("inf")]}, {"a": np.arange(3)}, {"a": [np.int64(4)]}):
+        with pytest.raises(RuntimeError, match="not plain JSON"):
+            normalise_params(bad)
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (160, 704), (375, 1242), (900, 1600)])
+def test_uniform_mask_K_is_severity_of_its_fill(shape):
+    rng = np.random.default_rng(1)
+    for v in [0.0, 1.0, 1e-45, 0.07, 0.45, *rng.uniform(0, 1, 40)]:
+        mask, K = settle_mask(uniform_mask(shape, v))
+        assert mask.flags.writeable and mask.flags.c_contiguous and mask.dtype == np.float32
+        assert np.array_equal(mask, np.full(shape, np.float32(v)))
+        assert K == severity_of(mask) == 100.0 * np.mean(mask, dtype=np.float64)
+
+
+def test_other_masks_pass_through_untouched():
+    m = np.random.default_rng(0).uniform(0, 1, (16, 9)).astype(np.float32)
+    out, K = settle_mask(m)
+    assert out is m and K == severity_of(m)
+    row = np.broadcast_to(m[:1], m.shape)  # constant down the columns only: not one value
+    assert settle_mask(row)[0] is row
+
+
+def test_corrupt_hands_back_the_K_of_the_mask_it_returns():
+    x = np.random.default_rng(2).integers(0, 256, (40, 64, 3), dtype=np.uint8)
+    for mode in ck.modes():
+        if not mode.startswith("camera/"):
+            continue
+        c = ck.corrupt(x, mode, seed=4)
+        assert c.mask.flags.writeable and c.K == severity_of(c.mask)
+        r = ck.replay(x, c.params)
+        assert r.K == c.K and np.array_equal(r.mask, c.mask)
