@@ -31,6 +31,8 @@ def _parse_size(ctx: click.Context, param: click.Parameter, value: str | None) -
                    "--rows-per-shard to give every worker several (rows / shards >= 2 x workers keeps the last "
                    "shards from running alone); with fewer shards than workers they share the row groups (32 rows) "
                    "and this process writes, so a one-shard run uses them too.")
+@click.option("--lidar-form", "lidar_form", type=click.Choice(["bev", "points", "both"]), default="bev", show_default=True,
+              help="LiDAR rows: the BEV in data; the corrupted point cloud (N', 4) in data; or both (BEV in data, cloud in points).")
 @click.option("--size", "size", default=None, metavar="HxW", callback=_parse_size,
               help="Bring every camera frame to H x W pixels (e.g. 160x704): the synthetic camera renders at it, "
                    "real images are decoded reduced where the target allows and resized. Default: native size.")
@@ -50,7 +52,7 @@ def _parse_size(ctx: click.Context, param: click.Parameter, value: str | None) -
 @click.option("--no-progress", is_flag=True, help="No progress bar on stderr.")
 @runtime_errors
 def generate(source, split, n, phase, epoch, seed, out, rows_per_shard, workers, engine, recipe_only, with_clean,
-             modalities, frames_per_route, corruptions_per_frame, hard_weight, eval_K, as_json, no_progress, size) -> None:
+             modalities, frames_per_route, corruptions_per_frame, hard_weight, eval_K, as_json, no_progress, size, lidar_form) -> None:
     """Generate a corrupted dataset as Parquet shards.
 
     Run the same command again after a crash or kill to finish the dataset: finished shards are
@@ -71,7 +73,7 @@ def generate(source, split, n, phase, epoch, seed, out, rows_per_shard, workers,
         recipe_only=recipe_only, with_clean=with_clean,
         modalities=tuple(modalities) if modalities else ("camera", "lidar"),
         frames_per_route=frames_per_route, corruptions_per_frame=corruptions_per_frame,
-        hard_weight=hard_weight, eval_K=eval_K, size=size,
+        hard_weight=hard_weight, eval_K=eval_K, size=size, lidar_form=lidar_form,
     )
     summary = run(config, out, workers=workers, engine=engine, progress=not no_progress)
     if as_json:

@@ -309,9 +309,12 @@ def clean_corruption(x: np.ndarray, modality: str, *, seed: int | None = None) -
     Its params ``{"mode": "clean", "modality": modality}`` replay through :func:`corruptkit.protocol.replay`.
     """
     x = validator(modality)(x)
-    shape = x.shape[-2:] if (modality == "lidar" and x.ndim == 3) else x.shape[:2]
-    if modality == "lidar" and x.ndim == 2:
-        raise ValueError("a clean LiDAR record needs a BEV (2, 256, 256); got a point cloud")
+    if modality == "lidar":  # a BEV or a point cloud: the mask is on the BEV grid either way
+        from corruptkit.inputs import BEV_SHAPE
+
+        shape = BEV_SHAPE[1:]
+    else:
+        shape = x.shape[:2]
     return Corruption(
         data=x.copy(),
         mask=np.zeros(shape, np.float32),

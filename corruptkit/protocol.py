@@ -134,8 +134,10 @@ class SeedPool:
 
 def _grid_shape(x: np.ndarray, modality: str) -> tuple[int, int]:
     if modality == "lidar":
-        if x.ndim != 3:
-            raise ValueError("the generic mask schemes need a LiDAR BEV (2, 256, 256); got a point cloud")
+        if x.ndim == 2:  # a point cloud: the scheme masks cells of its BEV grid
+            from corruptkit.inputs import BEV_SHAPE
+
+            return BEV_SHAPE[1], BEV_SHAPE[2]
         return x.shape[1], x.shape[2]
     return x.shape[0], x.shape[1]
 
@@ -147,6 +149,14 @@ def _check_modality(modality: object) -> str:
 
 
 def _apply_mask(x: np.ndarray, modality: str, mask: np.ndarray, fill: str) -> np.ndarray:
+    if modality == "lidar" and x.ndim == 2:
+        # a point cloud loses every return that falls in a masked cell (the BEV's "cell loses every
+        # return"); points outside the grid and in unmasked cells are kept bit for bit, in order
+        from corruptkit.datasets.bev import cell_index
+
+        rows, cols, valid = cell_index(x)
+        hit_pt = valid & (mask[np.maximum(rows, 0), np.maximum(cols, 0)] > 0)
+        return x[~hit_pt].copy()
     out = x.copy()
     hit = mask > 0
     if modality == "camera":

@@ -53,7 +53,7 @@ def shard_schema(config: GenerateConfig, j: int) -> Any:
             sort_keys=True,
         )
     }
-    return arrow_schema(recipe_only=config.recipe_only, with_clean=config.with_clean, metadata=meta)
+    return arrow_schema(recipe_only=config.recipe_only, with_clean=config.with_clean, metadata=meta, points=config.lidar_form == "both")
 
 
 def build_shard(config: GenerateConfig | dict[str, Any], j: int, out: str, on_row: Any = None) -> dict[str, Any]:

@@ -28,6 +28,8 @@ __all__ = ["GenerateConfig", "shard_name", "frame_input", "open_frames", "RowMak
 ROW_GROUP_ROWS = 32
 #: Synthetic streets per route (frames of one street; an eval route shares one corruption).
 FRAMES_PER_ROUTE = 8
+#: What a LiDAR row corrupts and stores (see :class:`GenerateConfig`).
+LIDAR_FORMS = ("bev", "points", "both")
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,11 @@ class GenerateConfig:
         eval_K: eval split severities: ``"table"`` (Table II ``eval_K`` of each mode) or ``"beyond"``
             (drawn above each mode's training range); see :class:`~corruptkit.protocol.HeldoutProtocol`.
         row_group_rows: rows per Parquet row group.
+        lidar_form: what a LiDAR row corrupts and stores: ``"bev"`` (the BEV (2, 256, 256) in
+            ``data``), ``"points"`` (the cloud through the mode's point form; ``data`` holds the
+            corrupted cloud (N', 4) float32) or ``"both"`` (the point form; ``data`` holds the BEV of
+            the corrupted cloud and ``points`` the cloud). The mask is the (256, 256) grid mask in
+            every form. Left out of :meth:`to_dict` when ``"bev"``.
         size: (H, W) every camera frame is brought to (the synthetic camera renders at it; real
             images are decoded reduced where the target allows, then resized), or None for the
             source's native size. Left out of :meth:`to_dict` when None, so datasets made before
@@ -75,6 +82,7 @@ class GenerateConfig:
     eval_K: str = "table"
     row_group_rows: int = ROW_GROUP_ROWS
     size: tuple[int, int] | None = None
+    lidar_form: str = "bev"
 
     def __post_init__(self) -> None:
         if self.split not in SPLITS:
@@ -85,6 +93,8 @@ class GenerateConfig:
                 raise ValueError(f"{name} must be an int >= 1; got {v!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative int; got {self.seed!r}")
+        if self.lidar_form not in LIDAR_FORMS:
+            raise ValueError(f"lidar_form must be one of {list(LIDAR_FORMS)}; got {self.lidar_form!r}")
         if self.eval_K not in ("table", "beyond"):
             raise ValueError(f"eval_K must be 'table' or 'beyond'; got {self.eval_K!r}")
         if self.split == "train" and (self.phase is None) == (self.epoch is None):
@@ -127,6 +137,8 @@ class GenerateConfig:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["modalities"] = list(self.modalities)
+        if self.lidar_form == "bev":
+            del d["lidar_form"]
         if self.size is None:
             del d["size"]
         else:
@@ -142,7 +154,7 @@ class GenerateConfig:
         return cls(**d)
 
     def array_columns(self) -> tuple[str, ...]:
-        return array_columns(recipe_only=self.recipe_only, with_clean=self.with_clean)
+        return array_columns(recipe_only=self.recipe_only, with_clean=self.with_clean, points=self.lidar_form == "both")
 
 
 def shard_name(split: str, j: int, count: int) -> str:
@@ -169,13 +181,29 @@ def open_frames(config: GenerateConfig) -> Any:
     return open_source(config.source, **({} if config.size is None else {"image_size": config.size}))
 
 
-def frame_input(frame: Any, modality: str) -> np.ndarray:
-    """The array a modality corrupts: the camera image (H, W, 3) uint8 or the BEV (2, 256, 256) float32."""
+def frame_input(frame: Any, modality: str, lidar_form: str = "bev") -> np.ndarray:
+    """The array a modality corrupts: the camera image (H, W, 3) uint8, the BEV (2, 256, 256) float32,
+    or (``lidar_form`` ``"points"`` / ``"both"``) the point cloud (N, 4) float32."""
     if modality == "camera":
         if frame.image is None:
             raise ValueError(f"frame {frame.source}:{frame.frame_id} has no camera image")
         return frame.image
+    if lidar_form != "bev":
+        if frame.points is None:
+            raise ValueError(f"frame {frame.source}:{frame.frame_id} has no point cloud for --lidar-form {lidar_form}")
+        return frame.points
     return frame.bev()[0]
+
+
+def lidar_bev_of(c: Any, frame: Any) -> np.ndarray:
+    """The BEV of a point-form LiDAR corruption: the mode's own encoding of its corrupted cloud
+    (``extras["bev"]``), else (clean records, generic schemes) the cloud encoded with the frame's ground."""
+    bev = c.extras.get("bev") if c.extras else None
+    if bev is None:
+        from corruptkit.datasets.bev import encode_bev
+
+        bev = encode_bev(c.data, ground_z=frame.ground_z)[0]
+    return bev
 
 
 class RowMaker:
@@ -220,7 +248,7 @@ class RowMaker:
         start = (i // L) * L
         key = (start, modality)
         if key not in self._route_params:
-            x0 = x if start == i else frame_input(self.source[start % self.n_source], modality)
+            x0 = x if start == i else frame_input(self.source[start % self.n_source], modality, self.config.lidar_form)
             first = self.protocol(x0, modality, seed=self.root, index=start)
             # keep only the current route (of every modality): rows walk the frames in order
             self._route_params = {k: v for k, v in self._route_params.items() if k[0] == start}
@@ -237,7 +265,7 @@ class RowMaker:
         """Row ``r`` of the dataset as a dict of column values (arrays encoded)."""
         i, modality = self.position(r)
         frame = self.frame(i)
-        x = frame_input(frame, modality)
+        x = frame_input(frame, modality, self.config.lidar_form)
         c = self.corruption(i, modality, x)
 
         row: dict[str, Any] = {
@@ -258,8 +286,12 @@ class RowMaker:
             "labels": labels_json(getattr(frame, "labels", None)),
         }
         cols = self.config.array_columns()
-        if "mask" in cols:
+        if "points" in cols and modality == "lidar":  # --lidar-form both: the BEV in data, the cloud beside
+            row |= encode_array("mask", c.mask) | encode_array("data", lidar_bev_of(c, frame)) | encode_array("points", c.data)
+        elif "mask" in cols:
             row |= encode_array("mask", c.mask) | encode_array("data", c.data)
+            if "points" in cols:  # camera rows of a --lidar-form both dataset: no cloud
+                row |= encode_array("points", np.zeros((0, 4), np.float32))
         if "clean" in cols:
             row |= encode_array("clean", x)
         return row

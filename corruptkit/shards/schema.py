@@ -49,26 +49,27 @@ SCALAR_COLUMNS: tuple[tuple[str, str, bool], ...] = (
     ("labels", "string", True),
 )
 
-#: Array columns: the mask and the corrupted data (absent when recipe-only), the clean frame (optional).
-ARRAY_COLUMNS = ("mask", "data", "clean")
+#: Array columns: the mask and the corrupted data (absent when recipe-only), the clean frame (optional),
+#: and with ``--lidar-form both`` the corrupted point cloud beside the BEV in ``data``.
+ARRAY_COLUMNS = ("mask", "data", "clean", "points")
 
 #: Label arrays larger than this (dense maps: depth, semantics, BEV segmentation) stay out of the
 #: ``labels`` JSON column; regenerate them from the source.
 MAX_LABEL_ELEMENTS = 4096
 
 
-def array_columns(*, recipe_only: bool, with_clean: bool) -> tuple[str, ...]:
-    cols = () if recipe_only else ("mask", "data")
+def array_columns(*, recipe_only: bool, with_clean: bool, points: bool = False) -> tuple[str, ...]:
+    cols = () if recipe_only else ("mask", "data") + (("points",) if points else ())
     return cols + (("clean",) if with_clean else ())
 
 
-def arrow_schema(*, recipe_only: bool, with_clean: bool, metadata: dict[str, str] | None = None) -> Any:
+def arrow_schema(*, recipe_only: bool, with_clean: bool, metadata: dict[str, str] | None = None, points: bool = False) -> Any:
     """The pyarrow schema of a shard; ``metadata`` goes into the schema's key-value metadata."""
     import pyarrow as pa
 
     types = {"string": pa.string(), "int64": pa.int64(), "int32": pa.int32(), "float64": pa.float64()}
     fields = [pa.field(n, types[t], nullable=nullable) for n, t, nullable in SCALAR_COLUMNS]
-    for name in array_columns(recipe_only=recipe_only, with_clean=with_clean):
+    for name in array_columns(recipe_only=recipe_only, with_clean=with_clean, points=points):
         fields += [
             pa.field(name, pa.binary(), nullable=False),
             pa.field(f"{name}_shape", pa.list_(pa.int32()), nullable=False),

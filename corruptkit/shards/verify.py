@@ -11,6 +11,7 @@ what the curriculum / held-out protocol draws for that index.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +22,7 @@ import numpy as np
 from corruptkit.protocol import replay
 from corruptkit.severity import severity_of
 from corruptkit.shards.manifest import find_manifests, read_manifest
-from corruptkit.shards.plan import GenerateConfig, RowMaker, frame_input
+from corruptkit.shards.plan import GenerateConfig, RowMaker, frame_input, lidar_bev_of
 from corruptkit.shards.progress import Progress
 from corruptkit.shards.schema import arrow_schema, decode_array
 from corruptkit.shards.writer import sha256_of
@@ -59,7 +60,7 @@ def _check_files(folder: Path, manifest: dict[str, Any], config: GenerateConfig,
     if manifest.get("status") != "complete":
         rep.problems.append((str(folder), f"dataset is not complete (status {manifest.get('status')!r})"))
     entries = {s["name"]: s for s in manifest.get("shards", [])}
-    expected = arrow_schema(recipe_only=config.recipe_only, with_clean=config.with_clean)
+    expected = arrow_schema(recipe_only=config.recipe_only, with_clean=config.with_clean, points=config.lidar_form == "both")
     files = []
     for j, name in enumerate(config.shard_names()):
         path = folder / name
@@ -161,8 +162,14 @@ def _check_row(maker: RowMaker, config: GenerateConfig, row: dict[str, Any], rep
             mode, _, mode_seed = maker.protocol.choose(modality, seed=maker.root, index=start)
         if (mode, mode_seed) != (row["mode"], row["seed"]):
             return bad(f"recipe drew {mode} seed {mode_seed}, row has {row['mode']} seed {row['seed']}")
-        x = frame_input(maker.frame(i), modality)
+        frame = maker.frame(i)
+        x = frame_input(frame, modality, config.lidar_form)
         r = replay(x, params)
+        if modality == "lidar" and config.lidar_form == "both" and "mask" in config.array_columns():
+            points = decode_array(row["points"], row["points_shape"], row["points_dtype"])
+            if points.dtype != r.data.dtype or points.shape != r.data.shape or points.tobytes() != r.data.tobytes():
+                bad("points differ from the replay")
+            r = dataclasses.replace(r, data=lidar_bev_of(r, frame))
         if "clean" in config.array_columns():
             if decode_array(row["clean"], row["clean_shape"], row["clean_dtype"]).tobytes() != x.tobytes():
                 bad("stored clean frame differs from the regenerated source frame")
