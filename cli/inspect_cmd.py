@@ -9,10 +9,17 @@ import click
 from corruptkit.cli._common import echo_json, runtime_errors
 
 
+def default_plots(path: str | Path) -> Path:
+    """``DIR_inspect/`` beside the dataset folder: pictures inside it would break readers that take
+    every file of the folder (Hugging Face ``load_dataset("parquet", data_dir=DIR)``)."""
+    p = Path(path).resolve()
+    return p.with_name(f"{p.name}_inspect")
+
+
 @click.command("inspect")
 @click.argument("path", type=click.Path(exists=True, file_okay=False))
 @click.option("--plots", "plots", type=click.Path(file_okay=False), default=None,
-              help="Folder for the K histograms (default: PATH/_inspect, which Parquet readers skip).")
+              help="Folder for the K histograms (default: PATH_inspect/ beside the dataset, so no reader sees them).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @runtime_errors
 def inspect_cmd(path: str, plots: str | None, as_json: bool) -> None:
@@ -20,7 +27,7 @@ def inspect_cmd(path: str, plots: str | None, as_json: bool) -> None:
     from corruptkit.shards.inspect import summarise, write_histograms
 
     summary = summarise(path)
-    pngs = write_histograms(path, plots or Path(path) / "_inspect")
+    pngs = write_histograms(path, plots or default_plots(path))
     summary["histograms"] = [str(p) for p in pngs]
     if as_json:
         echo_json(summary)

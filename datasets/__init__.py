@@ -65,6 +65,10 @@ def open_source(spec: str | Path, **options: Any) -> Source:
     """
     text = str(spec)
     kind, sep, rest = text.partition(":")
+    if sep and kind not in KINDS and len(kind) > 1 and kind.replace("_", "").isalnum() and not Path(text).exists():
+        # "foo:DIR": a scheme we do not know (a one-letter "C:" is a Windows drive, not a scheme)
+        known = ", ".join(["synthetic", "synthetic:SEED", *(f"{k}:{'PATH' if k == 'generic' else 'DIR'}" for k in KINDS if k != "synthetic")])
+        raise ValueError(f"unknown source kind {kind!r} in {text!r}; known: {known}, or a bare path")
     if not sep or kind not in KINDS:
         if text == "synthetic":
             kind, rest = "synthetic", ""
