@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 from dataclasses import dataclass, field
 from typing import Any
@@ -9,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from corruptkit.errors import SeverityError
+from corruptkit.inputs import is_points
 from corruptkit.levels import level_K
 from corruptkit.params import check_params
 from corruptkit.registry import get_mode, validator
@@ -113,6 +115,17 @@ def _run(cls: type, x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, 
     return data, mask, extras
 
 
+def _ground_kw(cls: type, x: np.ndarray, ground_z: float | None) -> dict[str, Any]:
+    """``{"ground_z": ...}`` for a point mode's sampler, ``{}`` when none was given."""
+    if ground_z is None:
+        return {}
+    if not ("points" in getattr(cls, "inputs", ()) and is_points(x)):
+        raise ValueError(f"ground_z applies to point clouds given to a LiDAR point mode; got it for {cls.qualified} on {x.dtype} {x.shape}")
+    if isinstance(ground_z, bool) or not isinstance(ground_z, (int, float, np.integer, np.floating)) or not np.isfinite(ground_z):
+        raise TypeError(f"ground_z must be a finite number (z of the ground in the sensor frame, e.g. -1.73); got {ground_z!r}")
+    return {"ground_z": float(ground_z)} if "ground_z" in inspect.signature(cls.sample).parameters else {}
+
+
 def corrupt(
     x: np.ndarray,
     mode: str,
@@ -121,6 +134,7 @@ def corrupt(
     seed: int | None = None,
     rng: np.random.Generator | None = None,
     level: int | None = None,
+    ground_z: float | None = None,
 ) -> Corruption:
     """Corrupt one frame with one mode.
 
@@ -135,6 +149,9 @@ def corrupt(
         rng: a ``numpy.random.Generator`` to draw from instead of ``seed``.
         level: a benchmark level 1-5 instead of ``K``: the target is the catalog's ``levels[level - 1]``
             (:mod:`corruptkit.levels`); with one seed, rising levels grow the same damage.
+        ground_z: for a point cloud whose source knows it (KITTI -1.73, nuScenes -1.84; a Frame's
+            ``ground_z``): z of the ground plane in the sensor frame. The point mode uses it instead
+            of fitting the plane and records it in params.
 
     Returns:
         Corruption: data, mask, K, K_target, mode, modality, scope, params, seed.
@@ -162,7 +179,9 @@ def corrupt(
     elif not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator; got {type(rng).__name__}")
     try:
-        params = cls.sample(x, rng=rng, K_target=K_target)
+        params = cls.sample(x, rng=rng, K_target=K_target, **_ground_kw(cls, x, ground_z))
+        if ground_z is not None and "ground_z" in params:  # a sampler that fitted its own
+            params["ground_z"] = float(ground_z)
     except SeverityError as exc:
         if level is None:
             raise

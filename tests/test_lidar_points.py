@@ -10,6 +10,7 @@ import pytest
 
 import corruptkit as ck
 from corruptkit.datasets.bev import encode_bev, occupancy_of
+from corruptkit.lidar import _points
 
 from _frames import REAL, point_cloud
 
@@ -44,7 +45,11 @@ def test_point_variant_contract(mode):
         dmg = e["point_damage"]
         assert dmg.shape == (d.shape[0],) and dmg.dtype == np.float32 and dmg.min() >= 0 and dmg.max() <= 1
         n_kept = int(e["kept"].sum())
-        assert np.array_equal(d[:n_kept], pts[e["kept"]]), "kept points come first, unchanged"
+        if mode == "lidar/range_dropout":  # survivors come back dimmed by the fog, in place
+            assert np.array_equal(d[:n_kept, :3], pts[e["kept"]][:, :3])
+            assert np.all(d[:n_kept, 3] <= pts[e["kept"]][:, 3])
+        else:
+            assert np.array_equal(d[:n_kept], pts[e["kept"]]), "kept points come first, unchanged"
         assert np.all(dmg[n_kept:] == 1.0), "false returns are fully damaged"
         # the BEV in extras is the encoding of the returned cloud
         bev, occ = encode_bev(d, ground_z=r.params["ground_z"])
@@ -60,8 +65,7 @@ def test_mask_agrees_with_the_bev_mode_on_the_encoded_cloud(mode):
     pts = point_cloud(2)
     r = ck.corrupt(pts, mode, K=ck.get_mode(mode).spec.train_K[1], seed=1)
     clean_bev, clean_occ = encode_bev(pts, ground_z=r.params["ground_z"])
-    params = {k: v for k, v in r.params.items() if k != "ground_z"}
-    b = ck.replay(clean_bev, params)
+    b = ck.replay(clean_bev, {**r.params, "ground_z": None})
     agree = occupancy_of(clean_bev) == clean_occ  # all-zero occupied cells are the only possible gap
     assert agree.mean() > 0.99
     assert np.array_equal(r.mask[agree], b.mask[agree])
@@ -75,7 +79,8 @@ def test_mask_agrees_with_the_bev_mode_on_the_encoded_cloud(mode):
 def test_points_physics():
     pts = point_cloud(3)
     r = ck.corrupt(pts, "lidar/frustum_occlusion", K=20.0, seed=2)
-    kept = pts[r.extras["kept"]]
+    rows = _points.cell_rows(pts)
+    kept = pts[r.extras["kept"] & (rows == _points.OUTSIDE)]  # outside the grid: by the return's own azimuth
     d = np.abs(np.arctan2(kept[:, 1], kept[:, 0]) - r.params["azimuth"])
     assert np.all(np.minimum(d, 2 * np.pi - d) >= r.params["half_width"] - 1e-6), "nothing survives in the wedge"
     r = ck.corrupt(pts, "lidar/range_dropout", K=40.0, seed=2)
@@ -83,7 +88,50 @@ def test_points_physics():
     near, far = r.extras["kept"][rng_ < 10].mean(), r.extras["kept"][rng_ > 30].mean()
     assert near > far + 0.2
     r = ck.corrupt(pts, "lidar/local_speckle", K=15.0, seed=2)
-    assert r.extras["kept"].all() and r.data.shape[0] > pts.shape[0]
+    assert r.data.shape[0] > r.extras["kept"].sum()
+
+
+def test_known_ground_z_is_used_recorded_and_replayed():
+    pts = point_cloud(4)
+    for mode in ("lidar/signal_drop", "lidar/range_dropout", "lidar/frustum_occlusion"):
+        r = ck.corrupt(pts, mode, K=50.0, seed=3, ground_z=-1.5)
+        assert r.params["ground_z"] == -1.5
+        assert np.array_equal(r.extras["bev"], encode_bev(r.data, ground_z=-1.5)[0])
+        again = ck.replay(pts, r.params)
+        assert again.data.tobytes() == r.data.tobytes() and again.extras["bev"].tobytes() == r.extras["bev"].tobytes()
+        fitted = ck.corrupt(pts, mode, K=50.0, seed=3)
+        assert fitted.params["ground_z"] != -1.5 and abs(fitted.params["ground_z"] + 1.73) < 0.05
+    with pytest.raises(ValueError, match="ground_z"):
+        ck.corrupt(np.zeros((2, 256, 256), np.float32), "lidar/range_dropout", K=30.0, seed=0, ground_z=-1.73)
+    with pytest.raises(TypeError, match="ground_z"):
+        ck.corrupt(pts, "lidar/range_dropout", K=30.0, seed=0, ground_z=float("nan"))
+    with pytest.raises(ValueError, match="ground_z"):
+        ck.replay(pts, {**ck.corrupt(pts, "lidar/range_dropout", K=30.0, seed=0).params, "ground_z": None})
+
+
+def test_encode_rows_is_encode_bev():
+    pts = np.concatenate([point_cloud(5), point_cloud(6, 500) * np.float32([1, 1, 1, 0])])  # zero-intensity rows too
+    for cloud in (pts, pts[:0], pts[pts[:, 0] < 0]):
+        bev, occ = encode_bev(cloud, ground_z=-1.73)
+        bev2, occ2 = _points.encode_rows(cloud, _points.cell_rows(cloud), -1.73)
+        assert bev.tobytes() == bev2.tobytes() and np.array_equal(occ, occ2)
+
+
+def test_keep_points_couples_cells_to_one_uniform():
+    rng = np.random.default_rng(0)
+    rows = rng.integers(0, 2001, 50_000).astype(np.intp)  # ~25 returns a cell, some outside
+    rows[rows == 2000] = _points.OUTSIDE
+    p = rng.uniform(0.5, 1.0, rows.size).astype(np.float32)
+    keep = _points.keep_points(p, rows, [1, 1], [1, 2])
+    inside = rows != _points.OUTSIDE
+    assert abs((~keep).mean() - p.mean()) < 0.01, "marginals stay p_j"
+    prod = np.ones(65536, np.float32)
+    np.multiply.at(prod, rows[inside], p[inside])
+    u = _points.uniform16(65536, [1, 1])
+    lost_cells = u < prod * np.float32(65536)
+    kept_cells = np.bincount(rows[inside & keep], minlength=65536) > 0
+    occupied = np.bincount(rows[inside], minlength=65536) > 0
+    assert np.array_equal(~kept_cells[occupied], lost_cells[occupied]), "a cell is emptied iff u_c < prod p_j"
 
 
 BAD_POINTS = [

@@ -10,6 +10,15 @@ A point-level mode drops some of the cloud's points, appends false returns, and 
   :func:`corruptkit.datasets.bev.encode_bev` at the recorded ``ground_z``), ``point_damage``
   (float32 (N',): the fault's damage at each output point, 1 for a false return) and ``kept``
   (bool (N,): which input points survive).
+
+Losing returns honestly in both forms. A fault that loses returns (jamming, fog) acts on each pulse,
+so in the point form each return j is lost with its own probability p_j, and a cell is emptied only
+when all its returns are. The BEV form, which holds one reading per cell, emulates that per-point
+process: a cell at range r is emptied with probability p^n(r), n(r) the number of returns an
+occupied cell holds there, averaged over the scan-line statistics of that count
+(:func:`expected_returns`, :func:`lose_cells`). Both forms decide a cell's fate from the same
+per-cell uniform (``u_c < P_c``), so on the same params they lose nearly the same cells
+(:func:`keep_points`, :func:`lose_cells`).
 """
 
 from __future__ import annotations
@@ -19,11 +28,36 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit.datasets.bev import check_points, encode_bev, estimate_ground_z, occupancy_of
+from corruptkit._kernels import scratch
+from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, PX_PER_M, check_points, estimate_ground_z, occupancy_of
 from corruptkit.lidar._returns import Appearance, false_points
 from corruptkit.rng import make_rng
 
-__all__ = ["ground_of", "uniform16", "finish", "checked_points"]
+__all__ = [
+    "ground_of",
+    "uniform16",
+    "finish",
+    "checked_points",
+    "cell_rows",
+    "encode_rows",
+    "expected_returns",
+    "estimate_returns_10m",
+    "keep_points",
+    "lose_cells",
+    "beam_heights",
+    "RETURNS_10M",
+    "OUTSIDE",
+]
+
+_N_CELLS = GRID_SIZE * GRID_SIZE
+#: The flat "cell" of a point outside the grid in :func:`cell_rows` (a spare bin one past the grid).
+OUTSIDE = _N_CELLS
+#: Returns an occupied cell holds at 10 m for a 64-beam spinning LiDAR (HDL-64E, 0.09 deg azimuth
+#: steps at 10 Hz): a 0.125 m cell at 10 m spans 8 azimuth steps, and a ring crosses an occupied
+#: cell over about half its side on average. The BEV form's default when no cloud is known.
+RETURNS_10M = 4.0
+#: Bounds of the per-cell return density at 10 m (params['returns_10m']).
+RETURNS_10M_RANGE = (0.5, 64.0)
 
 #: Points used to fit the ground plane (a strided subset: a plane is pinned by 2k returns; on the
 #: KITTI scan the fit moves by 0.5 mm against the full cloud).
@@ -45,12 +79,22 @@ def checked_points(points: np.ndarray) -> np.ndarray:
     return points
 
 
-def ground_of(points: np.ndarray) -> float:
-    """z of the ground plane in the sensor frame, fitted deterministically on a strided subset.
+def ground_of(points: np.ndarray, known: float | None = None) -> float:
+    """z of the ground plane in the sensor frame: ``known`` where the source knows it (KITTI -1.73,
+    nuScenes -1.84; ``ck.corrupt(..., ground_z=...)``), else fitted deterministically on a strided
+    subset.
 
     Clouds too sparse for the plane fit (fewer than 50 returns 2.5-30 m from the sensor) take the
     lowest return as the ground. The value is stored in params, so replay never refits.
+
+    Raises:
+        ValueError: ``known`` is not a finite number.
     """
+    if known is not None:
+        g = float(known)
+        if not np.isfinite(np.float32(g)):
+            raise ValueError(f"ground_z must be a finite number (z of the ground in the sensor frame, e.g. -1.73); got {known!r}")
+        return g
     stride = max(1, points.shape[0] // _GROUND_SAMPLE)
     try:
         return float(estimate_ground_z(points[::stride]))
@@ -64,16 +108,191 @@ def uniform16(n: int, seed: Any) -> np.ndarray:
     return raw.view(np.uint16)[:n]
 
 
-def drop_returns(bev: np.ndarray, p: float | np.ndarray, seed: Any) -> np.ndarray:
-    """The BEV form of losing returns: a copy of ``bev`` with each occupied cell emptied with
-    probability ``p`` (a scalar, or a (256, 256) per-cell map), decided by the same 16-bit uniforms
-    (:func:`uniform16` of ``seed``) the point variants use."""
+def cell_rows(points: np.ndarray) -> np.ndarray:
+    """Flat BEV cell (row * 256 + col) of every point, intp (N,); :data:`OUTSIDE` (65536, a spare
+    bin one past the grid) for points outside the grid.
+
+    The encoder's cell arithmetic (:func:`corruptkit.datasets.bev.encode_bev`: row = 255 - floor(8 x),
+    col = floor(128 - 8 y), exact in float32), done once per call so a mode can both decide per cell
+    and encode its result (:func:`encode_rows`) without binning the cloud twice.
+    """
+    n = points.shape[0]
+    v = np.multiply(points[:, 0], np.float32(PX_PER_M), out=scratch("points.v", (n,), np.float32))
+    u = np.multiply(points[:, 1], np.float32(-PX_PER_M), out=scratch("points.u", (n,), np.float32))
+    u += np.float32(GRID_SIZE // 2)
+    inside = np.greater_equal(v, 0, out=scratch("points.inside", (n,), np.bool_))
+    test = scratch("points.test", (n,), np.bool_)
+    inside &= np.less(v, GRID_SIZE, out=test)
+    inside &= np.greater_equal(u, 0, out=test)
+    inside &= np.less(u, GRID_SIZE, out=test)
+    np.trunc(v, out=v)
+    np.trunc(u, out=u)
+    v *= np.float32(-GRID_SIZE)
+    v += u
+    v += np.float32((GRID_SIZE - 1) * GRID_SIZE)
+    np.copyto(v, np.float32(OUTSIDE), where=~inside)
+    rows = np.empty(n, np.intp)
+    np.copyto(rows, v, casting="unsafe")
+    return rows
+
+
+def encode_rows(data: np.ndarray, rows: np.ndarray, ground_z: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`corruptkit.datasets.bev.encode_bev` of ``data`` (checked, float32 (N', C)) whose flat
+    cells ``rows`` (intp (N',), :data:`OUTSIDE` outside) are already known: bit-identical output (the
+    same float32 heights, float64 intensity sums accumulated in row order), without the binning."""
+    bev = np.zeros((2, _N_CELLS), np.float32)
+    inside = np.flatnonzero(rows != OUTSIDE)
+    m = inside.size
+    if m == 0:
+        return bev.reshape(2, GRID_SIZE, GRID_SIZE), np.zeros((GRID_SIZE, GRID_SIZE), bool)
+    flat = np.take(rows, inside, out=scratch("points.flat", (m,), np.intp), mode="clip")
+    h = np.take(data[:, 2], inside, out=scratch("points.h", (m,), np.float32), mode="clip")
+    h -= np.float32(ground_z)
+    np.maximum(h, np.float32(0.0), out=h)
+    np.maximum.at(bev[0], flat, h)
+    w = scratch("points.w", (m,), np.float64)
+    np.copyto(w, np.take(data[:, 3], inside, out=scratch("points.i", (m,), np.float32), mode="clip"))
+    counts = np.bincount(flat, minlength=_N_CELLS)
+    sums = np.bincount(flat, weights=w, minlength=_N_CELLS)
+    np.divide(sums, np.maximum(counts, 1), out=bev[1], casting="unsafe")
+    return bev.reshape(2, GRID_SIZE, GRID_SIZE), (counts > 0).reshape(GRID_SIZE, GRID_SIZE)
+
+
+def expected_returns(r: np.ndarray, returns_10m: float) -> np.ndarray:
+    """n(r): returns an occupied cell holds at normalised range ``r``, float32 of ``r``'s shape.
+
+    A spinning LiDAR's azimuth steps are a fixed angle, so the returns a surface leaves in one cell
+    fall as 1 / range: ``n = max(1, returns_10m * 10 m / R)`` (an occupied cell holds at least one).
+    """
+    dist = np.maximum(np.asarray(r, np.float32) * np.float32(MAX_RANGE_M), np.float32(1e-3))
+    return np.maximum(np.float32(10.0 * returns_10m) / dist, np.float32(1.0))
+
+
+def estimate_returns_10m(points: np.ndarray) -> float:
+    """The cloud's returns per occupied cell scaled to 10 m (what :func:`expected_returns` takes):
+    mean of ``count * R / 10 m`` over the occupied cells 6-14 m from the sensor, from the returns
+    in that band only (~0.2 ms at 120k points). :data:`RETURNS_10M` where the band is empty."""
+    d2 = np.multiply(points[:, 0], points[:, 0], out=scratch("points.d2", (points.shape[0],), np.float32))
+    d2 += np.multiply(points[:, 1], points[:, 1], out=scratch("points.y2", (points.shape[0],), np.float32))
+    band = np.flatnonzero((d2 > np.float32(36.0)) & (d2 < np.float32(196.0)) & (points[:, 0] >= 0))
+    if band.size == 0:
+        return RETURNS_10M
+    counts = np.bincount(cell_rows(np.take(points, band, axis=0)), minlength=_N_CELLS + 1)
+    occ = np.flatnonzero(counts[:_N_CELLS])
+    rows, cols = np.divmod(occ, GRID_SIZE)
+    dist = np.hypot(GRID_SIZE - 0.5 - rows, GRID_SIZE // 2 - 0.5 - cols) / PX_PER_M
+    est = float(np.mean(counts[occ] * dist / 10.0))
+    return float(min(max(est, RETURNS_10M_RANGE[0]), RETURNS_10M_RANGE[1]))
+
+
+def keep_points(p: np.ndarray | float, rows: np.ndarray, cell_seed: Any, point_seed: Any) -> np.ndarray:
+    """Which returns survive when each return j is lost with probability ``p[j]``, bool (N,).
+
+    Per cell c, the probability that all its returns are lost is ``P_c = prod_j p_j``; the cell is
+    emptied when its uniform ``u_c`` (16-bit, stream ``cell_seed``, one per grid cell: the same
+    uniforms the BEV form's :func:`lose_cells` reads) falls below ``P_c``. Otherwise each of its
+    returns is lost independently with the conditional probability ``(p_j - P_c) / (1 - P_c)``
+    (stream ``point_seed``); should all be lost by chance, the one with the smallest ``p_j`` (the
+    strongest echo; the first in input order among equals) is kept, so the cell's fate stays the one
+    ``u_c`` decided. Returns outside the grid are lost with ``p_j``. Marginals are ``p_j`` up to
+    that rare rescue.
+
+    Args:
+        p: float32 (N,) loss probability of each return, in [0, 1], or one probability for all.
+        rows: intp (N,) flat cell of each return, :data:`OUTSIDE` outside the grid (:func:`cell_rows`).
+    """
+    n = rows.shape[0]
+    scalar = np.ndim(p) == 0
+    u = uniform16(n, point_seed)
+    # outside the grid: plain independent loss
+    lost = u < (np.float32(p) * np.float32(65536.0) if scalar else np.multiply(p, np.float32(65536.0), out=scratch("points.t", (n,), np.float32)))
+    ins = np.flatnonzero(rows != OUTSIDE)
+    m = ins.size
+    if m == 0:
+        return ~lost
+    f = np.take(rows, ins, out=scratch("points.kf", (m,), np.intp), mode="clip")
+    if scalar:  # one probability: P_c = p ** count, the conditional one per cell
+        prod = np.power(np.float32(p), np.bincount(f, minlength=_N_CELLS).astype(np.float32))
+        cond_cell = (np.float32(p) - prod) / np.maximum(np.float32(1.0) - prod, np.float32(1e-30))
+        cond_cell *= np.float32(65536.0)
+        cond = np.take(cond_cell, f, out=scratch("points.cond", (m,), np.float32), mode="clip")
+        pin = None
+    else:
+        pin = np.take(p, ins, out=scratch("points.pin", (m,), np.float32), mode="clip")
+        prod = np.ones(_N_CELLS, np.float32)
+        np.multiply.at(prod, f, pin)
+        P = np.take(prod, f, out=scratch("points.P", (m,), np.float32), mode="clip")
+        # conditional loss given the cell survives; P == 1 only where every p is 1 (the cell is lost)
+        cond = np.subtract(pin, P, out=scratch("points.cond", (m,), np.float32))
+        np.subtract(np.float32(1.0), P, out=P)
+        np.maximum(P, np.float32(1e-30), out=P)
+        cond /= P
+        cond *= np.float32(65536.0)
+    cell_lost = uniform16(_N_CELLS, cell_seed) < prod * np.float32(65536.0)
+    lost_in = np.take(u, ins, out=scratch("points.uin", (m,), np.uint16), mode="clip") < cond
+    lost_in |= np.take(cell_lost, f, mode="clip")
+    # rescue: a surviving cell whose returns all fell by chance keeps its strongest one
+    rescue = np.bincount(f[~lost_in], minlength=_N_CELLS) == 0
+    rescue &= ~cell_lost
+    cand = np.flatnonzero(np.take(rescue, f, mode="clip"))
+    if cand.size:
+        key = np.zeros(cand.size, np.float32) if pin is None else pin[cand]
+        order = np.lexsort((cand, key, f[cand]))
+        c = f[cand][order]
+        first = np.ones(c.size, bool)
+        first[1:] = c[1:] != c[:-1]
+        lost_in[cand[order[first]]] = False
+    lost[ins] = lost_in
+    return ~lost
+
+
+def lose_cells(bev: np.ndarray, p: float | np.ndarray, n: np.ndarray, seed: Any) -> np.ndarray:
+    """The BEV form of losing returns (the emulation of :func:`keep_points`): a copy of ``bev``
+    with each occupied cell emptied when its uniform ``u_c`` falls below ``E[p ** N]``.
+
+    ``p`` is the loss probability of one of the cell's returns (a scalar or a (256, 256) map) and
+    ``N`` the number of returns the cell holds, which a BEV does not record: it is taken as geometric
+    with mean ``n`` ((256, 256), :func:`expected_returns`), the law of a surface crossed by a random
+    stretch of a scan line (real scans: the share of single-return cells is ~1 / mean), so
+    ``E[p ** N] = p / (n (1 - p) + p)``.
+    """
     out = bev.copy()
     occ = np.flatnonzero(occupancy_of(bev))
-    u = uniform16(occ.size, seed)
-    threshold = np.float32(p * 65536.0) if np.isscalar(p) else p.ravel()[occ] * np.float32(65536.0)
-    out.reshape(2, -1)[:, occ[u < threshold]] = 0.0
+    p_occ = np.full(occ.size, p, np.float32) if np.isscalar(p) else np.asarray(p, np.float32).ravel()[occ]
+    denom = n.ravel()[occ] * (np.float32(1.0) - p_occ) + p_occ
+    P = np.divide(p_occ, denom, out=np.zeros_like(p_occ), where=denom > 0)
+    u = uniform16(_N_CELLS, seed)[occ]
+    out.reshape(2, -1)[:, occ[u < P * np.float32(65536.0)]] = 0.0
     return out
+
+
+def beam_heights(fake: np.ndarray, points: np.ndarray, lost: np.ndarray, bins: int = 1024) -> np.ndarray:
+    """Put false returns on the beams of lost returns, in place: z of each false return ``fake``
+    (float32 (n, 4+), x and y set) becomes the z of the ray from the sensor through a lost return
+    (``points[lost]``, ``lost`` bool (N,)) in the same azimuth bin (``bins`` over the full circle), at
+    the false return's range: ``z = z_lost * R_fake / R_lost``. False returns with no lost return in
+    their bin keep their z.
+
+    A fog droplet or a mud film answers on the beam whose echo it took, at its own short range.
+    """
+    if fake.shape[0] == 0:
+        return fake
+    idx = np.flatnonzero(lost)
+    if idx.size == 0:
+        return fake
+    src = points[idx[:: max(1, idx.size // 8192)], :3]  # a strided subset: 8k rays fill 1k bins
+    two_pi = np.float32(2.0 * np.pi)
+    b_src = ((np.arctan2(src[:, 1], src[:, 0]) + np.float32(np.pi)) / two_pi * bins).astype(np.intp) % bins
+    pick = np.full(bins, -1, np.intp)
+    pick[b_src] = np.arange(src.shape[0])  # the last ray in each bin
+    b_fake = ((np.arctan2(fake[:, 1], fake[:, 0]) + np.float32(np.pi)) / two_pi * bins).astype(np.intp) % bins
+    j = pick[b_fake]
+    has = j >= 0
+    ray = src[j[has]]
+    r_ray = np.hypot(ray[:, 0], ray[:, 1])
+    r_fake = np.hypot(fake[has, 0], fake[has, 1])
+    fake[has, 2] = ray[:, 2] * (r_fake / np.maximum(r_ray, np.float32(1e-3)))
+    return fake
 
 
 def finish(
@@ -85,6 +304,10 @@ def finish(
     look: Appearance,
     ground_z: float,
     mask: np.ndarray,
+    *,
+    rows: np.ndarray | None = None,
+    fake: np.ndarray | None = None,
+    edit: Callable[[np.ndarray, np.ndarray], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """Assemble a point-level result.
 
@@ -98,19 +321,31 @@ def finish(
         look_seed, look: seed and appearance of the false returns.
         ground_z: ground plane z used for the false returns' height and for the encoding.
         mask: the (256, 256) float32 grid mask.
+        rows: the flat cell of every input point (:func:`cell_rows`) when the mode has it already;
+            the encoding then reuses it instead of binning the cloud again.
+        fake: the false returns as points (n, C), when the mode built them itself (e.g. on beams,
+            :func:`beam_heights`); by default :func:`corruptkit.lidar._returns.false_points` of
+            ``false_cells``.
+        edit: ``edit(kept_idx, kept_rows)`` changes the kept rows in place (e.g. attenuated
+            intensity); x and y must stay.
 
     Raises:
         ValueError: ``ground_z`` not finite in float32.
     """
     if not np.isfinite(np.float32(ground_z)):
         raise ValueError(f"params['ground_z'] must be a finite number (z of the ground in the sensor frame); got {ground_z!r}")
+    if rows is None:
+        rows = cell_rows(points)
     kept_idx = np.flatnonzero(keep)
     k = kept_idx.size
-    fake = false_points(false_cells, look_seed, look, ground_z, points.shape[1])
+    if fake is None:
+        fake = false_points(false_cells, look_seed, look, ground_z, points.shape[1])
     data = np.empty((k + fake.shape[0], points.shape[1]), np.float32)
     # np.take with out= is buffered (slow) in its default mode="raise"; the indices are in range
     np.take(points, kept_idx, axis=0, out=data[:k], mode="clip")
     data[k:] = fake
+    if edit is not None:
+        edit(kept_idx, data[:k])
     dmg = np.empty(data.shape[0], np.float32)
     if callable(damage):
         damage(kept_idx, data[:k], dmg[:k])
@@ -119,6 +354,9 @@ def finish(
     else:
         dmg[:k] = damage
     dmg[k:] = 1.0
+    out_rows = np.empty(data.shape[0], np.intp)
+    np.take(rows, kept_idx, out=out_rows[:k], mode="clip")
+    out_rows[k:] = cell_rows(fake)  # small; exactly the encoder's arithmetic
     # data is a checked cloud plus false returns that are finite and in range by construction
-    bev, occupancy = encode_bev(data, ground_z=ground_z, checked=True)
+    bev, occupancy = encode_rows(data, out_rows, ground_z)
     return data, mask, {"bev": bev, "occupancy": occupancy, "point_damage": dmg, "kept": keep}

@@ -10,11 +10,18 @@ Mask: the coverage of each cell by the wedge, anti-aliased over the cell's angul
 M is 1 well inside, 0 outside, and ramps across the edge, so K is continuous in ``half_width`` and
 every K up to 100 % (Table II's 64 % included) is reached exactly by solving one scalar.
 
+Mud false returns: light the mud scatters straight back answers within a couple of metres of the
+dome, so the range-modulated Bernoulli draw (:mod:`corruptkit.lidar.bernoulli`) is weighted by the
+blocked cells times ``exp(-(R / MUD_M) ** 2)`` (nearly all within 2 m).
+
 BEV (2, 256, 256): cells whose centre lies in the wedge (M > 1/2) are emptied, then mud false
-returns are written into some of them; cells with M <= 1/2 keep their reading.
-Points (N, 4+): points whose own azimuth lies in the wedge are dropped, mud false returns are added in
-the same cells as the BEV form. ``point_damage`` is the wedge coverage at each surviving point's
-position (0 outside, at most 1/2 on the edge ramp) and 1 for false returns.
+returns are written into some of them; cells with M <= 1/2 keep their reading bit for bit.
+Points (N, 4+): decided per cell, as the BEV: every return whose cell has M > 1/2 is dropped, every
+other in-grid return kept (returns outside the grid by their own azimuth), so the encoded BEV of
+each M <= 1/2 cell is bit-identical; mud returns go to the same cells as the BEV form, on the beam
+of a dropped return at that azimuth. ``point_damage`` is M at each surviving return's cell (0
+outside the wedge, at most 1/2 on the edge ramp; 0 for returns outside the grid, which no cell
+claims) and 1 for mud returns.
 """
 
 from __future__ import annotations
@@ -25,11 +32,13 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit._kernels import new_noise_seed, scratch
-from corruptkit.datasets.bev import PX_PER_M
+from corruptkit._kernels import new_noise_seed
+from corruptkit.datasets.bev import MAX_RANGE_M
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
 from corruptkit.lidar._grid import N_CELLS, grid
+from corruptkit.mode import Mode
+from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
 from corruptkit.severity import draw_target, solve_strength
 
@@ -40,6 +49,8 @@ HALF_WIDTH_MAX = math.pi
 #: Cells narrower than this (radians, i.e. farther than 32 cells) have a hard-edged count outside
 #: a window of half this width around each wedge edge; nearer cells are always summed exactly.
 _FAR_WIDTH = 1.0 / 32.0
+#: Range scale of the mud's own echo, metres (its false returns lie within ~2 m of the dome).
+MUD_M = 1.0
 _CELLS, _LOOK = 2, 3
 
 
@@ -85,23 +96,45 @@ def wedge_mask(params: dict[str, Any]) -> np.ndarray:
     return coverage(g.azimuth, g.ang_width, float(params["azimuth"]), float(params["half_width"]))
 
 
-def _check(params: dict[str, Any]) -> None:
-    w = float(params["half_width"])
-    if not 0.0 <= w <= HALF_WIDTH_MAX:
-        raise ValueError(f"params['half_width'] must be in [0, pi] radians; got {w}")
+def _in_wedge(pts: np.ndarray, sel: np.ndarray, azimuth0: float, half_width: float) -> np.ndarray:
+    """bool: which points ``pts[sel]`` lie in the wedge |azimuth - azimuth0| < half_width (wrapping
+    round behind the sensor), from cos(angle) against cos(half_width), without an arctangent."""
+    x, y = pts[sel, 0], pts[sel, 1]
+    dot = x * np.float32(math.cos(azimuth0)) + y * np.float32(math.sin(azimuth0))  # R cos(angle)
+    d2 = x * x + y * y
+    c = np.float32(math.cos(half_width))
+    if c >= 0:  # angle < half_width <= pi/2: in front of the wedge's axis and within the cone
+        return (dot > 0) & (dot * dot > c * c * d2)
+    return ~((dot < 0) & (dot * dot >= c * c * d2))  # wider than pi/2: everything but the back cone
+
+
+@functools.cache
+def _mud_profile() -> np.ndarray:
+    dist = grid().r.astype(np.float64) * MAX_RANGE_M
+    prof = np.exp(-((dist / MUD_M) ** 2)).astype(np.float32)
+    prof.setflags(write=False)
+    return prof
 
 
 def _false_cells(params: dict[str, Any], blocked: np.ndarray) -> np.ndarray:
-    cells = bernoulli.draw(grid().r, params["peak"], [int(params["noise_seed"]), _CELLS], weight=blocked)
+    weight = np.where(blocked, _mud_profile(), np.float32(0.0))
+    cells = bernoulli.draw(grid().r, params["peak"], [int(params["noise_seed"]), _CELLS], weight=weight)
     return np.flatnonzero(cells)
 
 
 @register_mode("lidar/frustum_occlusion")
-class FrustumOcclusion:
+class FrustumOcclusion(Mode):
     accepts_points = True
+    params_schema = {
+        "azimuth": Num(*AZIMUTH_RANGE),
+        "half_width": Num(0.0, HALF_WIDTH_MAX),
+        "peak": Num(*bernoulli.PEAK_RANGE),
+        "noise_seed": Int(0, 2**63 - 1),
+        "ground_z": Opt(Num(-100.0, 100.0)),
+    }
 
     @staticmethod
-    def sample(x: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
+    def sample(x: np.ndarray, *, rng: np.random.Generator, K_target: float | None, ground_z: float | None = None) -> dict[str, Any]:
         azimuth0 = float(rng.uniform(*AZIMUTH_RANGE))
         peak = bernoulli.draw_peak(rng)
         noise_seed = new_noise_seed(rng)
@@ -110,42 +143,34 @@ class FrustumOcclusion:
         w = solve_strength(
             lambda hw: _K_of(azimuth0, hw), K, 0.0, HALF_WIDTH_MAX, mode=FrustumOcclusion.qualified, K_lo=K_lo, K_hi=K_hi
         )
-        params: dict[str, Any] = {"azimuth": azimuth0, "half_width": w, "peak": peak, "noise_seed": noise_seed}
-        if is_points(x):
-            params["ground_z"] = _points.ground_of(x)
-        return params
+        ground = _points.ground_of(x, ground_z) if is_points(x) else None
+        return {"azimuth": azimuth0, "half_width": w, "peak": peak, "noise_seed": noise_seed, "ground_z": ground}
 
     @staticmethod
     def apply(x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, ...]:
-        _check(params)
         mask = wedge_mask(params)
         blocked = mask > 0.5
         cells = _false_cells(params, blocked)
         look_seed = [int(params["noise_seed"]), _LOOK]
         if is_points(x):
+            if params["ground_z"] is None:
+                raise ValueError("params['ground_z'] must be a number for a point cloud (z of the ground in the sensor frame); got None")
             pts = _points.checked_points(x)
-            n, hw = pts.shape[0], np.float32(params["half_width"])
-            d = np.arctan2(pts[:, 1], pts[:, 0], out=scratch("frustum_occlusion.d", (n,), np.float32))
-            d -= np.float32(params["azimuth"])
-            np.abs(d, out=d)
-            wrapped = np.subtract(np.float32(2.0 * math.pi), d, out=scratch("frustum_occlusion.w", (n,), np.float32))
-            np.minimum(d, wrapped, out=d)  # points behind the sensor wrap round
-            keep = d >= hw
-
-            def damage(kept_idx: np.ndarray, kept: np.ndarray, out: np.ndarray) -> None:
-                # coverage at the point, ramped over the angle one cell subtends there (as in the
-                # mask); survivors only: dropped points carry no damage record
-                dist = np.multiply(kept[:, 0], kept[:, 0], out=scratch("frustum_occlusion.r", (kept_idx.size,), np.float32))
-                dist += np.multiply(kept[:, 1], kept[:, 1], out=out)
-                np.sqrt(dist, out=dist)
-                dist *= np.float32(PX_PER_M)  # 1 / angular width of a cell at this range (cells)
-                np.maximum(dist, np.float32(1.0 / math.pi), out=dist)
-                np.subtract(hw, np.take(d, kept_idx, out=out, mode="clip"), out=out)
-                out *= dist
-                out += np.float32(0.5)
-                np.clip(out, 0.0, 1.0, out=out)
-
-            return _points.finish(pts, keep, damage, cells, look_seed, _returns.MUD, float(params["ground_z"]), mask)
-        out = x * ~blocked  # exact copy outside the wedge (x * 1), zeros inside
-        _returns.write_cells(out, cells, look_seed, _returns.MUD)
-        return out, mask
+            ground_z = float(params["ground_z"])
+            rows = _points.cell_rows(pts)
+            # in the grid the cell decides (M > 1/2 blocked), so M <= 1/2 cells keep every return;
+            # outside it (spare bin) the wedge at the return's own azimuth does
+            keep = np.take(np.append(~blocked.ravel(), True), rows, mode="clip")
+            azimuth0, hw = float(params["azimuth"]), float(params["half_width"])
+            outside = rows == _points.OUTSIDE
+            if abs(azimuth0) + hw < 0.5 * math.pi:  # a wedge in the front half-plane misses x <= 0
+                outside &= pts[:, 0] > 0
+            sel = np.flatnonzero(outside)
+            keep[sel] = ~_in_wedge(pts, sel, azimuth0, hw)
+            dmg = np.take(np.append(mask.ravel(), np.float32(0.0)), rows, mode="clip")
+            fake = _returns.false_points(cells, look_seed, _returns.MUD, ground_z, pts.shape[1])
+            _points.beam_heights(fake, pts, ~keep)
+            return _points.finish(pts, keep, dmg, cells, look_seed, _returns.MUD, ground_z, mask, rows=rows, fake=fake)
+        out_bev = x * ~blocked  # exact copy outside the wedge (x * 1), zeros inside
+        _returns.write_cells(out_bev, cells, look_seed, _returns.MUD)
+        return out_bev, mask

@@ -1,23 +1,42 @@
-"""LiDAR ``range_dropout``: returns lost with a probability rising with distance (rain, fog, absorption).
+"""LiDAR ``range_dropout``: fog, rain or spray; returns lost when their echo falls below threshold.
 
-Physical fault: an attenuating medium (rain, fog, spray) weakens the echo on its way out and back, so
-far returns fall below the detection threshold first. A return at normalised range r is lost with
+Physical fault (Hahner et al., ICCV 2021, "Fog simulation on real LiDAR point clouds"): a medium of
+extinction coefficient alpha attenuates a return's power on its way out and back by exp(-2 alpha R);
+a return is lost when that attenuated power falls below the receiver's detection threshold, so dark
+targets go first and far targets before near ones; the survivors come back dimmed by the same
+factor; and the medium itself scatters some pulse energy back from the first metres in front of the
+dome, where its echo is strongest, as weak false returns on the beam whose true echo it took.
+
+Model. Each return's clear-weather link margin mu (how far its power exceeds the threshold, in
+nepers) is lost when ``mu < 2 alpha R``. Margins spread like a Weibull law of shape ``gamma`` and
+scale :data:`MARGIN_NEPERS`; with ``beta = 2 alpha R_max / MARGIN_NEPERS`` a return at normalised
+range r is lost with probability
 
     p(r) = 1 - exp(-(beta * r) ** gamma),
 
-``beta`` the medium's optical depth over the grid (the strength solved for K) and ``gamma`` in
-[1, 2] its shape (1: pure exponential extinction; 2: a sharper visibility horizon). Droplets right at
-the dome also scatter the pulse back: near-sensor false returns drawn as range-modulated Bernoulli
-noise, weighted by the medium density ``p(1)``.
+``beta`` the medium's optical depth over the grid (the strength solved for K), ``gamma`` in [1, 2]
+its shape. Which returns hold the small margins is set by their reflectivity: a return's margin rank
+is its intensity rank in the cloud (a randomised probability-integral transform, so ranks are
+uniform), blurred by :data:`SPECKLE` of pulse-to-pulse fading. A return of intensity rank q is lost
+with ``p_j = clip((T^-1(p(r)) - (1 - SPECKLE) q) / SPECKLE, 0, 1)`` (T the CDF of the blurred rank),
+which averages to exactly p(r) over the ranks. Survivors' intensity is multiplied by
+``exp(-2 alpha R) = exp(-MARGIN_NEPERS * beta * r)``.
 
 Mask: ``M = p(r)`` on every cell of the grid, occupied or not (a global fault: the medium degrades
-any reading at that range), so K = 100 * mean(p(r)) reaches its training range on every frame.
+any reading at that range): the probability that a return at the cell's range is lost, so K = 100 *
+mean(p(r)) reaches its training range on every frame.
 
-BEV (2, 256, 256): each occupied cell is emptied when its per-cell draw falls below p(r); backscatter
-cells are overwritten with a weak, low false return.
-Points (N, 4+): each point is dropped with p of its own range (r > 1 beyond the grid's corners);
-backscatter points are added in the same cells as the BEV form. ``point_damage`` is p(r) for surviving
-points and 1 for backscatter.
+Points (N, 4+): each return is lost with its p_j; a cell is emptied when all its returns are, decided
+by one per-cell uniform (:func:`corruptkit.lidar._points.keep_points`). Backscatter: range-modulated
+Bernoulli cells (:mod:`corruptkit.lidar.bernoulli`, weight ``p(1) * exp(-(R / BACKSCATTER_M) ** 2)``:
+the fog's echo fades within a few metres) each receive one weak false return, placed on the beam of a
+lost return at that azimuth. ``point_damage`` is p_j for survivors and 1 for backscatter.
+BEV (2, 256, 256): the emulation of that per-point process. A cell at range r holding ``n(r)``
+returns (:func:`corruptkit.lidar._points.expected_returns`, ``params['returns_10m']``: estimated from
+the cloud in the point form, the HDL-64E's value for a bare BEV) of the cell's mean intensity rank is
+emptied when the same per-cell uniform falls below ``p_cell ** n(r)``; survivors' intensity is
+attenuated at the cell centre's range; backscatter cells are the same as in the point form, with a
+drawn weak, low false return.
 """
 
 from __future__ import annotations
@@ -27,17 +46,28 @@ from typing import Any
 import numpy as np
 
 from corruptkit._kernels import new_noise_seed, scratch
-from corruptkit.datasets.bev import MAX_RANGE_M
+from corruptkit.datasets.bev import MAX_RANGE_M, occupancy_of
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
-from corruptkit.lidar._grid import grid
+from corruptkit.lidar._grid import N_CELLS, grid
+from corruptkit.mode import Mode
+from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
 from corruptkit.severity import draw_target, solve_strength
 
 GAMMA_RANGE = (1.0, 2.0)
 #: Optical depth over the grid at which the drop probability saturates everywhere but the first cells.
 BETA_MAX = 60.0
-_DROP, _CELLS, _LOOK = 1, 2, 3
+#: Scale of the clear-weather link margins, nepers: a median return about 4x over the threshold
+#: (the range of echo strengths a spinning LiDAR digitises spans ~2 orders of magnitude).
+MARGIN_NEPERS = 2.0
+#: Share of a return's margin rank set by pulse-to-pulse fading rather than its reflectivity.
+SPECKLE = 0.5
+#: Range scale of the fog's backscatter echo, metres (its false returns lie within ~3 m).
+BACKSCATTER_M = 1.5
+#: Intensity histogram bins of the rank transform.
+_BINS = 256
+_DROP, _CELLS, _LOOK, _POINT, _RANK = 1, 2, 3, 4, 5
 
 
 def drop_probability(r: np.ndarray, beta: float, gamma: float) -> np.ndarray:
@@ -51,22 +81,66 @@ def drop_probability(r: np.ndarray, beta: float, gamma: float) -> np.ndarray:
     return t
 
 
-def _point_drop_probability(pts: np.ndarray, beta: float, gamma: float) -> np.ndarray:
-    """p of every point's own planar range (r > 1 beyond the grid's corners), float32 (N,), in a
-    per-thread work array (valid until the next call on this thread).
+def _blur_inverse(p: np.ndarray) -> np.ndarray:
+    """T^-1(p) in place (float32): T the CDF of (1 - SPECKLE) U1 + SPECKLE U2, U uniform."""
+    k = np.float32(SPECKLE)
+    c = np.float32(2.0 * SPECKLE * (1.0 - SPECKLE))
+    t_lo = np.float32(SPECKLE / (2.0 * (1.0 - SPECKLE)))
+    low, high = p < t_lo, p > np.float32(1.0) - t_lo
+    mid = p * np.float32(1.0 - SPECKLE) + np.float32(0.5) * k
+    out = np.where(low, np.sqrt(c * p), mid)
+    np.copyto(out, np.float32(1.0) - np.sqrt(c * (np.float32(1.0) - p)), where=high)
+    return out.astype(np.float32, copy=False)
 
-    Same as ``drop_probability(point_range(pts), ...)`` up to rounding, from the squared range
-    (no square root: (beta r)^gamma = (beta^2 r^2)^(gamma / 2)).
+
+def _loss_given_rank(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """p_j = clip((T^-1(p) - (1 - SPECKLE) q) / SPECKLE, 0, 1): loss of a return of intensity rank q
+    where a return of random rank is lost with p (float32)."""
+    a = _blur_inverse(p)
+    a -= np.float32(1.0 - SPECKLE) * q
+    a *= np.float32(1.0 / SPECKLE)
+    return np.clip(a, 0.0, 1.0, out=a)
+
+
+def _ranks(intensity: np.ndarray, u: np.ndarray | None) -> np.ndarray:
+    """Randomised probability-integral transform of ``intensity`` against its own histogram: ranks
+    uniform in [0, 1], float32 (``u`` 16-bit uniforms break ties inside a bin; None: bin centres)."""
+    b = np.minimum((intensity * np.float32(_BINS)).astype(np.intp), _BINS - 1)
+    hist = np.bincount(b, minlength=_BINS).astype(np.float64)
+    below = (np.cumsum(hist) - hist) / max(hist.sum(), 1.0)
+    width = hist / max(hist.sum(), 1.0)
+    q = below.astype(np.float32)[b]
+    frac = np.float32(0.5) if u is None else (u.astype(np.float32) + np.float32(0.5)) * np.float32(1.0 / 65536.0)
+    q += width.astype(np.float32)[b] * frac
+    return q
+
+
+#: Range step of the per-point tables, metres, and their reach (farther returns read the last entry).
+_TABLE_STEP_M = 0.01
+_TABLE_REACH_M = 4.0 * MAX_RANGE_M
+
+
+def _point_tables(pts: np.ndarray, beta: float, gamma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-point range tables: ``index`` (N,) intp into ``a_table`` (T^-1(p) at that planar range)
+    and ``fade_table`` (exp(-2 alpha R)), tabulated every 1 cm (p moves < 1e-3 within a step).
+
+    One square root and one table index per point instead of a power, two exponentials and the
+    piecewise inverse (r > 1 beyond the grid's corners).
     """
     n = pts.shape[0]
-    t = np.multiply(pts[:, 0], pts[:, 0], out=scratch("range_dropout.p", (n,), np.float32))
-    t += np.multiply(pts[:, 1], pts[:, 1], out=scratch("range_dropout.y2", (n,), np.float32))
-    t *= np.float32((beta / MAX_RANGE_M) ** 2)
-    np.power(t, np.float32(0.5 * gamma), out=t)
-    np.negative(t, out=t)
-    np.expm1(t, out=t)
-    np.negative(t, out=t)
-    return t
+    d = np.multiply(pts[:, 0], pts[:, 0], out=scratch("range_dropout.d", (n,), np.float32))
+    d += np.multiply(pts[:, 1], pts[:, 1], out=scratch("range_dropout.y2", (n,), np.float32))
+    np.sqrt(d, out=d)
+    d *= np.float32(1.0 / _TABLE_STEP_M)
+    d += np.float32(0.5)
+    size = int(_TABLE_REACH_M / _TABLE_STEP_M) + 1
+    np.minimum(d, np.float32(size - 1), out=d)
+    index = scratch("range_dropout.index", (n,), np.intp)
+    np.copyto(index, d, casting="unsafe")
+    dist = np.arange(size, dtype=np.float64) * _TABLE_STEP_M
+    a_table = _blur_inverse(drop_probability(dist / MAX_RANGE_M, beta, gamma))
+    fade_table = np.exp(-MARGIN_NEPERS * beta * dist / MAX_RANGE_M).astype(np.float32)
+    return index, a_table, fade_table
 
 
 def _K_of(beta: float, gamma: float) -> float:
@@ -75,52 +149,112 @@ def _K_of(beta: float, gamma: float) -> float:
     return float(100.0 * np.dot(g.radial_w, -np.expm1(-((beta * g.radial_r) ** gamma))))
 
 
-def _shape(params: dict[str, Any]) -> tuple[float, float]:
-    beta, gamma = float(params["beta"]), float(params["gamma"])
-    if not 0.0 <= beta <= BETA_MAX:
-        raise ValueError(f"params['beta'] must be in [0, {BETA_MAX}]; got {beta}")
-    if not GAMMA_RANGE[0] <= gamma <= GAMMA_RANGE[1]:
-        raise ValueError(f"params['gamma'] must be in {list(GAMMA_RANGE)}; got {gamma}")
-    return beta, gamma
-
-
 def _backscatter_cells(params: dict[str, Any], beta: float, gamma: float, mask: np.ndarray) -> np.ndarray:
+    """Flat cells of the fog's false returns: range-modulated Bernoulli with the medium's density
+    p(1) times the backscatter echo's fall-off with range."""
+    if beta == 0.0:
+        return np.zeros(0, np.int64)
     fog = float(-np.expm1(-(beta**gamma)))  # p at r = 1: how dense the medium is
-    cells = np.flatnonzero(bernoulli.draw(grid().r, params["peak"], [int(params["noise_seed"]), _CELLS], weight=fog))
+    weight = fog * _echo_profile()
+    cells = np.flatnonzero(bernoulli.draw(grid().r, params["peak"], [int(params["noise_seed"]), _CELLS], weight=weight))
     return cells[mask.ravel()[cells] > 0]  # never where M underflowed to 0 (honesty)
 
 
+_PROFILE: list[np.ndarray] = []
+
+
+def _echo_profile() -> np.ndarray:
+    if not _PROFILE:
+        dist = grid().r.astype(np.float64) * MAX_RANGE_M
+        prof = np.exp(-((dist / BACKSCATTER_M) ** 2))
+        prof.setflags(write=False)
+        _PROFILE.append(prof)
+    return _PROFILE[0]
+
+
+def _untouched_rows(mask: np.ndarray, rows: np.ndarray) -> np.ndarray | None:
+    """bool (N,): returns in cells whose M is 0 (only at vanishing beta), or None when there are none."""
+    if mask.min() > 0:
+        return None
+    zero = np.append(mask.ravel() == 0, False)  # rows == OUTSIDE read the spare False
+    return zero[rows]
+
+
 @register_mode("lidar/range_dropout")
-class RangeDropout:
+class RangeDropout(Mode):
     accepts_points = True
+    params_schema = {
+        "beta": Num(0.0, BETA_MAX),
+        "gamma": Num(*GAMMA_RANGE),
+        "peak": Num(*bernoulli.PEAK_RANGE),
+        "noise_seed": Int(0, 2**63 - 1),
+        "returns_10m": Num(*_points.RETURNS_10M_RANGE),
+        "ground_z": Opt(Num(-100.0, 100.0)),
+    }
 
     @staticmethod
-    def sample(x: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
+    def sample(x: np.ndarray, *, rng: np.random.Generator, K_target: float | None, ground_z: float | None = None) -> dict[str, Any]:
         gamma = float(rng.uniform(*GAMMA_RANGE))
         peak = bernoulli.draw_peak(rng)
         noise_seed = new_noise_seed(rng)
         K_lo, K_hi = 0.0, _K_of(BETA_MAX, gamma)
         K = draw_target(RangeDropout.spec.train_K, rng, K_target, (K_lo, K_hi))
         beta = solve_strength(lambda b: _K_of(b, gamma), K, 0.0, BETA_MAX, mode=RangeDropout.qualified, K_lo=K_lo, K_hi=K_hi)
-        params: dict[str, Any] = {"beta": beta, "gamma": gamma, "peak": peak, "noise_seed": noise_seed}
-        if is_points(x):
-            params["ground_z"] = _points.ground_of(x)
-        return params
+        points = is_points(x)
+        return {
+            "beta": beta,
+            "gamma": gamma,
+            "peak": peak,
+            "noise_seed": noise_seed,
+            "returns_10m": _points.estimate_returns_10m(x) if points else _points.RETURNS_10M,
+            "ground_z": _points.ground_of(x, ground_z) if points else None,
+        }
 
     @staticmethod
     def apply(x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, ...]:
-        beta, gamma = _shape(params)
+        beta, gamma = float(params["beta"]), float(params["gamma"])
         seed = int(params["noise_seed"])
-        mask = drop_probability(grid().r, beta, gamma)
+        g = grid()
+        mask = drop_probability(g.r, beta, gamma)
+        cells = _backscatter_cells(params, beta, gamma, mask)
+        look_seed = [seed, _LOOK]
         if is_points(x):
+            if params["ground_z"] is None:
+                raise ValueError("params['ground_z'] must be a number for a point cloud (z of the ground in the sensor frame); got None")
             pts = _points.checked_points(x)
-            p = _point_drop_probability(pts, beta, gamma)
-            threshold = np.multiply(p, np.float32(65536.0), out=scratch("range_dropout.t", p.shape, np.float32))
-            keep = _points.uniform16(pts.shape[0], [seed, _DROP]) >= threshold
-            cells = _backscatter_cells(params, beta, gamma, mask) if beta > 0 else np.zeros(0, np.int64)
-            return _points.finish(pts, keep, p, cells, [seed, _LOOK], _returns.BACKSCATTER, float(params["ground_z"]), mask)
+            ground_z = float(params["ground_z"])
+            rows = _points.cell_rows(pts)
+            q = _ranks(pts[:, 3], _points.uniform16(pts.shape[0], [seed, _RANK]))
+            index, a_table, fade_table = _point_tables(pts, beta, gamma)
+            # p_j = clip((T^-1(p(R_j)) - (1 - SPECKLE) q_j) / SPECKLE, 0, 1)
+            p = np.take(a_table, index, out=scratch("range_dropout.a", q.shape, np.float32), mode="clip")
+            q *= np.float32(1.0 - SPECKLE)
+            p -= q
+            p *= np.float32(1.0 / SPECKLE)
+            np.clip(p, 0.0, 1.0, out=p)
+            untouched = _untouched_rows(mask, rows)
+            if untouched is not None:  # cells where M underflowed to 0 keep every return as it was
+                p[untouched] = 0.0
+            keep = _points.keep_points(p, rows, [seed, _DROP], [seed, _POINT])
+            fake = _returns.false_points(cells, look_seed, _returns.BACKSCATTER, ground_z, pts.shape[1])
+            _points.beam_heights(fake, pts, ~keep)
+
+            def attenuate(kept_idx: np.ndarray, kept: np.ndarray) -> None:
+                # exp(-2 alpha R) at each survivor's own planar range
+                fade = fade_table[index[kept_idx]]
+                if untouched is not None:
+                    fade[untouched[kept_idx]] = 1.0
+                kept[:, 3] *= fade
+
+            return _points.finish(pts, keep, p, cells, look_seed, _returns.BACKSCATTER, ground_z, mask, rows=rows, fake=fake, edit=attenuate)
         if beta == 0.0:
             return x.copy(), mask
-        out = _points.drop_returns(x, mask, [seed, _DROP])
-        _returns.write_cells(out, _backscatter_cells(params, beta, gamma, mask), [seed, _LOOK], _returns.BACKSCATTER)
+        occ = occupancy_of(x)
+        q = np.zeros(N_CELLS, np.float32)
+        q[occ.ravel()] = _ranks(x[1][occ], None)
+        p_cell = _loss_given_rank(mask.ravel(), q)
+        n = _points.expected_returns(g.r, float(params["returns_10m"]))
+        out = _points.lose_cells(x, p_cell.reshape(mask.shape), n, [seed, _DROP])
+        out[1] *= np.where(mask > 0, np.exp(np.float32(-MARGIN_NEPERS * beta) * g.r), np.float32(1.0))
+        _returns.write_cells(out, cells, look_seed, _returns.BACKSCATTER)
         return out, mask

@@ -1,69 +1,139 @@
 """LiDAR ``signal_drop``: frame-wide jamming; true returns replaced by spurious ones.
 
-Physical fault: an interfering emitter (another LiDAR, a jammer) swamps the receiver, so a true echo
-is lost with probability ``s`` (the jamming strength) anywhere in the frame, and the receiver reports
-spurious returns instead, sparse and denser near the sensor (range-modulated Bernoulli noise,
-:mod:`corruptkit.lidar.bernoulli`, with density ``s * peak * (1 - r)``).
+Physical fault: an interfering emitter (another LiDAR, a jammer) swamps the receiver, so each true
+echo is lost with probability ``s`` (the jamming strength) anywhere in the frame, and the receiver
+reports the interferer's pulses instead. Those spurious returns lie on the victim's own rays: a
+foreign pulse train drifts slowly against the victim's, so over a run of consecutive azimuth steps
+the pulses arrive at the same delay and read as one false range, an arc about the sensor (Kim et al.
+2015, "An experimental study on the mutual interference of LiDARs"; Diehm et al. 2018). Each ray
+(:data:`RAYS_AZIMUTH` azimuth steps over the BEV's half-plane x :data:`BEAMS` beams) carries a
+spurious return with the range-modulated Bernoulli probability ``peak * (1 - r_arc) * s``
+(:mod:`corruptkit.lidar.bernoulli`, peak 1-3 %), ``r_arc`` the normalised false range of its run,
+so arcs are denser near the sensor and at higher strength (a superset of the same rays).
 
-Mask: uniform ``s`` over the grid (a global, sensor-wide fault): the probability that a cell's true
-return is lost. K = 100 * s; the training K of 100 means every true return is gone and only spurious
+Mask: uniform ``s`` over the grid (a global, sensor-wide fault): the probability that a true return
+is lost. K = 100 * s; the training K of 100 means every true return is gone and only spurious
 returns remain; a lower target sets a partial strength.
 
-BEV (2, 256, 256): occupied cells keep their reading unless their per-cell draw falls below ``s``
-(then emptied); spurious cells are overwritten with a spurious height and intensity.
-Points (N, 4+): each point is dropped with probability ``s``; one spurious point is added in every
-spurious cell (the same cells as the BEV form). ``point_damage`` is ``s`` for surviving true points
-and 1 for spurious ones.
+Points (N, 4+): each return is lost with probability ``s``; a cell is emptied when all its returns
+are, decided by one per-cell uniform (:func:`corruptkit.lidar._points.keep_points`); one spurious
+point is added in every cell a spurious ray lands in. ``point_damage`` is ``s`` for surviving true
+points and 1 for spurious ones.
+BEV (2, 256, 256): the emulation: an occupied cell at range r holding ``n(r)`` returns
+(:func:`corruptkit.lidar._points.expected_returns`) is emptied when the same per-cell uniform falls
+below ``s ** n(r)``; spurious cells (the same as the point form's) are overwritten with a spurious
+height and intensity.
 """
 
 from __future__ import annotations
 
+import functools
+import math
 from typing import Any
 
 import numpy as np
 
 from corruptkit._kernels import new_noise_seed
+from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, PX_PER_M
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
-from corruptkit.lidar._grid import GRID_SIZE, grid
+from corruptkit.lidar._grid import grid
+from corruptkit.mode import Mode
+from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
 from corruptkit.severity import draw_target, unit_strength
 
+#: Virtual rays of the interfered sensor over the BEV's half-plane: azimuth steps (0.18 deg) x beams.
+RAYS_AZIMUTH = 1024
+BEAMS = 64
+#: Mean length of a run of azimuth steps sharing one false range (an arc), steps (~5.6 deg).
+ARC_STEPS = 32
+#: Normalised false ranges of the arcs are uniform in this interval.
+ARC_R = (0.03, 1.0)
 # sub-streams of params["noise_seed"]
-_DROP, _CELLS, _LOOK = 1, 2, 3
+_DROP, _CELLS, _LOOK, _POINT, _ARCS = 1, 2, 3, 4, 5
 
 
-def _spurious_cells(params: dict[str, Any], s: float) -> np.ndarray:
+def _arc_ranges(seed: int) -> np.ndarray:
+    """float64 (RAYS_AZIMUTH,): the normalised false range of each azimuth step (runs of a shared value)."""
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, _ARCS])))
+    lengths = rng.geometric(1.0 / ARC_STEPS, size=RAYS_AZIMUTH)  # more than enough runs
+    starts = np.cumsum(lengths) - lengths
+    n_runs = int(np.searchsorted(starts, RAYS_AZIMUTH))
+    values = rng.uniform(*ARC_R, size=n_runs)
+    run_of_step = np.searchsorted(starts[:n_runs], np.arange(RAYS_AZIMUTH), side="right") - 1
+    return values[run_of_step]
+
+
+@functools.cache
+def _step_azimuth() -> tuple[np.ndarray, np.ndarray]:
+    az = -math.pi / 2 + (np.arange(RAYS_AZIMUTH) + 0.5) * (math.pi / RAYS_AZIMUTH)
+    return np.cos(az), np.sin(az)
+
+
+def spurious_cells(params: dict[str, Any], s: float) -> np.ndarray:
+    """Flat cells (int64, sorted, unique) where a spurious ray lands, for strength ``s``."""
     seed = int(params["noise_seed"])
-    return np.flatnonzero(bernoulli.draw(grid().r, params["peak"], [seed, _CELLS], weight=s))
+    r_step = _arc_ranges(seed)
+    r_rays = np.repeat(r_step, BEAMS)  # ray (step, beam) at its step's false range
+    hit = bernoulli.draw(r_rays, params["peak"], [seed, _CELLS], weight=s)
+    step = np.flatnonzero(hit) // BEAMS
+    step = np.unique(step)  # all beams of a step land in the same cell
+    cos, sin = _step_azimuth()
+    dist = r_step[step] * MAX_RANGE_M
+    x, y = dist * cos[step], dist * sin[step]
+    row = GRID_SIZE - 1 - np.floor(x * PX_PER_M)  # as the encoder bins: row = 255 - floor(8 x)
+    col = np.floor(GRID_SIZE // 2 - y * PX_PER_M)
+    ok = (row >= 0) & (row < GRID_SIZE) & (col >= 0) & (col < GRID_SIZE)
+    return np.unique(row[ok].astype(np.int64) * GRID_SIZE + col[ok].astype(np.int64))
 
 
 @register_mode("lidar/signal_drop")
-class SignalDrop:
+class SignalDrop(Mode):
     accepts_points = True
+    params_schema = {
+        "strength": Num(0.0, 1.0),
+        "peak": Num(*bernoulli.PEAK_RANGE),
+        "noise_seed": Int(0, 2**63 - 1),
+        "returns_10m": Num(*_points.RETURNS_10M_RANGE),
+        "ground_z": Opt(Num(-100.0, 100.0)),
+    }
 
     @staticmethod
-    def sample(x: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
+    def sample(x: np.ndarray, *, rng: np.random.Generator, K_target: float | None, ground_z: float | None = None) -> dict[str, Any]:
         peak = bernoulli.draw_peak(rng)
         noise_seed = new_noise_seed(rng)
         K = draw_target(SignalDrop.spec.train_K, rng, K_target)
-        params: dict[str, Any] = {"strength": K / 100.0, "peak": peak, "noise_seed": noise_seed}
-        if is_points(x):
-            params["ground_z"] = _points.ground_of(x)
-        return params
+        points = is_points(x)
+        return {
+            "strength": K / 100.0,
+            "peak": peak,
+            "noise_seed": noise_seed,
+            "returns_10m": _points.estimate_returns_10m(x) if points else _points.RETURNS_10M,
+            "ground_z": _points.ground_of(x, ground_z) if points else None,
+        }
 
     @staticmethod
     def apply(x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, ...]:
-        s = unit_strength(params)
+        s = np.float32(unit_strength(params))  # decisions read the strength as the mask holds it
         seed = int(params["noise_seed"])
         mask = np.full((GRID_SIZE, GRID_SIZE), s, np.float32)
+        cells = spurious_cells(params, float(s)) if s > 0 else np.zeros(0, np.int64)
+        look_seed = [seed, _LOOK]
         if is_points(x):
+            if params["ground_z"] is None:
+                raise ValueError("params['ground_z'] must be a number for a point cloud (z of the ground in the sensor frame); got None")
             pts = _points.checked_points(x)
-            keep = _points.uniform16(pts.shape[0], [seed, _DROP]) >= np.float32(s * 65536.0)
-            cells = _spurious_cells(params, s) if s > 0 else np.zeros(0, np.int64)
-            return _points.finish(pts, keep, s, cells, [seed, _LOOK], _returns.SPURIOUS, float(params["ground_z"]), mask)
-        if s == 0.0:
+            rows = _points.cell_rows(pts)
+            if s == 0:
+                keep = np.ones(pts.shape[0], bool)
+            else:
+                keep = _points.keep_points(float(s), rows, [seed, _DROP], [seed, _POINT])
+            ground_z = float(params["ground_z"])
+            return _points.finish(pts, keep, float(s), cells, look_seed, _returns.SPURIOUS, ground_z, mask, rows=rows)
+        if s == 0:
             return x.copy(), mask
-        out = _points.drop_returns(x, s, [seed, _DROP])
-        _returns.write_cells(out, _spurious_cells(params, s), [seed, _LOOK], _returns.SPURIOUS)
+        n = _points.expected_returns(grid().r, float(params["returns_10m"]))
+        out = _points.lose_cells(x, s, n, [seed, _DROP])
+        _returns.write_cells(out, cells, look_seed, _returns.SPURIOUS)
         return out, mask

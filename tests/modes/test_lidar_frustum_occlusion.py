@@ -1,29 +1,77 @@
-"""lidar/frustum_occlusion: a blocked wedge, anti-aliased mask, sparse near-sensor false returns."""
+"""lidar/frustum_occlusion: a blocked wedge, anti-aliased mask, sparse mud returns within ~2 m; the
+point form decides per cell, so every M == 0 cell of its encoding is bit-identical."""
 
 import numpy as np
 
 import corruptkit as ck
-from corruptkit.datasets.bev import normalised_range, occupancy_of
+from corruptkit.datasets.bev import MAX_RANGE_M, encode_bev, normalised_range, occupancy_of
+from corruptkit.lidar import _points
 from corruptkit.lidar.frustum_occlusion import _K_of, wedge_mask
 
-from _frames import lidar_bev
+from _frames import REAL, lidar_bev, point_cloud
 
 R = normalised_range()
 
 
-def test_wedge_is_emptied_except_sparse_near_false_returns():
+def test_wedge_is_emptied_except_sparse_mud_returns_near_the_dome():
     x = np.zeros((2, 256, 256), np.float32)
     x[0], x[1] = 0.8, 0.4
-    r = ck.corrupt(x, "lidar/frustum_occlusion", K=25.0, seed=7)
-    inside = r.mask > 0.5
-    occ = occupancy_of(r.data)
-    assert occ[inside].mean() < 0.03, "blocked: only sparse false returns remain"
-    assert occ[inside].sum() > 0
-    assert R[inside & occ].mean() < R[inside].mean(), "false returns sit nearer the sensor"
-    outside = r.mask == 0
-    assert np.array_equal(r.data[:, outside], x[:, outside])
-    edge = (r.mask > 0) & (r.mask < 1)
-    assert edge.any() and edge.sum() < 0.1 * inside.sum()
+    mud = 0
+    for seed in range(8):
+        r = ck.corrupt(x, "lidar/frustum_occlusion", K=25.0, seed=seed)
+        inside = r.mask > 0.5
+        occ = occupancy_of(r.data)
+        assert occ[inside].mean() < 0.01, "blocked: only sparse false returns remain"
+        assert np.all(R[inside & occ] * MAX_RANGE_M < 3.0), "mud answers within a couple of metres"
+        mud += int((inside & occ).sum())
+        outside = r.mask == 0
+        assert np.array_equal(r.data[:, outside], x[:, outside])
+        edge = (r.mask > 0) & (r.mask < 1)
+        assert edge.any() and edge.sum() < 0.1 * inside.sum()
+    assert mud > 0
+
+
+def _clouds():
+    yield point_cloud(1, 30_000), -1.73
+    path = REAL / "kitti" / "000000" / "velodyne.bin"
+    if path.exists():
+        yield np.fromfile(path, np.float32).reshape(-1, 4), -1.73
+
+
+def test_points_decide_per_cell_so_M0_cells_stay_bit_identical():
+    for pts, g in _clouds():
+        clean, clean_occ = encode_bev(pts, ground_z=g)
+        for seed in range(6):
+            r = ck.corrupt(pts, "lidar/frustum_occlusion", K=[8.0, 25.0, 64.0][seed % 3], seed=seed, ground_z=g)
+            bev = r.extras["bev"]
+            low = r.mask <= 0.5
+            mud = r.extras["occupancy"] & ~clean_occ
+            same = (bev.view(np.uint32) == clean.view(np.uint32)).all(axis=0)
+            assert np.all(same[low & ~mud]), "every cell the wedge does not claim keeps its reading"
+            rows = _points.cell_rows(pts)
+            kept = r.extras["kept"]
+            cell_m = np.where(rows != _points.OUTSIDE, r.mask.ravel()[np.minimum(rows, 65535)], -1.0)
+            assert np.all(kept[(rows != _points.OUTSIDE) & (cell_m <= 0.5)]) and not np.any(kept[cell_m > 0.5])
+            dmg = r.extras["point_damage"][: int(kept.sum())]
+            inside = rows[kept] != _points.OUTSIDE
+            assert np.array_equal(dmg[inside], cell_m[kept][inside].astype(np.float32))
+
+
+def test_mud_points_lie_near_the_dome_on_blocked_beams():
+    pts = point_cloud(2, 60_000)
+    n = 0
+    for seed in range(10):
+        r = ck.corrupt(pts, "lidar/frustum_occlusion", K=64.0, seed=seed, ground_z=-1.73)
+        k = int(r.extras["kept"].sum())
+        fake = r.data[k:]
+        n += fake.shape[0]
+        dist = np.hypot(fake[:, 0], fake[:, 1])
+        assert np.all(dist < 3.0)
+        lost = pts[~r.extras["kept"]]
+        slopes = lost[:, 2] / np.hypot(lost[:, 0], lost[:, 1])
+        for f, d in zip(fake, dist):
+            assert np.min(np.abs(slopes - f[2] / d)) < 1e-4
+    assert n > 0
 
 
 def test_K_is_continuous_in_the_wedge_angle_and_exact():
