@@ -23,10 +23,16 @@ from typing import Any
 import cv2
 import numpy as np
 
+from corruptkit._kernels import scratch as _scratch
 from corruptkit.errors import SeverityError
+from corruptkit.params import Field, Num
+from corruptkit.rng import make_rng
 from corruptkit.severity import draw_target, solve_strength
 
-__all__ = ["LATTICE_POINTS", "Lattice", "draw_blobs", "unit_rho2", "blob_geometry", "plateau", "bump", "solve_scale", "check_blobs"]
+__all__ = [
+    "LATTICE_POINTS", "Lattice", "BLOB_FIELDS", "blob_fields", "draw_blobs", "unit_rho2", "blob_geometry", "plateau", "bump",
+    "solve_scale", "solve_lattice", "check_blobs", "value_noise", "LUMA", "scene_luminance", "light_code", "light_table", "add_light",
+]
 
 #: About how many lattice points the coarse field has (fewer on frames with fewer pixels).
 LATTICE_POINTS = 2000
@@ -100,6 +106,26 @@ class Lattice:
         else:
             out = cv2.resize(field, (self.W, self.H), interpolation=cv2.INTER_LINEAR)
         return np.clip(out, 0.0, 1.0, out=out)
+
+
+def blob_fields(peak_max: float = 1.0, **extra: Field) -> dict[str, Field]:
+    """The params schema of one blob record (see :func:`draw_blobs`), plus mode-specific ``extra`` keys.
+
+    Centres may lie up to one frame outside it (off-frame light sources); semi-axes are at most two
+    frame diagonals at scale 1."""
+    return {
+        "x": Num(-1.0, 2.0),
+        "y": Num(-1.0, 2.0),
+        "a": Num(1e-6, 2.0),
+        "b": Num(1e-6, 2.0),
+        "angle": Num(-2.0 * math.pi, 2.0 * math.pi),
+        "peak": Num(0.0, peak_max),
+        **extra,
+    }
+
+
+#: The schema of a plain blob record with a peak in [0, 1].
+BLOB_FIELDS = blob_fields()
 
 
 @functools.lru_cache(maxsize=32)
@@ -239,16 +265,112 @@ def solve_scale(
         SeverityError: the target is beyond what ``scale_max`` reaches on this frame.
     """
     lattice, rho2, peaks = blob_geometry(blobs, shape[0], shape[1])
+    return solve_lattice(mode, lattice, lambda scale: field(rho2, scale, peaks), rng=rng, K_target=K_target, scale_max=scale_max)
+
+
+def solve_lattice(
+    mode: type,
+    lattice: Lattice,
+    field_at: Callable[[float], np.ndarray],
+    *,
+    rng: np.random.Generator,
+    K_target: float | None,
+    scale_max: float,
+    why: str = "the blobs cover the frame at their largest scale",
+) -> float:
+    """:func:`solve_scale` for any lattice field: ``field_at(scale)`` -> (gh, gw) mask field on
+    ``lattice``, K monotone non-decreasing in the scale; ``why`` explains the ceiling."""
 
     def K_at(scale: float) -> float:
-        return lattice.K(field(rho2, scale, peaks))
+        return lattice.K(field_at(scale))
 
     K_max = K_at(scale_max)
     K = draw_target(mode.spec.train_K, rng, K_target, feasible=(0.0, max(0.0, K_max - 0.1)))
     if K <= 0.0:
         return 0.0
     if K > K_max + LATTICE_TOL:
-        raise SeverityError(mode.qualified, K, (0.0, K_max), why="the blobs cover the frame at their largest scale")
+        raise SeverityError(mode.qualified, K, (0.0, K_max), why=why)
     # regula falsi straight in the scale: K(scale) is smooth and saturates, which it handles in
     # ~7 lattice evaluations (solving in scale^2, the blob area, took ~8.5)
     return solve_strength(K_at, K, 0.0, scale_max, mode=mode.qualified, tol=LATTICE_TOL, K_lo=0.0, K_hi=K_max)
+
+
+def value_noise(out_shape: tuple[int, int], H: int, W: int, cell: float, seed: int, octaves: int = 2) -> np.ndarray:
+    """float32 ``out_shape`` fractal value noise, about [-1, 1], over an (H, W) frame.
+
+    A grid of uniform random values every ``cell`` px of the frame, interpolated bicubically, plus
+    ``octaves - 1`` finer grids (half the spacing and half the amplitude each). ``cv2.resize`` maps
+    output pixel centres to the same frame fractions whatever ``out_shape`` is, so the blob lattice
+    and the full-resolution frame read the same continuous pattern; with ``cell`` a fraction of the
+    frame (or of a blob's axis), the pattern is the same at every resolution.
+    """
+    gh, gw = out_shape
+    total = np.zeros((gh, gw), np.float32)
+    norm = 0.0
+    for k in range(octaves):
+        c = cell / 2**k
+        ny, nx = max(2, math.ceil(H / c) + 1), max(2, math.ceil(W / c) + 1)
+        grid = make_rng([int(seed), k]).uniform(-1.0, 1.0, (ny, nx)).astype(np.float32)
+        amp = 0.5**k
+        total += np.float32(amp) * cv2.resize(grid, (gw, gh), interpolation=cv2.INTER_CUBIC)
+        norm += amp
+    total *= np.float32(1.0 / norm)
+    return total
+
+
+# --- light added to a frame (flare, lens ghosts) ---------------------------------------------------
+#: Rec. 709 luminance weights of linear RGB.
+LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
+#: Added-light code: row q of the light table holds A(q) = LIGHT_UNIT r / (1 - r), r = (q / 255)^2,
+#: fine near 0 (q = 1 adds 1.5e-5 of white) and reaching 25x white at q = 250.
+LIGHT_UNIT = 1.0
+#: The tone shoulder reaches white when the added light is this many times the pixel's headroom.
+FULL_WELL = 2.0
+
+
+def scene_luminance(image: np.ndarray, shape: tuple[int, int], slot: str = "blobs.scene") -> np.ndarray:
+    """float32 (gh, gw): the frame's linear-light luminance averaged over each lattice cell, then
+    smoothed over about one cell (a ratio of fields on the lattice is otherwise blocky once upsampled)."""
+    from corruptkit.camera._ops import decode_lut
+
+    linear = cv2.LUT(image, decode_lut(), dst=_scratch(slot, image.shape, np.float32))
+    small = cv2.resize(linear, (shape[1], shape[0]), interpolation=cv2.INTER_AREA)
+    lum = np.ascontiguousarray(small @ LUMA, dtype=np.float32)
+    return cv2.GaussianBlur(lum, (0, 0), 1.0, borderType=cv2.BORDER_REPLICATE) if min(shape) > 2 else lum
+
+
+def light_code(added: np.ndarray) -> np.ndarray:
+    """Added linear light (>= 0, white = 1) -> the continuous row coordinate of the light table."""
+    a = np.maximum(added, 0.0).astype(np.float32)
+    return np.float32(255.0) * np.sqrt(a / (a + np.float32(LIGHT_UNIT)))
+
+
+@functools.cache
+def light_table() -> np.ndarray:
+    """uint8 (65536,): entry q * 256 + I is the sRGB code of code I with light A(q) added.
+
+    Light adds in linear light and a soft shoulder tone-maps the sum: with x = A / (1 - S) the light
+    in units of the pixel's headroom, ``1 - (1 - S) (exp(-x) - exp(-X)) / (1 - exp(-X))`` for
+    x < X = :data:`FULL_WELL`, white beyond (the sensor saturates): slope ~1 at A = 0, white once the
+    light is X times the headroom. Row 0 is exactly the identity, row 255 white."""
+    from corruptkit.camera._ops import srgb_eotf, srgb_oetf
+
+    S = srgb_eotf(np.arange(256) / 255.0)[None, :]
+    r = np.minimum((np.arange(256) / 255.0) ** 2, 1.0 - 1e-9)[:, None]
+    A = LIGHT_UNIT * r / (1.0 - r)
+    room = np.maximum(1.0 - S, 1e-12)
+    x = np.minimum(A / room, FULL_WELL)
+    kept = (np.exp(-x) - math.exp(-FULL_WELL)) / (1.0 - math.exp(-FULL_WELL))
+    table = np.rint(255.0 * srgb_oetf(1.0 - room * kept)).astype(np.uint8)
+    table[0] = np.arange(256)
+    table.setflags(write=False)
+    return table.ravel()
+
+
+def add_light(sub: np.ndarray, code: np.ndarray) -> np.ndarray:
+    """uint8 (h, w, 3): the frame box ``sub`` with light added, ``code`` float32 (h, w, 3) from
+    :func:`light_code` (rounded to the table's rows; a code below 0.5 leaves the pixel untouched)."""
+    h, w, _ = sub.shape
+    q = cv2.convertScaleAbs(code, dst=_scratch("light.q", code.shape, np.uint8))
+    pair = cv2.merge([np.ascontiguousarray(sub).reshape(h, 3 * w), q.reshape(h, 3 * w)], dst=_scratch("light.pair", (h, 3 * w, 2), np.uint8))
+    return np.take(light_table(), pair.view(np.uint16)).reshape(h, w, 3)

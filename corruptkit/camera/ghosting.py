@@ -1,17 +1,27 @@
-"""Camera ``ghosting``: 2-3 shifted translucent copies of the frame.
+"""Camera ``ghosting``: lens ghosts of the frame's highlights, or 2-3 shifted translucent copies.
 
-Physical fault: internal reflections between lens elements or a cracked cover glass (or a sensor
-that fails to clear, "image persistence") superimpose faint displaced copies of the scene. Ghost i
-is the frame shifted by d_i (sub-pixel, ``cv2.warpAffine``) at opacity alpha_i:
-``out = (1 - sum alpha_i) I + sum alpha_i I(p - d_i)``. Shifts and opacities grow together with the
-strength s: ``d_i = s * r_i * SHIFT * diagonal * (cos theta_i, sin theta_i)``, ``alpha_i = s * a_i``.
+Physical fault: light reflected back and forth between lens surfaces (or by a cracked cover glass)
+reaches the sensor a second time, out of place. Two variants, recorded in ``params['variant']``:
 
-Mask: the total ghost opacity ``A = sum alpha_i`` everywhere the ghosts' sources lie inside the frame
-(uniform: the fault is sensor-wide), and 1 where a ghost's source falls outside the frame, since that
-pixel's content is undefined. The invalid strips are fractional at their inner edge (a sub-pixel
-shift leaves the boundary pixel partly undefined), so M, and K, vary continuously with s:
-``M = 1 - (1 - c(x)) (1 - r(y)) (1 - A)`` with c, r the column and row invalidity, and K has the
-closed form ``100 * (1 - (1 - A) mean(1 - c) mean(1 - r))``, solved for s in O(H + W).
+- ``"lens"``: lens ghosts (flare ghosts), after the paraxial model of Hullin et al. 2011
+  ("Physically-based real-time lens flare rendering", SIGGRAPH): each pair of reflecting surfaces
+  images the bright sources again, point-reflected through the optical centre (the frame centre)
+  with a magnification m (negative: inverted), defocused into the shape of the aperture (a disc or
+  an n-bladed polygon), tinted by the coatings and attenuated to a few per cent. The sources are
+  the frame's clipped highlights (pixels near white, weighted by a smoothstep above THRESHOLD in
+  linear luminance): an 8-bit frame hides how bright they really are, so their radiance above
+  clipping is the strength s (in units of white) that the severity solver varies. The ghost light is
+  added to the scene in linear light and tone-mapped with the soft shoulder of the flare mode.
+  Drawn when the frame has highlights enough to reach the mode's K range (else the copies).
+- ``"copies"`` (the paper's literal reading): 2-3 copies of the frame shifted by d_i (sub-pixel,
+  ``cv2.warpAffine``) at opacity alpha_i, composited in linear light:
+  ``out = (1 - sum alpha_i) I + sum alpha_i I(p - d_i)``; shifts and opacities grow together with s.
+
+Mask: the share of the pixel's signal that is ghost light. Lens: ``M = G / (G + S + FLOOR)`` with G
+the ghost luminance and S the scene's, per mask-lattice cell (0 where no ghost lands, bit-identical
+there). Copies: the total ghost opacity sum alpha_i, uniform over the frame, and 1 where a ghost's
+source falls outside the frame (that content is undefined; fractional at the strip's inner edge, so
+K is continuous in s): ``M = 1 - (1 - c(x)) (1 - r(y)) (1 - A)``.
 """
 
 from __future__ import annotations
@@ -23,13 +33,35 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import scratch
+from corruptkit.camera._blobs import _TINY, LUMA, Lattice, add_light, light_code, scene_luminance, solve_lattice
+from corruptkit.camera._ops import decode_lut, encode_srgb
+from corruptkit.errors import SeverityError
+from corruptkit.params import Choice, Int, Num, Records, Seq
+from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
-from corruptkit.severity import draw_target, unit_strength, solve_strength
+from corruptkit.severity import draw_target, solve_strength, unit_strength
 
-#: Number of ghosts (inclusive), largest shift at s = 1 (fraction of the frame diagonal), relative
-#: shift magnitudes, total opacity at s = 1 and relative opacities.
+VARIANTS = ("lens", "copies")
+#: Chance of the lens variant where the frame can reach the mode's K range with it.
+P_LENS = 0.6
+#: Copies: number of ghosts (inclusive), largest shift at s = 1 (fraction of the frame diagonal),
+#: relative shift magnitudes, total opacity at s = 1 and relative opacities.
 N_GHOSTS = (2, 3)
 SHIFT, MAGNITUDE, OPACITY, RELATIVE_OPACITY = 0.06, (0.4, 1.0), (0.4, 0.6), (0.5, 1.0)
+#: Lens: ghosting surface pairs, magnification, defocus radius (fraction of the diagonal), aperture
+#: blades (0 = a disc), per-surface gain (share of the source's light), coating tint saturation.
+N_SURFACES = (2, 4)
+MAGNIFICATION, DEFOCUS, BLADES, GAIN, TINT = (-1.6, -0.3), (0.01, 0.05), (0, 5, 6, 7, 8), (0.005, 0.03), 0.35
+#: Highlights: smoothstep of linear luminance from THRESHOLD to 1 (encoded ~231 to 255).
+THRESHOLD = 0.8
+#: Largest radiance of the clipped sources above white (units of white): the strength maps to
+#: s = (1 + S_MAX)^u - 1, u in [0, 1].
+S_MAX = 2000.0
+#: Signal floor besides the scene (black level, stray light), as in local_exposure_pulse.
+FLOOR = 0.01
+
+
+# --- copies --------------------------------------------------------------------------------------
 
 
 def ghost_geometry(shape: tuple[int, int], params: dict[str, Any], s: float) -> tuple[list[tuple[float, float, float]], np.ndarray, np.ndarray]:
@@ -61,56 +93,212 @@ def ghost_K(shape: tuple[int, int], params: dict[str, Any], s: float) -> float:
     return float(100.0 * (1.0 - (1.0 - A) * (1.0 - c.mean()) * (1.0 - r.mean())))
 
 
+def _draw_copies(rng: np.random.Generator) -> list[dict[str, float]]:
+    n = int(rng.integers(N_GHOSTS[0], N_GHOSTS[1] + 1))
+    total = float(rng.uniform(*OPACITY))
+    raw = []
+    for _ in range(n):
+        angle, mag, op = rng.uniform(size=3)
+        raw.append((2.0 * math.pi * angle, MAGNITUDE[0] + mag * (MAGNITUDE[1] - MAGNITUDE[0]), RELATIVE_OPACITY[0] + op * (RELATIVE_OPACITY[1] - RELATIVE_OPACITY[0])))
+    weight = sum(r[2] for r in raw)
+    return [{"angle": a, "magnitude": m, "opacity": total * o / weight} for a, m, o in raw]
+
+
+def _apply_copies(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    H, W, _ = image.shape
+    s = unit_strength(params)
+    ghosts, c, r = ghost_geometry((H, W), params, s)
+    A = sum(g[2] for g in ghosts)
+    if not 0.0 <= A <= 1.0:
+        raise ValueError(f"params['ghosts'] opacities must sum to at most 1; got {A}")
+    mask = np.multiply.outer((1.0 - r).astype(np.float32), ((1.0 - c) * (1.0 - A)).astype(np.float32))
+    np.subtract(np.float32(1.0), mask, out=mask)
+    if s == 0.0:
+        return image.copy(), mask
+    # running blends acc = (1 - b_i) acc + b_i ghost_i leave ghost i with weight alpha_i and the
+    # clean frame with 1 - A when b_i = alpha_i / (1 - sum of the alphas blended after it)
+    later = 0.0
+    betas = []
+    for _, _, alpha in reversed(ghosts):
+        betas.append(alpha / (1.0 - later) if later < 1.0 else 0.0)
+        later += alpha
+    betas.reverse()
+    linear = cv2.LUT(image, decode_lut(), dst=scratch("ghost.lin", image.shape, np.float32))
+    moved = scratch("ghost.moved", image.shape, np.float32)
+    acc = scratch("ghost.acc", image.shape, np.float32)
+    for i, ((dx, dy, _), beta) in enumerate(zip(ghosts, betas)):
+        # dst(p) = I(p - d) in linear light; outside the frame the border is replicated (and marked invalid)
+        shift = np.float32([[1, 0, dx], [0, 1, dy]])
+        cv2.warpAffine(linear, shift, (W, H), dst=moved, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        if i == 0:
+            cv2.addWeighted(linear, 1.0 - beta, moved, beta, 0.0, dst=acc)
+        else:
+            cv2.accumulateWeighted(moved, acc, beta)
+    return encode_srgb(acc), mask
+
+
+# --- lens ghosts ---------------------------------------------------------------------------------
+
+
+@np.errstate(invalid="ignore")
+def _highlight_table() -> np.ndarray:
+    y = decode_lut().astype(np.float64).ravel()
+    t = np.clip((y - THRESHOLD) / (1.0 - THRESHOLD), 0.0, 1.0)
+    return (t * t * (3.0 - 2.0 * t)).astype(np.float32).reshape(1, 256, 1)
+
+
+def highlights(image: np.ndarray, lattice: Lattice) -> np.ndarray:
+    """float32 (gh, gw, 3): the clipped highlights' linear light (weighted by the smoothstep of
+    luminance above THRESHOLD), averaged over each lattice cell (so small highlights keep their energy)."""
+    weight = cv2.LUT(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), _highlight_table())
+    linear = cv2.LUT(image, decode_lut(), dst=scratch("ghost.hl", image.shape, np.float32))
+    linear *= cv2.cvtColor(weight, cv2.COLOR_GRAY2RGB)
+    return cv2.resize(linear, (lattice.shape[1], lattice.shape[0]), interpolation=cv2.INTER_AREA)
+
+
+def aperture(radius: float, blades: int, rotation: float) -> np.ndarray:
+    """float32 (k, k) kernel summing to 1: a disc (blades 0) or regular polygon of ``radius`` lattice steps."""
+    if radius < 0.5:
+        return np.ones((1, 1), np.float32)
+    half = math.ceil(radius)
+    sup = 4  # supersampled raster, then averaged down: an anti-aliased outline
+    size = (2 * half + 1) * sup
+    img = np.zeros((size, size), np.uint8)
+    c = size / 2.0
+    if blades == 0:
+        cv2.circle(img, (int(c * 16), int(c * 16)), int(radius * sup * 16), 255, -1, cv2.LINE_AA, shift=4)
+    else:
+        t = rotation + 2.0 * math.pi * np.arange(blades) / blades
+        pts = np.stack([c + radius * sup * np.cos(t), c + radius * sup * np.sin(t)], axis=1)
+        cv2.fillPoly(img, [np.round(pts * 16).astype(np.int32)], 255, cv2.LINE_AA, shift=4)
+    k = cv2.resize(img.astype(np.float32), (2 * half + 1, 2 * half + 1), interpolation=cv2.INTER_AREA)
+    total = float(k.sum())
+    return (k / total).astype(np.float32) if total > 0 else np.ones((1, 1), np.float32)
+
+
+def ghost_light(source: np.ndarray, lattice: Lattice, surfaces: list[dict[str, Any]]) -> np.ndarray:
+    """float32 (gh, gw, 3): the ghosts' linear light on the lattice for sources of unit strength."""
+    gh, gw = lattice.shape
+    stride = math.sqrt((lattice.H / gh) * (lattice.W / gw))
+    diag = math.hypot(lattice.H, lattice.W)
+    ci, cj = (gw - 1) / 2.0, (gh - 1) / 2.0  # the optical centre in lattice indices
+    total = np.zeros((gh, gw, 3), np.float32)
+    for f in surfaces:
+        m = float(f["magnification"])
+        # dst(p) = src(c + (p - c) / m): the sources imaged again through the centre, scaled by m;
+        # the same energy over m^2 the area
+        inv = 1.0 / m
+        M = np.float32([[inv, 0.0, ci * (1.0 - inv)], [0.0, inv, cj * (1.0 - inv)]])
+        ghost = cv2.warpAffine(source, M, (gw, gh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        k = aperture(float(f["defocus"]) * diag / stride, int(f["blades"]), float(f["rotation"]))
+        if k.size > 1:
+            ghost = cv2.filter2D(ghost, -1, k, borderType=cv2.BORDER_CONSTANT)
+        gain = np.asarray(f["tint"], np.float32) * np.float32(float(f["gain"]) / (m * m))
+        total += ghost * gain
+    np.maximum(total, 0.0, out=total)
+    return total
+
+
+def lens_strength(u: float) -> float:
+    """The sources' radiance above white for strength u in [0, 1]."""
+    return math.expm1(u * math.log1p(S_MAX))
+
+
+def lens_field(G: np.ndarray, scene: np.ndarray, u: float) -> np.ndarray:
+    """(gh, gw) M = s G_Y / (s G_Y + S + FLOOR) at strength u."""
+    A = (G @ LUMA) * np.float32(lens_strength(u))
+    m = np.zeros_like(A)
+    np.divide(A, A + scene + np.float32(FLOOR), out=m, where=A > 0)
+    return m
+
+
+def _draw_surfaces(rng: np.random.Generator) -> list[dict[str, Any]]:
+    n = int(rng.integers(N_SURFACES[0], N_SURFACES[1] + 1))
+    blades = int(BLADES[int(rng.integers(0, len(BLADES)))])
+    rotation = float(rng.uniform(0.0, math.pi))
+    surfaces = []
+    for _ in range(n):
+        m, d, g, hue = rng.uniform(size=4)
+        tint = 1.0 + TINT * np.cos(2.0 * math.pi * hue - np.array([0.0, 2.0, 4.0]) * math.pi / 3.0)
+        tint /= float(tint @ LUMA)
+        surfaces.append(
+            {
+                "magnification": float(MAGNIFICATION[0] + m * (MAGNIFICATION[1] - MAGNIFICATION[0])),
+                "defocus": float(DEFOCUS[0] + d * (DEFOCUS[1] - DEFOCUS[0])),
+                "blades": blades,
+                "rotation": rotation,
+                "gain": float(GAIN[0] + g * (GAIN[1] - GAIN[0])),
+                "tint": [float(t) for t in tint],
+            }
+        )
+    return surfaces
+
+
+def _apply_lens(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    H, W, _ = image.shape
+    u = unit_strength(params)
+    lattice = Lattice.for_frame(H, W)
+    G = ghost_light(highlights(image, lattice), lattice, params["surfaces"])
+    field = lens_field(G, scene_luminance(image, lattice.shape), u)
+    mask = lattice.upsample(field)
+    out = image.copy()
+    box = lattice.support(field)
+    if box is None:
+        return out, mask
+    code = light_code(G * np.float32(lens_strength(u)))
+    code[field < _TINY] = 0.0
+    if code.shape[:2] != (H, W):
+        code = cv2.resize(code, (W, H), interpolation=cv2.INTER_LINEAR)
+    r0, r1, c0, c1 = box
+    out[r0:r1, c0:c1] = add_light(image[r0:r1, c0:c1], code[r0:r1, c0:c1])
+    return out, mask
+
+
 @register_mode("camera/ghosting")
-class Ghosting:
+class Ghosting(Mode):
+    params_schema = {
+        "variant": Choice(*VARIANTS),
+        "ghosts": Records({"angle": Num(-2.0 * math.pi, 2.0 * math.pi), "magnitude": Num(0.0, 1.0), "opacity": Num(0.0, 1.0)}, max_len=N_GHOSTS[1]),
+        "surfaces": Records(
+            {
+                "magnification": Num(-4.0, 4.0),
+                "defocus": Num(0.0, 0.1),
+                "blades": Int(0, 12),
+                "rotation": Num(-2.0 * math.pi, 2.0 * math.pi),
+                "gain": Num(0.0, 0.2),
+                "tint": Seq(Num(0.0, 4.0), 3, 3),
+            },
+            max_len=N_SURFACES[1],
+        ),
+        "strength": Num(0.0, 1.0),
+    }
+
     @staticmethod
     def sample(image: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
-        shape = image.shape[:2]
-        n = int(rng.integers(N_GHOSTS[0], N_GHOSTS[1] + 1))
-        total = float(rng.uniform(*OPACITY))
-        raw = []
-        for _ in range(n):
-            angle, mag, op = rng.uniform(size=3)
-            raw.append((2.0 * math.pi * angle, MAGNITUDE[0] + mag * (MAGNITUDE[1] - MAGNITUDE[0]), RELATIVE_OPACITY[0] + op * (RELATIVE_OPACITY[1] - RELATIVE_OPACITY[0])))
-        weight = sum(r[2] for r in raw)
-        params: dict[str, Any] = {
-            "ghosts": [{"angle": a, "magnitude": m, "opacity": total * o / weight} for a, m, o in raw]
-        }
-        K_max = ghost_K(shape, params, 1.0)
-        K = draw_target(Ghosting.spec.train_K, rng, K_target, feasible=(0.0, K_max))
-        params["strength"] = solve_strength(
-            lambda s: ghost_K(shape, params, s), K, 0.0, 1.0, mode=Ghosting.qualified, tol=0.01, K_lo=0.0, K_hi=K_max
-        )
+        H, W = image.shape[:2]
+        wants_lens = rng.uniform() < P_LENS
+        ghosts = _draw_copies(rng)
+        surfaces = _draw_surfaces(rng)
+        spec = Ghosting.spec
+        if wants_lens:
+            # the lens variant only where its ceiling covers the mode's whole K range on this frame
+            # (a property of the frame, not of the target: the same seed draws the same variant at every K)
+            lattice = Lattice.for_frame(H, W)
+            G = ghost_light(highlights(image, lattice), lattice, surfaces)
+            scene = scene_luminance(image, lattice.shape)
+            if lattice.K(lens_field(G, scene, 1.0)) >= max(spec.train_K[1], spec.eval_K) + 1.0:
+                u = solve_lattice(Ghosting, lattice, lambda v: lens_field(G, scene, v), rng=rng, K_target=K_target, scale_max=1.0, why="the frame's highlights at their brightest")
+                return {"variant": "lens", "ghosts": [], "surfaces": surfaces, "strength": u}
+        params: dict[str, Any] = {"variant": "copies", "ghosts": ghosts, "surfaces": []}
+        K_max = ghost_K((H, W), params, 1.0)
+        K = draw_target(spec.train_K, rng, K_target, feasible=(0.0, K_max))
+        if K > K_max + 0.01:
+            raise SeverityError(Ghosting.qualified, K, (0.0, K_max), why="the ghosting ceiling: copies at their largest shift and opacity")
+        params["strength"] = solve_strength(lambda s: ghost_K((H, W), params, s), K, 0.0, 1.0, mode=Ghosting.qualified, tol=0.01, K_lo=0.0, K_hi=K_max)
         return params
 
     @staticmethod
     def apply(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-        H, W, _ = image.shape
-        s = unit_strength(params)
-        ghosts, c, r = ghost_geometry((H, W), params, s)
-        A = sum(g[2] for g in ghosts)
-        if not 0.0 <= A <= 1.0:
-            raise ValueError(f"params['ghosts'] opacities must sum to at most 1; got {A}")
-        mask = np.multiply.outer((1.0 - r).astype(np.float32), ((1.0 - c) * (1.0 - A)).astype(np.float32))
-        np.subtract(np.float32(1.0), mask, out=mask)
-        if s == 0.0:
-            return image.copy(), mask
-        # running blends acc = (1 - b_i) acc + b_i ghost_i leave ghost i with weight alpha_i and the
-        # clean frame with 1 - A when b_i = alpha_i / (1 - sum of the alphas blended after it)
-        later = 0.0
-        betas = []
-        for _, _, alpha in reversed(ghosts):
-            betas.append(alpha / (1.0 - later) if later < 1.0 else 0.0)
-            later += alpha
-        betas.reverse()
-        moved = scratch("ghost.moved", image.shape, np.uint8)
-        acc = scratch("ghost.acc", image.shape, np.float32)
-        for i, ((dx, dy, _), beta) in enumerate(zip(ghosts, betas)):
-            # dst(p) = I(p - d); outside the frame the border is replicated (and marked invalid)
-            shift = np.float32([[1, 0, dx], [0, 1, dy]])
-            cv2.warpAffine(image, shift, (W, H), dst=moved, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            if i == 0:
-                cv2.addWeighted(image, 1.0 - beta, moved, beta, 0.0, dst=acc, dtype=cv2.CV_32F)
-            else:
-                cv2.accumulateWeighted(moved, acc, beta)
-        return cv2.convertScaleAbs(acc), mask
+        if params["variant"] == "lens":
+            return _apply_lens(image, params)
+        return _apply_copies(image, params)

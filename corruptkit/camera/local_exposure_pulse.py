@@ -1,18 +1,20 @@
-"""Camera ``local_exposure_pulse``: 1-3 over-exposure spots with directional bloom.
+"""Camera ``local_exposure_pulse``: 1-3 flare spots from the frame's light sources, with directional bloom.
 
-Physical fault: a strong light source (low sun on a specular surface, oncoming headlights) floods a
-few regions of the sensor. Each spot has a round core and an elongated bloom streak along a drawn
-direction (charge spilling along the readout direction, lens streaks). Inside a spot the pixel
-response is pushed through a gamma-gain curve ``A(I) = min(255, 255 * g * (I / 255) ** gamma)``
-(extra exposure that lifts the mid-tones and clips the highlights), whose added light carries the
-flare's warm tint t_c, ``A_c(I) = I + t_c (A(I) - I)``, and, at the centre, all the way to white
-saturation.
+Physical fault: a strong light source (low sun, a specular reflection, oncoming headlights) floods
+part of the sensor. Each spot sits on one of the brightest regions of the frame (the source itself),
+or, when the frame has none, on a source just outside its edge. Its light spreads through the lens
+with a glare point-spread function, a saturating core plus the ~1/r^2 veiling tail of scattered light
+(``exp(-r^2) + tau / (1 + r^2)`` with r in core radii, the form of the CIE glare-spread function;
+Vos 1984, Spencer et al. 1995 "Physically-based glare effects"), and bleeds along one direction in a
+bloom streak (charge spilling along the readout direction, lens streaks). The flare light, tinted
+warm, is added to the scene in linear light (inverse sRGB), then the sum is tone-mapped with a soft
+shoulder ``1 - (1 - S) exp(-A / (1 - S))`` (identity at A = 0, white only where the flare swamps
+the pixel) and re-encoded. The profile is cut smoothly to zero at WINDOW core radii, so the spots
+are bounded.
 
-Mask: M is the flare intensity, ``min(1, sum of the spots' bump profiles times their peaks)``; the
-peaks exceed 1, so spot cores saturate. The output follows a quadratic Bezier in M from the clean
-pixel (M = 0, untouched) through the tinted gamma-gain response to pure white (M = 1, fully washed out):
-``out = (1 - M)^2 I + 2 M (1 - M) A_c(I) + M^2 255``, evaluated in 8-bit fixed point (cv2 saturating
-arithmetic, blend weights in 1/255 steps).
+Mask: M is the share of the pixel's signal that the flare replaces, ``M = A / (A + S)``, with A the
+added flare luminance and S the scene's linear luminance averaged over the mask lattice cell (a few
+pixels); M = 1 where the flare swamps the scene, M == 0 outside every spot (bit-identical there).
 """
 
 from __future__ import annotations
@@ -23,107 +25,182 @@ from typing import Any
 import cv2
 import numpy as np
 
-from corruptkit.camera._blobs import blob_geometry, bump, check_blobs, draw_blobs, solve_scale
-from corruptkit._kernels import scratch
-from corruptkit.camera._ops import gray3
+from corruptkit.camera._blobs import LUMA, Lattice, add_light, light_code, scene_luminance, solve_lattice, unit_rho2
+from corruptkit.params import Choice, Num, Records, Seq
+from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
 
-#: Number of spots (inclusive); core sizes (fraction of the diagonal at scale 1), aspect and peak.
+#: Number of spots (inclusive); core radius (fraction of the diagonal at scale 1); flare peak
+#: intensity in units of the scene's white; glare tail weight tau.
 N_SPOTS = (1, 3)
-SIZE, ASPECT, PEAK = (0.5, 1.0), (0.8, 1.0), (1.5, 3.0)
-#: Bloom streak: length and width relative to the core radius, peak relative to the core's peak.
-STREAK_LENGTH, STREAK_WIDTH, STREAK_PEAK = (2.5, 5.0), (0.25, 0.5), (0.35, 0.6)
-#: Gamma-gain response: exponent, gain, and the green / blue tint of the flare's light (red is 1).
-GAMMA, GAIN, TINT_G, TINT_B = (0.35, 0.6), (1.4, 2.2), (0.92, 1.0), (0.75, 0.92)
-#: Largest scale: the smallest core then spans more than the frame.
+SIZE, PEAK, TAIL = (0.5, 1.0), (3.0, 10.0), (0.25, 0.6)
+#: Bloom streak: length and width in core radii, peak relative to the core's.
+STREAK_LENGTH, STREAK_WIDTH, STREAK_PEAK = (2.5, 5.0), (0.15, 0.35), (0.3, 0.6)
+#: The profile falls smoothly to 0 at this many core (or streak) radii.
+WINDOW = 8.0
+#: Tint of the flare's light (red is 1): warm.
+TINT_G, TINT_B = (0.92, 1.0), (0.75, 0.92)
+#: A lattice cell at least this bright (linear luminance) is a light source; spots sit on cells at
+#: least SOURCE_SHARE of the brightest one, drawn with weight luminance^SOURCE_POWER.
+BRIGHT, SOURCE_SHARE, SOURCE_POWER = 0.5, 0.85, 8.0
+#: An off-frame source sits this far outside the edge (fraction of the frame's height or width).
+OFFSET = (0.02, 0.2)
+#: Signal floor (linear light) every pixel carries besides the scene: black level and stray light.
+FLOOR = 0.01
+#: Where M >= 1 - LOST_SHARE the mask calls the scene lost; pixels within MARGIN px of one are white.
+LOST_SHARE, MARGIN = 0.005, 3
+#: Largest scale: every core radius then exceeds the frame diagonal.
 SCALE_MAX = 4.0
 
 
-def flare_field(rho2: np.ndarray, scale: float, peaks: np.ndarray) -> np.ndarray:
-    """(n, gh, gw) squared radii at scale 1 -> (gh, gw) flare intensity on the lattice."""
-    f = bump(rho2, scale)
-    f *= peaks
-    m = f.sum(axis=0)
-    return np.minimum(m, 1.0, out=m)
+def _blobs_of(spots: list[dict[str, float]]) -> tuple[list[dict[str, float]], np.ndarray]:
+    """The cores and streaks as blob records (core, streak, core, ...) and their peaks (2n,)."""
+    blobs, peaks = [], []
+    for s in spots:
+        blobs.append({"x": s["x"], "y": s["y"], "a": s["a"], "b": s["a"], "angle": 0.0})
+        blobs.append({"x": s["x"], "y": s["y"], "a": s["a"] * s["streak_length"], "b": s["a"] * s["streak_width"], "angle": s["streak_angle"]})
+        peaks += [s["peak"], s["peak"] * s["streak_peak"]]
+    return blobs, np.array(peaks, np.float32)
 
 
-def draw_spots(rng: np.random.Generator) -> list[dict[str, float]]:
-    """Cores and their bloom streaks, as one list of blobs (core, streak, core, streak, ...)."""
+def glare(rho2: np.ndarray, scale: float, peaks: np.ndarray, tails: np.ndarray) -> np.ndarray:
+    """(2n, gh, gw) squared radii at scale 1 -> (gh, gw) added flare luminance A on the lattice."""
+    if scale <= 0:
+        return np.zeros(rho2.shape[1:], np.float32)
+    r2 = rho2 * np.float32(1.0 / (scale * scale))
+    window = np.maximum(np.float32(1.0) - r2 * np.float32(1.0 / WINDOW**2), 0.0)
+    window *= window
+    psf = np.exp(-np.minimum(r2, 80.0))
+    psf += tails[:, None, None] / (np.float32(1.0) + r2)
+    psf *= window
+    psf *= peaks[:, None, None]
+    return psf.sum(axis=0)
+
+
+def share(A: np.ndarray, scene: np.ndarray) -> np.ndarray:
+    """(gh, gw) M = A / (A + S): the share of the signal that is flare light (0 where A == 0)."""
+    total = A + scene
+    total += np.float32(FLOOR)
+    m = np.zeros_like(A)
+    np.divide(A, total, out=m, where=A > 0)
+    return m
+
+
+def find_sources(scene: np.ndarray, lattice: Lattice) -> tuple[np.ndarray, np.ndarray] | None:
+    """Lattice points that are light sources, as (x, y) frame fractions (k, 2) and draw weights (k,)."""
+    lum = cv2.blur(scene, (3, 3), borderType=cv2.BORDER_REPLICATE)
+    top = float(lum.max())
+    if top < BRIGHT:
+        return None
+    iy, ix = np.nonzero(lum >= SOURCE_SHARE * top)
+    w = (lum[iy, ix] / top).astype(np.float64) ** SOURCE_POWER
+    xy = np.stack([lattice.xs[ix] / lattice.W, lattice.ys[iy] / lattice.H], axis=1).astype(np.float64)
+    return xy, np.cumsum(w) / w.sum()
+
+
+def draw_spots(rng: np.random.Generator, sources: tuple[np.ndarray, np.ndarray] | None, H: int, W: int) -> list[dict[str, float]]:
+    """Spots on the light sources (or just outside the frame when there are none): 10 draws each."""
     n = int(rng.integers(N_SPOTS[0], N_SPOTS[1] + 1))
-    blobs = []
-    for core in draw_blobs(rng, n, size=SIZE, aspect=ASPECT, peak=PEAK):
-        length, width, peak, angle = rng.uniform(size=4)
-        streak = dict(core)
-        streak["a"] = core["a"] * (STREAK_LENGTH[0] + length * (STREAK_LENGTH[1] - STREAK_LENGTH[0]))
-        streak["b"] = core["a"] * (STREAK_WIDTH[0] + width * (STREAK_WIDTH[1] - STREAK_WIDTH[0]))
-        streak["peak"] = core["peak"] * (STREAK_PEAK[0] + peak * (STREAK_PEAK[1] - STREAK_PEAK[0]))
-        streak["angle"] = float(math.pi * angle)
-        blobs += [core, streak]
-    return blobs
+    spots = []
+    for _ in range(n):
+        pick, along, off, size, peak, tail, angle, length, width, speak = rng.uniform(size=10)
+        if sources is not None:
+            xy, cdf = sources
+            x, y = xy[min(int(np.searchsorted(cdf, pick)), len(cdf) - 1)]
+        else:
+            d = OFFSET[0] + off * (OFFSET[1] - OFFSET[0])
+            side = int(3 * pick)  # above the frame, or beyond its left or right edge (upper half)
+            x, y = [(along, -d), (-d, 0.5 * along), (1.0 + d, 0.5 * along)][min(side, 2)]
+        spots.append(
+            {
+                "x": float(x),
+                "y": float(y),
+                "a": float(SIZE[0] + size * (SIZE[1] - SIZE[0])),
+                "peak": float(PEAK[0] + peak * (PEAK[1] - PEAK[0])),
+                "tail": float(TAIL[0] + tail * (TAIL[1] - TAIL[0])),
+                "streak_angle": float(math.pi * angle),
+                "streak_length": float(STREAK_LENGTH[0] + length * (STREAK_LENGTH[1] - STREAK_LENGTH[0])),
+                "streak_width": float(STREAK_WIDTH[0] + width * (STREAK_WIDTH[1] - STREAK_WIDTH[0])),
+                "streak_peak": float(STREAK_PEAK[0] + speak * (STREAK_PEAK[1] - STREAK_PEAK[0])),
+            }
+        )
+    return spots
 
 
-def response_lut(gamma: float, gain: float) -> np.ndarray:
-    """(1, 256, 1) uint8 table of the lift A(I) - I of the gamma-gain curve (>= 0: it lies above I)."""
-    level = np.arange(256, dtype=np.float64)
-    A = np.minimum(255.0, 255.0 * gain * (level / 255.0) ** gamma)
-    return np.clip(np.rint(A - level), 0, 255).astype(np.uint8).reshape(1, 256, 1)
-
-
-def _weight8(w: np.ndarray, slot: str, tint: list[float] | None = None) -> np.ndarray:
-    """(h, w) float weights in [0, 1] -> (h, w, 3) uint8 in 1/255 steps (0 stays exactly 0),
-    optionally times a per-channel tint."""
-    if tint is None:
-        w8 = cv2.convertScaleAbs(w, alpha=255.0, dst=scratch(slot + "1", w.shape, np.uint8))
-        return gray3(w8, slot=slot + "3")
-    planes = [cv2.convertScaleAbs(w, alpha=255.0 * t, dst=scratch(f"{slot}{c}", w.shape, np.uint8)) for c, t in enumerate(tint)]
-    return cv2.merge(planes, dst=scratch(slot + "3", (*w.shape, 3), np.uint8))
+def _geometry(spots: list[dict[str, float]], H: int, W: int) -> tuple[Lattice, np.ndarray, np.ndarray, np.ndarray]:
+    blobs, peaks = _blobs_of(spots)
+    lattice = Lattice.for_frame(H, W)
+    tails = np.repeat(np.array([s["tail"] for s in spots], np.float32), 2)
+    return lattice, unit_rho2(blobs, lattice, H, W), peaks, tails
 
 
 @register_mode("camera/local_exposure_pulse")
-class LocalExposurePulse:
+class LocalExposurePulse(Mode):
+    params_schema = {
+        "spots": Records(
+            {
+                "x": Num(-1.0, 2.0),
+                "y": Num(-1.0, 2.0),
+                "a": Num(1e-6, 2.0),
+                "peak": Num(0.0, 100.0),
+                "tail": Num(0.0, 10.0),
+                "streak_angle": Num(-2.0 * math.pi, 2.0 * math.pi),
+                "streak_length": Num(0.0, 20.0),
+                "streak_width": Num(1e-6, 20.0),
+                "streak_peak": Num(0.0, 10.0),
+            },
+            min_len=1,
+            max_len=N_SPOTS[1],
+        ),
+        "scale": Num(0.0, SCALE_MAX),
+        "tint": Seq(Num(0.0, 1.0), 3, 3),
+        "source": Choice("highlight", "off-frame"),
+    }
+
     @staticmethod
     def sample(image: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
-        blobs = draw_spots(rng)
-        gamma, gain, tg, tb = rng.uniform(size=4)
-        scale = solve_scale(LocalExposurePulse, blobs, image.shape, flare_field, rng=rng, K_target=K_target, scale_max=SCALE_MAX)
+        H, W = image.shape[:2]
+        lattice = Lattice.for_frame(H, W)
+        scene = scene_luminance(image, lattice.shape)
+        sources = find_sources(scene, lattice)
+        spots = draw_spots(rng, sources, H, W)
+        tg, tb = rng.uniform(size=2)
+        _, rho2, peaks, tails = _geometry(spots, H, W)
+        scale = solve_lattice(
+            LocalExposurePulse, lattice, lambda s: share(glare(rho2, s, peaks, tails), scene), rng=rng, K_target=K_target, scale_max=SCALE_MAX
+        )
         return {
-            "blobs": blobs,
+            "spots": spots,
             "scale": scale,
-            "gamma": float(GAMMA[0] + gamma * (GAMMA[1] - GAMMA[0])),
-            "gain": float(GAIN[0] + gain * (GAIN[1] - GAIN[0])),
             "tint": [1.0, float(TINT_G[0] + tg * (TINT_G[1] - TINT_G[0])), float(TINT_B[0] + tb * (TINT_B[1] - TINT_B[0]))],
+            "source": "highlight" if sources is not None else "off-frame",
         }
 
     @staticmethod
     def apply(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         H, W, _ = image.shape
-        blobs, scale = check_blobs(params, PEAK[1])
-        gamma, gain, tint = float(params["gamma"]), float(params["gain"]), [float(t) for t in params["tint"]]
-        if not (gamma > 0 and gain > 0 and len(tint) == 3 and min(tint) > 0):
-            raise ValueError(f"params need gamma > 0, gain > 0 and a positive 3-entry tint; got {gamma}, {gain}, {tint}")
-        lattice, rho2, peaks = blob_geometry(blobs, H, W)
-        field = flare_field(rho2, scale, peaks)
+        spots, scale, tint = params["spots"], float(params["scale"]), [float(t) for t in params["tint"]]
+        lattice, rho2, peaks, tails = _geometry(spots, H, W)
+        A = glare(rho2, scale, peaks, tails)
+        field = share(A, scene_luminance(image, lattice.shape))
         mask = lattice.upsample(field)
         out = image.copy()
         box = lattice.support(field)
         if box is None:
             return out, mask
         r0, r1, c0, c1 = box
-        sub, m = image[r0:r1, c0:c1], mask[r0:r1, c0:c1]
-        # out = I + 2 M (1 - M) t_c (A(I) - I) + M^2 (255 - I), in 8-bit fixed point (weights in 1/255
-        # steps, each product rounded): every term is >= 0, so saturating adds are the clip to 255
-        shape = sub.shape
-        lut = cv2.LUT(sub, response_lut(gamma, gain), dst=scratch("flare.lift", shape, np.uint8))
-        w = scratch("flare.w", m.shape, np.float32)
-        np.subtract(1.0, m, out=w)
-        w *= m
-        w *= 2.0
-        lift = cv2.multiply(lut, _weight8(w, "flare.a", tint), scale=1.0 / 255.0, dst=lut)
-        np.multiply(m, m, out=w)
-        inv = cv2.bitwise_not(sub, dst=scratch("flare.wash", shape, np.uint8))
-        wash = cv2.multiply(inv, _weight8(w, "flare.b"), scale=1.0 / 255.0, dst=inv)
-        # M == 0 gives zero weights there, so those pixels stay exactly as they were
-        view = out[r0:r1, c0:c1]
-        cv2.add(sub, lift, dst=view)
-        cv2.add(view, wash, dst=view)
+        # the flare's light per channel (luminance A, tint normalised to unit luminance), coded on
+        # the lattice and upsampled: a smooth field, so bilinear interpolation of the code is exact enough
+        t = np.asarray(tint, np.float32)
+        t /= np.float32(t @ LUMA)
+        code = light_code(A[..., None] * t)
+        code[field < 1e-6] = 0.0
+        if code.shape[:2] != (H, W):
+            code = cv2.resize(code, (W, H), interpolation=cv2.INTER_LINEAR)
+        code = code[r0:r1, c0:c1]
+        # where the mask calls the scene lost the flare has saturated the pixel; so it has within
+        # MARGIN px of it (the shoulder is within ~1 % of white there already)
+        near = cv2.dilate(mask[r0:r1, c0:c1], np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
+        code[(near >= np.float32(1.0 - LOST_SHARE)) & (mask[r0:r1, c0:c1] > 0)] = 255.0
+        out[r0:r1, c0:c1] = add_light(image[r0:r1, c0:c1], code)
         return out, mask

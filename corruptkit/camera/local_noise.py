@@ -1,27 +1,38 @@
-"""Camera ``local_noise``: 2-6 soft patches of low-light sensor noise (photon shot + read-out).
+"""Camera ``local_noise``: 2-6 soft patches of high-ISO sensor noise (photon shot + read-out), in linear light.
 
 Physical fault: parts of the sensor run at a high analogue gain (a hot, badly lit or failing region),
-so their pixels carry the heteroscedastic noise of a low-light exposure: Poisson photon noise, whose
-variance grows with the signal, plus signal-independent Gaussian read-out noise. With the usual
-Gaussian approximation of the Poisson term (Foi et al., 2008) the full-strength noise at intensity I
-(0-255) has standard deviation ``sigma(I) = sqrt(shot**2 * I / 255 + read**2)``; the mode draws the
-mix of the two (``shot``, ``read``) and adds ``M * sigma(I) * z`` per channel, z standard normal.
+so their pixels carry the heteroscedastic noise of a low-light exposure. The model is the
+Poisson-Gaussian sensor noise of Foi et al. (2008) in the parametrisation of Brooks et al. (2019,
+"Unprocessing images for learned raw denoising", CVPR): in linear light x (the frame decoded through
+the inverse sRGB curve) the noise variance is ``a x + b``, with the shot coefficient a log-uniform
+and the read-out variance on their log-linear ISO relation ``log b = 2.18 log a + 1.20 + N(0, 0.26)``.
+The noise is spatially correlated over 2-3 px (a Gaussian of 0.5-1 px standard deviation,
+renormalised to unit variance), as demosaicing interpolates each colour from its neighbours; the
+result is re-encoded to sRGB. Encoded, the noise is strongest in the shadows, as real low-light
+noise is.
 
-Mask: M is the local noise amplitude relative to that full-strength noise; inside a patch it is the
-patch's peak, it falls off with a smoothstep over the patch's soft edge, and overlapping patches add
-in variance (M = sqrt(sum of squares), clipped at 1). M == 0 outside every patch.
+One noise realisation per ``noise_seed``: a full-frame standard-normal field drawn independently of
+where the patches lie, so the same seed at a higher K adds the same noise, scaled up and spread wider.
+
+Mask: M is the local noise amplitude as a fraction of the full-strength sensor noise: the added
+linear-light noise is ``M sqrt(a x + b) z``. Inside a patch M is the patch's peak, it falls off with
+a smoothstep over the patch's soft edge, and overlapping patches add in variance (M = sqrt(sum of
+squares), clipped at 1). M == 0 outside every patch, where the frame is bit-identical.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import cv2
 import numpy as np
 
-from corruptkit.camera._blobs import blob_geometry, check_blobs, draw_blobs, plateau, solve_scale
 from corruptkit._kernels import new_noise_seed, noise_field8, scratch
-from corruptkit.camera._ops import gray3
+from corruptkit.camera._blobs import BLOB_FIELDS, blob_geometry, check_blobs, draw_blobs, plateau, solve_scale
+from corruptkit.camera._ops import decode_lut, encode_srgb, gray3
+from corruptkit.params import Int, Num, Records
+from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
 
 #: Number of patches (inclusive), sizes (semi-axes, fraction of the frame diagonal at scale 1),
@@ -32,8 +43,13 @@ SIZE, ASPECT, PEAK = (0.5, 1.0), (0.45, 1.0), (0.7, 1.0)
 EDGE = 0.6
 #: Largest scale: the smallest patch then spans more than the frame.
 SCALE_MAX = 6.0
-#: Full-strength noise standard deviations in 8-bit levels: photon noise at I = 255, read-out noise.
-SHOT, READ = (30.0, 55.0), (8.0, 22.0)
+#: Shot-noise coefficient a (linear light, white = 1): log-uniform over the upper part of Brooks et
+#: al.'s range [1e-4, 1.2e-2] (below 1e-3 the noise is under ~1 grey level once encoded).
+SHOT = (1e-3, 1.2e-2)
+#: Brooks et al.'s read-noise line: log b = SLOPE log a + INTERCEPT + N(0, SPREAD).
+READ_SLOPE, READ_INTERCEPT, READ_SPREAD = 2.18, 1.20, 0.26
+#: Demosaicing correlation: standard deviation (px) of the Gaussian that correlates the noise.
+DEMOSAIC_SIGMA = (0.5, 1.0)
 
 
 def noise_mask_field(rho2: np.ndarray, scale: float, peaks: np.ndarray) -> np.ndarray:
@@ -46,21 +62,65 @@ def noise_mask_field(rho2: np.ndarray, scale: float, peaks: np.ndarray) -> np.nd
 
 
 def sigma_lut(shot: float, read: float) -> np.ndarray:
-    """(1, 256, 1) float32: the full-strength noise standard deviation at each 8-bit intensity."""
-    level = np.arange(256, dtype=np.float64)
-    return np.sqrt(shot * shot * level / 255.0 + read * read).astype(np.float32).reshape(1, 256, 1)
+    """(1, 256, 1) float32: the full-strength linear-light noise std sqrt(a x + b) at each 8-bit code."""
+    x = decode_lut().astype(np.float64)
+    return np.sqrt(shot * x + read).astype(np.float32)
+
+
+def _kernel(sigma: float) -> tuple[np.ndarray, int]:
+    """The 1-D Gaussian taps of the demosaicing correlation and their half-width."""
+    half = max(1, math.ceil(2.5 * sigma))
+    k = cv2.getGaussianKernel(2 * half + 1, sigma, cv2.CV_32F)
+    return k, half
+
+
+def correlated_noise(shape: tuple[int, int], box: tuple[int, int, int, int], noise_seed: int, sigma: float) -> np.ndarray:
+    """float32 (r1 - r0, c1 - c0, 3) unit-variance noise: the box of one full-frame field.
+
+    The white field covers the whole (H, W) frame, so the noise of a pixel never depends on the box
+    asked for; the demosaicing blur reads a margin around the box for the same reason.
+    """
+    H, W = shape
+    r0, r1, c0, c1 = box
+    z = noise_field8((H, W, 3), noise_seed, slot="noise.z")
+    if sigma <= 0:
+        return z[r0:r1, c0:c1]
+    k, half = _kernel(sigma)
+    R0, R1, C0, C1 = max(0, r0 - half), min(H, r1 + half), max(0, c0 - half), min(W, c1 + half)
+    padded = z[R0:R1, C0:C1]
+    blurred = cv2.sepFilter2D(padded, -1, k, k, borderType=cv2.BORDER_REFLECT, dst=scratch("noise.zb", padded.shape, np.float32))
+    # the blur leaves variance sum(k^2)^2 (separable): rescale to unit variance
+    blurred *= np.float32(1.0 / float((k.astype(np.float64) ** 2).sum()))
+    return blurred[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]
 
 
 @register_mode("camera/local_noise")
-class LocalNoise:
+class LocalNoise(Mode):
+    params_schema = {
+        "blobs": Records(BLOB_FIELDS, min_len=1, max_len=N_PATCHES[1]),
+        "scale": Num(0.0, SCALE_MAX),
+        "shot": Num(0.0, 1.0),
+        "read": Num(0.0, 1.0),
+        "demosaic_sigma": Num(0.0, 2.0),
+        "noise_seed": Int(0, 2**63 - 1),
+    }
+
     @staticmethod
     def sample(image: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
         n = int(rng.integers(N_PATCHES[0], N_PATCHES[1] + 1))
         blobs = draw_blobs(rng, n, size=SIZE, aspect=ASPECT, peak=PEAK)
-        shot = float(rng.uniform(*SHOT))
-        read = float(rng.uniform(*READ))
+        log_shot = rng.uniform(math.log(SHOT[0]), math.log(SHOT[1]))
+        log_read = READ_SLOPE * log_shot + READ_INTERCEPT + READ_SPREAD * rng.standard_normal()
+        demosaic = float(rng.uniform(*DEMOSAIC_SIGMA))
         scale = solve_scale(LocalNoise, blobs, image.shape, noise_mask_field, rng=rng, K_target=K_target, scale_max=SCALE_MAX)
-        return {"blobs": blobs, "scale": scale, "shot": shot, "read": read, "noise_seed": new_noise_seed(rng)}
+        return {
+            "blobs": blobs,
+            "scale": scale,
+            "shot": float(math.exp(log_shot)),
+            "read": float(math.exp(log_read)),
+            "demosaic_sigma": demosaic,
+            "noise_seed": new_noise_seed(rng),
+        }
 
     @staticmethod
     def apply(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
@@ -79,10 +139,13 @@ class LocalNoise:
         # noise only where the patches are: the bounding box of the support
         r0, r1, c0, c1 = box
         sub = image[r0:r1, c0:c1]
-        z = noise_field8(sub.shape, int(params["noise_seed"]), slot="noise.z")
-        sigma = cv2.LUT(sub, sigma_lut(shot, read), dst=scratch("noise.sigma", sub.shape, np.float32))
-        cv2.multiply(z, sigma, dst=z)
-        cv2.multiply(z, gray3(mask[r0:r1, c0:c1], slot="noise.m3"), dst=z)
-        # M == 0 adds an exact zero, so those pixels round back to themselves
-        cv2.add(sub, z, dst=out[r0:r1, c0:c1], dtype=cv2.CV_8U)
+        shape = sub.shape
+        z = correlated_noise((H, W), box, int(params["noise_seed"]), float(params["demosaic_sigma"]))
+        sigma = cv2.LUT(sub, sigma_lut(shot, read), dst=scratch("noise.sigma", shape, np.float32))
+        cv2.multiply(z, sigma, dst=sigma)
+        cv2.multiply(sigma, gray3(mask[r0:r1, c0:c1], slot="noise.m3"), dst=sigma)
+        linear = cv2.LUT(sub, decode_lut(), dst=scratch("noise.lin", shape, np.float32))
+        # M == 0 adds an exact zero, and encode(decode(I)) == I for every code: those pixels stay
+        cv2.add(linear, sigma, dst=linear)
+        out[r0:r1, c0:c1] = encode_srgb(linear)
         return out, mask

@@ -1,101 +1,196 @@
-"""Camera ``local_occlusion``: 2-4 alpha-blended elliptical occluders (mud, debris) on the lens.
+"""Camera ``local_occlusion``: 2-4 splashes of mud or debris on the lens, opaque cores and scattering films.
 
 Physical fault: foreign matter sticks to the lens or windscreen in front of it. Being far out of
-focus, each splash shows as a soft-edged ellipse of its own colour (brown-grey mud of drawn
-brightness, with a blotchy texture) that is opaque in its middle, darker at its rim where the film
-is thickest and refracts light away (edge darkening), and fades out over a soft edge. Splashes
-composite over the scene and over each other with the usual "over" operator.
+focus, the splashes of one event show as soft-edged blots of one mud colour (brown-grey, of drawn
+brightness), opaque where the film is thick, darker at the rim where it thins and refracts light
+away (edge darkening). Each outline is irregular: the splash is the level set
+``1 - rho^2 + roughness * n`` of an elliptical bump plus fractal value noise n, whose grain is a
+fixed fraction of the splash's axis (the same at every image resolution, and fixed as the splash
+grows with K). Where the film is thin it is semi-transparent and *scatters*: of the light it
+transmits, a share beta = g * alpha is forward-scattered, i.e. gathered from around the pixel (the
+scene blurred over a drawn fraction of the frame diagonal), which both blurs and veils the scene
+behind it (the soiled-lens model of e.g. Uricar et al. 2021, "Let's get dirty", WoodScape soiling).
+A film whose mask is within 2.5 % of 1 is rendered opaque. The
+thin film shows a faint blotchy texture (same grain rule); thick mud is flat, as a defocused blot is.
+All compositing is in linear light (inverse sRGB, then re-encoded)::
 
-Mask: M is the total alpha (opacity) of the debris over the pixel, ``1 - prod(1 - alpha_i)``, with
-alpha_i = peak_i * profile_i; the output is ``I (1 - M) + C`` with C the premultiplied debris
-colour (in 8-bit fixed point), so M = 1 hides the scene and M == 0 leaves the pixel untouched.
+    out = T ((1 - beta) I + beta blur(I)) + (1 - T) C,   T = prod(1 - alpha_i), beta = g (1 - T)
+
+Mask: M is the share of the pixel's signal that is no longer the sharp scene point behind it,
+``M = 1 - T (1 - beta)``: the debris plus the scattered light. M = 1 hides the scene (nothing of it is
+left there, not even scattered light: where M >= 0.995 the film is opaque); M == 0 outside every
+splash, where the frame is bit-identical.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import cv2
 import numpy as np
 
-from corruptkit.camera._blobs import blob_geometry, check_blobs, draw_blobs, plateau, solve_scale
-from corruptkit._kernels import new_noise_seed, scratch, uniform_field
-from corruptkit.camera._ops import gray3
+from corruptkit._kernels import new_noise_seed, scratch
+from corruptkit.camera._blobs import _TINY, blob_fields, blob_geometry, check_blobs, draw_blobs, solve_scale, value_noise
+from corruptkit.camera._ops import decode_lut, encode_srgb, gray3, srgb_eotf
+from corruptkit.params import Int, Num, Records, Seq
+from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
 
-#: Number of occluders (inclusive), sizes (fraction of the diagonal at scale 1), aspect, peak alpha.
+#: Number of occluders (inclusive), sizes (fraction of the diagonal at scale 1), aspect, peak alpha
+#: (clipped at 1: about 40 % of the splashes are opaque mud, the rest thinner films).
 N_OCCLUDERS = (2, 4)
-SIZE, ASPECT, PEAK = (0.5, 1.0), (0.45, 1.0), (0.75, 1.0)
-#: Soft edge width (fraction of rho^2) and the largest scale (the smallest occluder spans the frame).
+SIZE, ASPECT, PEAK = (0.5, 1.0), (0.45, 1.0), (0.8, 1.15)
+#: Soft edge width (in units of the level-set value) and the largest scale.
 EDGE = 0.35
 SCALE_MAX = 6.0
-#: Debris colours: a blend between dark grey and mud brown (RGB), at a drawn brightness.
+#: Debris colours (8-bit sRGB): a blend between dark grey and mud brown, at a drawn brightness.
 GREY, BROWN, BRIGHTNESS = (62.0, 60.0, 58.0), (112.0, 84.0, 56.0), (0.5, 1.3)
-#: Rim darkening (fraction of the colour removed where the alpha is halfway) and texture depth.
-DARKENING, TEXTURE = (0.3, 0.6), 0.25
+#: Rim darkening (fraction of the colour removed where the film is half opaque).
+DARKENING = (0.3, 0.6)
+#: Outline: roughness (noise amplitude in level-set units) and grain (noise cell, fraction of the axis).
+ROUGHNESS, OUTLINE_CELL = (0.3, 0.6), 0.12
+#: Scattering: share g of the transmitted light scattered per unit alpha, and the scatter blur's
+#: standard deviation as a fraction of the frame diagonal.
+SCATTER, SCATTER_SIGMA = (0.3, 0.7), (0.006, 0.02)
+#: Thin-film texture: relative depth and grain (noise cell as a fraction of the mean splash axis).
+TEXTURE, TEXTURE_CELL = 0.3, 0.05
+#: Where M >= 1 - OPAQUE the mask calls the scene lost: the rendered transmittance ramps to 0 over
+#: the last RAMP of M below that (a film passing < 2 % of the light is taken as opaque).
+OPAQUE, RAMP = 0.005, 0.03
+#: ... and every pixel within MARGIN px of such a pixel is opaque (the 7 x 7 neighbourhood that the
+#: leakage measure of corruptkit.fidelity reads).
+MARGIN = 3
 
 
-def alphas(rho2: np.ndarray, scale: float, peaks: np.ndarray) -> np.ndarray:
-    """(n, gh, gw) per-occluder alpha on the lattice."""
-    f = plateau(rho2, scale, EDGE)
-    f *= peaks
-    return f
+def outline_noise(blobs: list[dict[str, Any]], shape: tuple[int, int], H: int, W: int, noise_seed: int) -> np.ndarray:
+    """float32 (n, gh, gw): each splash's roughness times its value noise on the lattice."""
+    diag = math.hypot(H, W)
+    out = np.empty((len(blobs), *shape), np.float32)
+    for i, b in enumerate(blobs):
+        out[i] = value_noise(shape, H, W, OUTLINE_CELL * b["a"] * diag, noise_seed + i + 1)
+        out[i] *= np.float32(b["roughness"])
+    return out
 
 
-def occlusion_mask_field(rho2: np.ndarray, scale: float, peaks: np.ndarray) -> np.ndarray:
-    """(gh, gw) total alpha 1 - prod(1 - alpha_i) on the lattice."""
-    a = alphas(rho2, scale, peaks)
-    np.subtract(1.0, a, out=a)
-    return 1.0 - a.prod(axis=0)
+def transmittance(rho2: np.ndarray, scale: float, peaks: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """(gh, gw) T = prod(1 - peak_i * smoothstep(level set_i / EDGE)) of the splashes at ``scale``."""
+    if scale <= 0:
+        return np.ones(rho2.shape[1:], np.float32)
+    t = rho2 * np.float32(-1.0 / (scale * scale))
+    t += np.float32(1.0)
+    t += noise
+    t *= np.float32(1.0 / EDGE)
+    np.clip(t, 0.0, 1.0, out=t)
+    u = np.float32(3.0) - np.float32(2.0) * t
+    t *= t
+    t *= u
+    t *= -peaks
+    t += np.float32(1.0)
+    return t.prod(axis=0)
+
+
+def mask_field(T: np.ndarray, g: float) -> np.ndarray:
+    """(gh, gw) M = 1 - T (1 - g (1 - T)): what is left is the sharp share of the transmitted light."""
+    return 1.0 - T * (1.0 - np.float32(g) * (1.0 - T))
+
+
+def _scatter_blur(linear: np.ndarray, sigma: float) -> np.ndarray:
+    """float32 (h, w, 3): the box blurred by a Gaussian of ``sigma`` px (computed at reduced size)."""
+    h, w = linear.shape[:2]
+    f = max(1, int(sigma // 2))
+    small = cv2.resize(linear, (max(1, w // f), max(1, h // f)), interpolation=cv2.INTER_AREA) if f > 1 else linear
+    small = cv2.GaussianBlur(small, (0, 0), sigma / f, borderType=cv2.BORDER_REFLECT)
+    if f > 1:
+        small = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+    return small
 
 
 @register_mode("camera/local_occlusion")
-class LocalOcclusion:
+class LocalOcclusion(Mode):
+    params_schema = {
+        "blobs": Records(blob_fields(1.0, roughness=Num(0.0, 1.0)), min_len=1, max_len=N_OCCLUDERS[1]),
+        "scale": Num(0.0, SCALE_MAX),
+        "color": Seq(Num(0.0, 255.0), 3, 3),
+        "darkening": Num(0.0, 1.0),
+        "scatter": Num(0.0, 0.95),
+        "scatter_sigma": Num(0.0, 0.1),
+        "noise_seed": Int(0, 2**63 - 1),
+    }
+
     @staticmethod
     def sample(image: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
+        H, W = image.shape[:2]
         n = int(rng.integers(N_OCCLUDERS[0], N_OCCLUDERS[1] + 1))
         blobs = draw_blobs(rng, n, size=SIZE, aspect=ASPECT, peak=PEAK)
         for b in blobs:
-            hue, value, dark = rng.uniform(size=3)
-            k = BRIGHTNESS[0] + value * (BRIGHTNESS[1] - BRIGHTNESS[0])
-            b["color"] = [float(k * (g + hue * (m - g))) for g, m in zip(GREY, BROWN)]
-            b["darkening"] = float(DARKENING[0] + dark * (DARKENING[1] - DARKENING[0]))
-        scale = solve_scale(LocalOcclusion, blobs, image.shape, occlusion_mask_field, rng=rng, K_target=K_target, scale_max=SCALE_MAX)
-        return {"blobs": blobs, "scale": scale, "noise_seed": new_noise_seed(rng)}
+            b["peak"] = min(1.0, b["peak"])
+            b["roughness"] = float(ROUGHNESS[0] + rng.uniform() * (ROUGHNESS[1] - ROUGHNESS[0]))
+        hue, value, dark, g, sig = rng.uniform(size=5)
+        k = BRIGHTNESS[0] + value * (BRIGHTNESS[1] - BRIGHTNESS[0])
+        scatter = float(SCATTER[0] + g * (SCATTER[1] - SCATTER[0]))
+        noise_seed = new_noise_seed(rng)
+        noise = outline_noise(blobs, blob_geometry(blobs, H, W)[0].shape, H, W, noise_seed)
+
+        def field(rho2: np.ndarray, scale: float, peaks: np.ndarray) -> np.ndarray:
+            return mask_field(transmittance(rho2, scale, peaks, noise), scatter)
+
+        scale = solve_scale(LocalOcclusion, blobs, image.shape, field, rng=rng, K_target=K_target, scale_max=SCALE_MAX)
+        return {
+            "blobs": blobs,
+            "scale": scale,
+            "color": [float(min(255.0, k * (gr + hue * (br - gr)))) for gr, br in zip(GREY, BROWN)],
+            "darkening": float(DARKENING[0] + dark * (DARKENING[1] - DARKENING[0])),
+            "scatter": scatter,
+            "scatter_sigma": float(SCATTER_SIGMA[0] + sig * (SCATTER_SIGMA[1] - SCATTER_SIGMA[0])),
+            "noise_seed": noise_seed,
+        }
 
     @staticmethod
     def apply(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         H, W, _ = image.shape
         blobs, scale = check_blobs(params, 1.0)
+        g, noise_seed = float(params["scatter"]), int(params["noise_seed"])
         lattice, rho2, peaks = blob_geometry(blobs, H, W)
-        profile = plateau(rho2, scale, EDGE)
-        gh, gw = lattice.shape
-        # composite on the lattice: T = prod(1 - alpha_i), C = premultiplied colour, back to front
-        T = np.ones((gh, gw), np.float32)
-        C = np.zeros((gh, gw, 3), np.float32)
-        texture = 1.0 + TEXTURE * (uniform_field((gh, gw), int(params["noise_seed"])) * np.float32(1.0 / 255.0) - 0.5)
-        for b, f, p in zip(blobs, profile, peaks[:, 0, 0]):
-            alpha = f * p
-            shade = (1.0 - float(b["darkening"]) * 4.0 * f * (1.0 - f)) * texture * alpha
-            C *= (1.0 - alpha)[..., None]
-            C += shade[..., None] * np.asarray(b["color"], np.float32)
-            T *= 1.0 - alpha
-        field = 1.0 - T
+        T = transmittance(rho2, scale, peaks, outline_noise(blobs, lattice.shape, H, W, noise_seed))
+        field = mask_field(T, g)
         mask = lattice.upsample(field)
         out = image.copy()
         box = lattice.support(field)
         if box is None:
             return out, mask
+        # rendered transmittance: 1 exactly where there is no debris, and ramped to 0 as M nears
+        # 1 - OPAQUE, so that where the mask calls the scene lost the film is opaque
+        T[(1.0 - T < _TINY) | (field < _TINY)] = 1.0
         r0, r1, c0, c1 = box
-        # 8-bit fixed point: the scene keeps (1 - M) in 1/255 steps (exactly 1 where M == 0), the
-        # premultiplied colour is upsampled like the mask (exact zeros where M == 0), saturating add
-        C8 = cv2.convertScaleAbs(C)
-        color = C8 if C8.shape[:2] == (H, W) else cv2.resize(C8, (W, H), interpolation=cv2.INTER_LINEAR, dst=scratch("occ.color", (H, W, 3), np.uint8))
-        m = mask[r0:r1, c0:c1]
-        keep = scratch("occ.keep", m.shape, np.float32)
-        np.subtract(1.0, m, out=keep)
-        keep8 = gray3(cv2.convertScaleAbs(keep, alpha=255.0, dst=scratch("occ.keep8", m.shape, np.uint8)), slot="occ.keep3")
+        Tpx = (T if T.shape == (H, W) else cv2.resize(T, (W, H), interpolation=cv2.INTER_LINEAR))[r0:r1, c0:c1]
+        # the largest M within MARGIN px: every pixel near one the mask calls lost is opaque too,
+        # so no neighbourhood of a lost pixel holds scene light
+        near = cv2.dilate(mask[r0:r1, c0:c1], np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
+        ramp = np.float32(1.0 - OPAQUE) - near
+        ramp *= np.float32(1.0 / RAMP)
+        np.clip(ramp, 0.0, 1.0, out=ramp)
+        ramp[mask[r0:r1, c0:c1] == 0] = 1.0  # (never where M == 0: those pixels stay untouched)
+        Tpx *= ramp
+        alpha = 1.0 - Tpx
+        # debris: one mud colour, darker at the rim (4 a (1 - a) peaks where the film is half opaque),
+        # a faint texture in the thin film only (a thick, defocused blot is flat)
+        diag = math.hypot(H, W)
+        mean_axis = float(np.mean([b["a"] for b in blobs])) * scale * diag
+        tex = value_noise((H, W), H, W, max(2.0, TEXTURE_CELL * mean_axis), noise_seed, octaves=3)[r0:r1, c0:c1]
+        shade = alpha * (1.0 - np.float32(4.0 * float(params["darkening"])) * alpha * Tpx) * (1.0 + np.float32(TEXTURE) * tex * Tpx)
+        color = srgb_eotf(np.asarray(params["color"], np.float64) / 255.0).astype(np.float32)
         sub = image[r0:r1, c0:c1]
-        scene = cv2.multiply(sub, keep8, scale=1.0 / 255.0, dst=scratch("occ.scene", sub.shape, np.uint8))
-        cv2.add(scene, color[r0:r1, c0:c1], dst=out[r0:r1, c0:c1])
+        linear = cv2.LUT(sub, decode_lut(), dst=scratch("occ.lin", sub.shape, np.float32))
+        blurred = _scatter_blur(linear, float(params["scatter_sigma"]) * diag)
+        # weights of the sharp and the scattered scene: T (1 - beta) and T beta, beta = g (1 - T)
+        beta = np.float32(g) * alpha
+        w_blur = Tpx * beta
+        w_sharp = Tpx - w_blur
+        linear *= gray3(w_sharp, slot="occ.ws")
+        blurred *= gray3(w_blur, slot="occ.wb")
+        linear += blurred
+        linear += gray3(shade, slot="occ.sh") * color
+        # no debris: the weights are exactly (1, 0) and the shade 0, so encode(decode(I)) == I
+        out[r0:r1, c0:c1] = encode_srgb(linear)
         return out, mask

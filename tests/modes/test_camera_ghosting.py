@@ -1,4 +1,5 @@
-"""camera/ghosting: translucent shifted copies; an invalid strip where a ghost's source leaves the frame."""
+"""camera/ghosting: lens ghosts of the highlights (point-reflected, defocused, tinted) or shifted
+translucent copies composited in linear light; M = the share of the signal that is ghost light."""
 
 import math
 
@@ -6,58 +7,123 @@ import numpy as np
 import pytest
 
 import corruptkit as ck
+from corruptkit.camera._ops import decode_lut
 from corruptkit.camera.ghosting import N_GHOSTS, SHIFT, ghost_K
 
 from _frames import camera_frame
 
 MODE = "camera/ghosting"
+DEC = decode_lut().ravel().astype(np.float64)
 
 
-def _params(s):
+def _copies(s):
     # ghost 1 shifts right, ghost 2 shifts down
     return {
         "mode": MODE,
+        "variant": "copies",
         "ghosts": [{"angle": 0.0, "magnitude": 1.0, "opacity": 0.2}, {"angle": math.pi / 2, "magnitude": 0.5, "opacity": 0.25}],
+        "surfaces": [],
         "strength": s,
     }
+
+
+def _lens(u, magnification=-1.0, defocus=0.01, gain=0.02, blades=0):
+    surface = {"magnification": magnification, "defocus": defocus, "blades": blades, "rotation": 0.0, "gain": gain, "tint": [1.0, 1.0, 1.0]}
+    return {"mode": MODE, "variant": "lens", "ghosts": [], "surfaces": [surface], "strength": u}
+
+
+def _street_with_sun(h=160, w=320):
+    x = np.full((h, w, 3), 50, np.uint8)
+    x[: h // 3] = 150
+    x[10:40, 30:80] = 255  # a clipped sun glint in the upper left
+    return x
 
 
 def test_invalid_strips_where_the_ghost_source_leaves_the_frame():
     H, W = 120, 200
     s = 0.8
-    r = ck.replay(camera_frame(1, H, W), _params(s))
+    r = ck.replay(camera_frame(1, H, W), _copies(s))
     d = s * SHIFT * math.hypot(H, W)
     dx, dy = d, 0.5 * d
     A = s * 0.45
     m = r.mask
     assert np.all(m[:, : int(dx)] == 1.0) and np.all(m[: int(dy), :] == 1.0)
-    # the right and bottom edges read inside the frame: valid, at the ghosts' total opacity
     assert np.allclose(m[int(dy) + 1 :, int(dx) + 1 :], A, atol=1e-6)
     # the strips are fractional at their inner edge: their area is the shift exactly
     assert (1.0 - (1.0 - m[H - 1]) / (1.0 - A)).sum() == pytest.approx(dx, abs=1e-4)
-    assert r.K == pytest.approx(ghost_K((H, W), _params(s), s), abs=1e-4)
+    assert r.K == pytest.approx(ghost_K((H, W), _copies(s), s), abs=1e-4)
 
 
-def test_ghost_copies_appear_at_the_shift_with_their_opacity():
+def test_copies_are_composited_in_linear_light():
     x = np.zeros((100, 200, 3), np.uint8)
     x[50, 60] = 250
     s = 0.5
-    r = ck.replay(x, _params(s))
+    r = ck.replay(x, _copies(s))
     d = s * SHIFT * math.hypot(100, 200)
-    out = r.data[..., 0].astype(float)
-    assert out[50, 60] == pytest.approx(250 * (1 - s * 0.45), abs=1)
-    # the right-shifted ghost, spread over the two columns around 60 + d
-    c = 60 + d
-    ghost1 = out[50, int(math.floor(c)) : int(math.floor(c)) + 2].sum()
-    assert ghost1 == pytest.approx(250 * s * 0.2, abs=2)
+    out = DEC[r.data[..., 0]]
+    assert out[50, 60] == pytest.approx(DEC[250] * (1 - s * 0.45), rel=0.01)
+    c = 60 + d  # the right-shifted ghost, spread over the two columns around 60 + d
+    assert out[50, int(c) : int(c) + 2].sum() == pytest.approx(DEC[250] * s * 0.2, rel=0.03)
     r0 = 50 + 0.5 * d
-    ghost2 = out[int(math.floor(r0)) : int(math.floor(r0)) + 2, 60].sum()
-    assert ghost2 == pytest.approx(250 * s * 0.25, abs=2)
+    assert out[int(r0) : int(r0) + 2, 60].sum() == pytest.approx(DEC[250] * s * 0.25, rel=0.03)
 
 
-def test_sampled_ghosts_and_targets():
+def test_lens_ghost_is_the_highlight_point_reflected_through_the_centre():
+    x = _street_with_sun()
+    r = ck.replay(x, _lens(0.5))
+    added = DEC[r.data].mean(axis=2) - DEC[x].mean(axis=2)
+    assert added.min() >= -1e-9  # ghosts only add light
+    ys, xs = np.nonzero(added > 0.5 * added.max())
+    # the glint's centre (25, 55) reflected through the frame centre (79.5, 159.5): (134, 264)
+    assert abs(ys.mean() - 134) < 6 and abs(xs.mean() - 264) < 6
+    # nothing lands where no ghost reaches: M == 0 and the pixels untouched there
+    assert (r.mask == 0).mean() > 0.5
+    assert np.array_equal(r.data[r.mask == 0], x[r.mask == 0])
+
+
+def test_lens_ghost_magnification_and_mask_meaning():
+    x = _street_with_sun()
+    half = ck.replay(x, _lens(0.5, magnification=-0.5))
+    ys, xs = np.nonzero(half.mask > 0.5 * half.mask.max())
+    assert abs(ys.mean() - (79.5 + 0.5 * (79.5 - 25))) < 6 and abs(xs.mean() - (159.5 + 0.5 * (159.5 - 55))) < 6
+    # the ghost's share of the signal rises with the sources' radiance, and never passes 1
+    lo, hi = ck.replay(x, _lens(0.3)), ck.replay(x, _lens(0.8))
+    assert np.all(hi.mask >= lo.mask - 1e-6) and hi.K > lo.K and hi.mask.max() <= 1.0
+
+
+def test_variant_is_lens_only_where_the_frame_has_highlights():
+    dull = np.full((90, 160, 3), 120, np.uint8)
+    assert {ck.corrupt(dull, MODE, K=25.0, seed=s).params["variant"] for s in range(12)} == {"copies"}
+    sunny = _street_with_sun()
+    sunny[:60, :] = 255  # a bright, clipped sky
+    variants = [ck.corrupt(sunny, MODE, K=25.0, seed=s).params["variant"] for s in range(12)]
+    assert "lens" in variants and "copies" in variants
+
+
+def test_same_seed_higher_K_keeps_the_variant_and_grows_the_damage():
+    x = _street_with_sun()
+    x[:60, :] = 255
+    for seed in range(6):
+        lo, hi = ck.corrupt(x, MODE, K=15.0, seed=seed), ck.corrupt(x, MODE, K=35.0, seed=seed)
+        assert lo.params["variant"] == hi.params["variant"]
+        assert abs(lo.K - 15.0) <= 0.05 and abs(hi.K - 35.0) <= 0.05
+        if lo.params["variant"] == "lens":
+            assert np.all(hi.mask >= lo.mask - 1e-6)
+
+
+def test_sampled_copies_and_the_ceiling():
     x = camera_frame(2)
     r = ck.corrupt(x, MODE, K=25.0, seed=4)
     assert N_GHOSTS[0] <= len(r.params["ghosts"]) <= N_GHOSTS[1]
     assert abs(r.K - 25.0) <= 0.05
-    assert (r.mask == 1.0).any() and r.mask.min() > 0  # invalid strips plus a uniform ghost opacity
+    with pytest.raises(ck.SeverityError, match="ghosting ceiling"):
+        ck.corrupt(np.full((90, 160, 3), 120, np.uint8), MODE, K=99.0, seed=1)
+
+
+def test_bad_params_name_the_key():
+    with pytest.raises(ValueError, match=r"params\['variant'\]"):
+        ck.replay(camera_frame(0, 20, 20), dict(_copies(0.5), variant="mirror"))
+    with pytest.raises(ValueError, match=r"params\['surfaces'\]\[0\]\['gain'\]"):
+        p = _lens(0.5)
+        p["surfaces"][0]["gain"] = 5.0
+        ck.replay(camera_frame(0, 20, 20), p)

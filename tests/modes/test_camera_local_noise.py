@@ -1,4 +1,4 @@
-"""camera/local_noise: heteroscedastic (photon + read-out) noise in soft patches; M = noise amplitude."""
+"""camera/local_noise: Poisson-Gaussian sensor noise in linear light, in soft patches; M = noise amplitude."""
 
 import math
 
@@ -6,50 +6,81 @@ import numpy as np
 import pytest
 
 import corruptkit as ck
-from corruptkit.camera.local_noise import N_PATCHES
+from corruptkit.camera._ops import decode_lut
+from corruptkit.camera.local_noise import N_PATCHES, READ_INTERCEPT, READ_SLOPE, READ_SPREAD, SHOT
 
 from _frames import camera_frame
 
 MODE = "camera/local_noise"
+DEC = decode_lut().ravel().astype(np.float64)
 
 
-def _full_cover(shot, read):
+def _full_cover(shot, read, demosaic=0.0, seed=9, blob=None):
     # one huge flat-topped patch with peak 1: M == 1 on the whole frame
-    blob = {"x": 0.5, "y": 0.5, "a": 1.0, "b": 1.0, "angle": 0.0, "peak": 1.0}
-    return {"mode": MODE, "blobs": [blob], "scale": 4.0, "shot": shot, "read": read, "noise_seed": 9}
+    blob = blob or {"x": 0.5, "y": 0.5, "a": 1.0, "b": 1.0, "angle": 0.0, "peak": 1.0}
+    return {"mode": MODE, "blobs": [blob], "scale": 4.0, "shot": shot, "read": read, "demosaic_sigma": demosaic, "noise_seed": seed}
 
 
-def test_noise_std_rises_with_the_mask():
-    x = np.full((160, 704, 3), 128, np.uint8)
-    r = ck.corrupt(x, MODE, K=35.0, seed=4)
-    d = r.data.astype(np.float64) - x
-    m = np.repeat(r.mask[..., None], 3, axis=2)
-    assert np.all(d[m == 0] == 0)
-    sigma = math.sqrt(r.params["shot"] ** 2 * 128 / 255 + r.params["read"] ** 2)
-    stds = []
-    for lo, hi in [(0.05, 0.3), (0.3, 0.6), (0.6, 1.01)]:
-        sel = (m > lo) & (m <= hi)
-        assert sel.sum() > 2000
-        stds.append(d[sel].std())
-        # the noise std is M * sigma(I): the measured std over a bin matches its RMS mask value
-        assert d[sel].std() == pytest.approx(sigma * np.sqrt(np.mean(m[sel] ** 2)), rel=0.12)
-    assert stds[0] < stds[1] < stds[2]
-
-
-def test_photon_noise_grows_with_signal_and_read_noise_is_the_floor():
-    x = np.full((200, 400, 3), 60, np.uint8)
-    x[:, 200:] = 160
-    shot, read = 40.0, 5.0
+def test_variance_is_a_x_plus_b_in_linear_light():
+    shot, read = 0.01, 1e-4
+    x = np.full((200, 400, 3), 90, np.uint8)
+    x[:, 200:] = 180
     r = ck.replay(x, _full_cover(shot, read))
     assert r.mask.min() == 1.0
-    d = r.data.astype(np.float64) - x
-    for level, half in [(60, d[:, :200]), (160, d[:, 200:])]:
-        expected = math.sqrt(shot**2 * level / 255 + read**2)
-        assert half.std() == pytest.approx(expected, rel=0.05)
-        assert abs(half.mean()) < 0.5  # zero-mean noise
-    # read-out noise alone on a black frame is signal independent and clipped at 0 only
-    r0 = ck.replay(np.full((100, 100, 3), 100, np.uint8), _full_cover(0.0, 12.0))
-    assert (r0.data.astype(float) - 100).std() == pytest.approx(12.0, rel=0.05)
+    lin = DEC[r.data] - DEC[x]
+    for code, half in [(90, lin[:, :200]), (180, lin[:, 200:])]:
+        expected = math.sqrt(shot * DEC[code] + read)
+        assert half.std() == pytest.approx(expected, rel=0.06)
+        assert abs(half.mean()) < 0.1 * expected  # zero-mean noise (no clipping at these levels)
+
+
+def test_encoded_noise_is_strongest_in_the_shadows():
+    # encoded shot noise: sigma_enc ~ sqrt(a x + b) * d(sRGB)/dx, which falls with x
+    x = np.repeat(np.repeat(np.array([30, 80, 140, 220], np.uint8), 100)[None, :, None], 100, axis=0).repeat(3, axis=2)
+    r = ck.replay(x, _full_cover(0.005, 2e-5))
+    d = r.data.astype(float) - x
+    stds = [d[:, i * 100 : (i + 1) * 100].std() for i in range(4)]
+    assert stds == sorted(stds, reverse=True) and stds[0] > 1.5 * stds[3]  # 13.8 against 8.1 levels by hand
+
+
+def test_sampled_sensor_follows_the_brooks_iso_relation():
+    for seed in range(12):
+        p = ck.corrupt(camera_frame(1, 40, 60), MODE, K=20.0, seed=seed).params
+        assert SHOT[0] <= p["shot"] <= SHOT[1]
+        resid = math.log(p["read"]) - (READ_SLOPE * math.log(p["shot"]) + READ_INTERCEPT)
+        assert abs(resid) < 5 * READ_SPREAD
+
+
+def test_same_seed_higher_K_scales_the_same_noise():
+    x = camera_frame(3)
+    lo, hi = ck.corrupt(x, MODE, K=20.0, seed=5), ck.corrupt(x, MODE, K=40.0, seed=5)
+    assert np.all(hi.mask >= lo.mask - 1e-6) and hi.K > lo.K
+    da, db = lo.data.astype(int) - x, hi.data.astype(int) - x
+    both = (np.abs(da) >= 1) & (np.abs(db) >= 1)
+    assert both.sum() > 5000
+    assert np.mean(np.sign(da[both]) == np.sign(db[both])) >= 0.9
+
+
+def test_noise_does_not_depend_on_where_the_patches_are():
+    # two patch layouts that both cover the centre at full strength add the same noise there
+    x = np.full((120, 200, 3), 120, np.uint8)
+    small = {"x": 0.5, "y": 0.5, "a": 0.2, "b": 0.2, "angle": 0.0, "peak": 1.0}
+    a = ck.replay(x, _full_cover(0.01, 1e-4, demosaic=0.8, seed=3, blob=small))
+    b = ck.replay(x, _full_cover(0.01, 1e-4, demosaic=0.8, seed=3))
+    core = a.mask == 1.0
+    assert core.sum() > 2000
+    assert np.array_equal(a.data[core], b.data[core])
+
+
+def test_demosaicing_correlates_neighbouring_noise():
+    x = np.full((120, 200, 3), 120, np.uint8)
+
+    def neighbour_corr(demosaic):
+        d = DEC[ck.replay(x, _full_cover(0.01, 1e-4, demosaic=demosaic)).data] - DEC[x]
+        return np.corrcoef(d[:, :-1].ravel(), d[:, 1:].ravel())[0, 1]
+
+    assert abs(neighbour_corr(0.0)) < 0.05
+    assert neighbour_corr(0.8) > 0.4
 
 
 def test_patches_have_soft_edges_and_bounded_support():
@@ -58,9 +89,9 @@ def test_patches_have_soft_edges_and_bounded_support():
     m = r.mask
     assert N_PATCHES[0] <= len(r.params["blobs"]) <= N_PATCHES[1]
     assert (m == 0).mean() > 0.3  # local: most of the frame is untouched at K = 20
+    assert np.array_equal(r.data[m == 0], x[m == 0])
     edge = (m > 0) & (m < 0.5)
     assert edge.mean() > 0.02  # a soft fall-off, not a hard-edged cut-out
-    # the mask changes smoothly: neighbouring pixels differ little
     assert np.abs(np.diff(m, axis=1)).max() < 0.2
 
 
@@ -70,3 +101,12 @@ def test_zero_target_is_the_identity_and_tiny_frames_work():
     assert r.K == 0.0 and np.array_equal(r.data, x)
     r = ck.corrupt(camera_frame(1, 4, 4), MODE, K=30.0, seed=2)
     assert abs(r.K - 30.0) <= 0.25
+
+
+def test_bad_params_name_the_key():
+    p = dict(_full_cover(0.01, 1e-4), demosaic_sigma=-1.0)
+    with pytest.raises(ValueError, match=r"params\['demosaic_sigma'\]"):
+        ck.replay(camera_frame(0, 20, 20), p)
+    p = dict(_full_cover(0.01, 1e-4), blobs=[_full_cover(0, 0)["blobs"][0]] * (N_PATCHES[1] + 1))
+    with pytest.raises(ValueError, match=r"params\['blobs'\]"):
+        ck.replay(camera_frame(0, 20, 20), p)

@@ -1,67 +1,126 @@
-"""camera/local_occlusion: alpha-composited debris ellipses; M is exactly the alpha."""
+"""camera/local_occlusion: irregular mud splashes, opaque cores, scattering thin films, in linear light."""
 
+import cv2
 import numpy as np
+import pytest
 
 import corruptkit as ck
+from corruptkit.camera._ops import decode_lut
 from corruptkit.camera.local_occlusion import N_OCCLUDERS
 
 from _frames import camera_frame
 
 MODE = "camera/local_occlusion"
+DEC = decode_lut().ravel().astype(np.float64)
 
 
-def test_mask_is_the_alpha_of_the_composite():
-    # out = I (1 - M) + C with C independent of the scene: two scenes under the same debris differ
-    # by (I1 - I2)(1 - M), up to 8-bit rounding
-    x1, x2 = camera_frame(4), camera_frame(5)
-    r1 = ck.corrupt(x1, MODE, K=25.0, seed=3)
-    r2 = ck.replay(x2, r1.params)
-    assert np.array_equal(r1.mask, r2.mask)
-    lhs = r1.data.astype(float) - r2.data
-    rhs = (x1.astype(float) - x2) * (1.0 - r1.mask[..., None])
-    assert np.abs(lhs - rhs).max() <= 2.0 + 1e-6
-    assert np.abs(lhs - rhs).mean() < 0.5
-    assert N_OCCLUDERS[0] <= len(r1.params["blobs"]) <= N_OCCLUDERS[1]
+def _params(roughness=0.0, scatter=0.0, peak=1.0, scale=1.0, a=0.3, darkening=0.5, seed=1):
+    blob = {"x": 0.5, "y": 0.5, "a": a, "b": a, "angle": 0.0, "peak": peak, "roughness": roughness}
+    return {
+        "mode": MODE,
+        "blobs": [blob],
+        "scale": scale,
+        "color": [100.0, 80.0, 60.0],
+        "darkening": darkening,
+        "scatter": scatter,
+        "scatter_sigma": 0.01,
+        "noise_seed": seed,
+    }
 
 
 def test_opaque_core_hides_the_scene():
-    blob = {"x": 0.5, "y": 0.5, "a": 0.3, "b": 0.3, "angle": 0.0, "peak": 1.0, "color": [100.0, 80.0, 60.0], "darkening": 0.5}
-    p = {"mode": MODE, "blobs": [blob], "scale": 1.0, "noise_seed": 1}
+    p = _params()
     r_black = ck.replay(np.zeros((120, 120, 3), np.uint8), p)
     r_white = ck.replay(np.full((120, 120, 3), 255, np.uint8), p)
-    core = r_black.mask == 1.0
-    assert core.sum() > 500
-    assert np.array_equal(r_black.data[core], r_white.data[core])  # nothing of the scene left
-    # mud colour: red > green > blue in the core
-    c = r_black.data[core].mean(axis=0)
-    assert c[0] > c[1] > c[2]
+    assert np.array_equal(r_black.mask, r_white.mask)
+    lost = r_black.mask >= 0.995
+    assert lost.sum() > 500
+    assert np.array_equal(r_black.data[lost], r_white.data[lost])  # nothing of the scene left
+    c = r_black.data[lost].astype(float).mean(axis=0)
+    assert c[0] > c[1] > c[2]  # mud colour
+    assert np.all(r_black.data[lost] == r_black.data[lost][0])  # a defocused thick blot is flat
+
+
+def test_thin_film_is_an_alpha_blend_in_linear_light():
+    # without scattering, M = alpha and out = (1 - M) I + shade C in linear light: two scenes under the
+    # same film differ by (1 - M) (I1 - I2) in linear light
+    p = _params(peak=0.6)
+    x1, x2 = np.full((120, 120, 3), 200, np.uint8), np.full((120, 120, 3), 40, np.uint8)
+    r1, r2 = ck.replay(x1, p), ck.replay(x2, p)
+    sel = (r1.mask > 0.05) & (r1.mask < 0.55)
+    lhs = DEC[r1.data[sel]] - DEC[r2.data[sel]]
+    rhs = (1.0 - r1.mask[sel][:, None]) * (DEC[200] - DEC[40])
+    assert np.abs(lhs - rhs).max() < 0.01
+
+
+def test_scattering_blurs_and_veils_the_scene_behind_a_thin_film():
+    x = ((np.indices((160, 160)).sum(axis=0) // 2) % 2 * 200 + 20).astype(np.uint8)[..., None].repeat(3, axis=2)
+    sharp = ck.replay(x, _params(peak=0.6, scatter=0.0))
+    soiled = ck.replay(x, _params(peak=0.6, scatter=0.9))
+    film = (sharp.mask > 0.3) & (sharp.mask < 0.6)
+    assert film.sum() > 800
+
+    def contrast(img):
+        return np.abs(cv2.Laplacian(img[..., 1].astype(np.float64), cv2.CV_64F))[film].mean()
+
+    assert contrast(soiled.data) < 0.8 * contrast(sharp.data)
+    # the scattered light is the scene's own: the mean brightness of the film stays close
+    assert abs(DEC[soiled.data[film]].mean() - DEC[sharp.data[film]].mean()) < 0.03
+    # and M counts the scattered share as lost: more mask for the same film
+    assert soiled.mask[film].mean() > sharp.mask[film].mean()
 
 
 def test_rim_is_darker_than_the_core():
-    blob = {"x": 0.5, "y": 0.5, "a": 0.3, "b": 0.3, "angle": 0.0, "peak": 1.0, "color": [100.0, 80.0, 60.0], "darkening": 0.5}
-    r = ck.replay(np.zeros((240, 240, 3), np.uint8), {"mode": MODE, "blobs": [blob], "scale": 1.0, "noise_seed": 2})
+    r = ck.replay(np.zeros((240, 240, 3), np.uint8), _params(darkening=0.5))
     m = r.mask
-    colour = r.data.astype(float).mean(axis=2) / np.maximum(m, 1e-6)  # un-premultiplied debris colour
-    core, rim = m > 0.99, (m > 0.35) & (m < 0.65)
+    colour = DEC[r.data].mean(axis=2) / np.maximum(m, 1e-6)  # un-premultiplied debris colour
+    core, rim = m >= 0.995, (m > 0.35) & (m < 0.65)
     assert rim.sum() > 200
     assert colour[rim].mean() < 0.8 * colour[core].mean()
 
 
-def test_outside_the_debris_is_untouched_and_local():
+def test_outlines_are_irregular_and_the_grain_is_resolution_independent():
+    def outline(h, w, roughness):
+        m = ck.replay(np.zeros((h, w, 3), np.uint8), _params(roughness=roughness, a=0.15, seed=4)).mask
+        return (m > 0.5).astype(np.uint8)
+
+    smooth, rough = outline(200, 400, 0.0), outline(200, 400, 0.5)
+
+    def roundness(b):
+        contours, _ = cv2.findContours(b, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        c = max(contours, key=cv2.contourArea)
+        return 4 * np.pi * cv2.contourArea(c) / cv2.arcLength(c, True) ** 2
+
+    assert roundness(smooth) > 0.85 and roundness(rough) < 0.85 * roundness(smooth)  # 0.89 and 0.30 measured
+    # the same splash at twice the resolution: the same outline (noise grain is a fraction of the axis)
+    big = cv2.resize(outline(400, 800, 0.5), (400, 200), interpolation=cv2.INTER_AREA)
+    assert (big != rough).mean() < 0.01
+
+
+def test_same_seed_higher_K_grows_the_same_splashes():
     x = camera_frame(6)
-    r = ck.corrupt(x, MODE, K=10.0, seed=8)
-    assert (r.mask == 0).mean() > 0.6
-    assert np.array_equal(r.data[r.mask == 0], x[r.mask == 0])
+    lo, hi = ck.corrupt(x, MODE, K=10.0, seed=8), ck.corrupt(x, MODE, K=30.0, seed=8)
+    assert [b["x"] for b in lo.params["blobs"]] == [b["x"] for b in hi.params["blobs"]]
+    assert np.all(hi.mask >= lo.mask - 1e-6)
+    assert (lo.mask == 0).mean() > 0.6
+    assert np.array_equal(lo.data[lo.mask == 0], x[lo.mask == 0])
+    assert N_OCCLUDERS[0] <= len(lo.params["blobs"]) <= N_OCCLUDERS[1]
 
 
-def test_unreachable_target_on_a_tiny_frame_states_the_range():
-    # alphas below 1 can never hide a 4 x 4 frame completely: K = 100 is out of reach for most draws
-    raised = 0
+def test_unreachable_target_states_the_range():
+    # a film of peak alpha 0.8 can never hide the whole frame
+    p = _params(peak=0.8, scale=6.0, a=1.0)
+    assert ck.replay(np.zeros((8, 8, 3), np.uint8), p).mask.max() < 0.99
     for seed in range(10):
         try:
             r = ck.corrupt(camera_frame(0, 4, 4), MODE, K=100.0, seed=seed)
             assert abs(r.K - 100.0) <= 0.25
         except ck.SeverityError as e:
-            raised += 1
             assert e.feasible[1] < 100.0 and "feasible range is 0.00-" in str(e) and "\n" not in str(e)
-    assert raised >= 5
+
+
+def test_bad_params_name_the_key():
+    with pytest.raises(ValueError, match=r"params\['scatter'\]"):
+        ck.replay(camera_frame(0, 20, 20), dict(_params(), scatter=2.0))
+    with pytest.raises(ValueError, match=r"params\['color'\]"):
+        ck.replay(camera_frame(0, 20, 20), dict(_params(), color=[1.0, 2.0]))
