@@ -99,9 +99,12 @@ def _shade(lay: Layout, mesh: Mesh, prim: np.ndarray, hit: np.ndarray, n: np.nda
     """Linear RGB radiance of the hit points (albedo x (sky + sun) x texture + emission)."""
     albedo = mesh.albedo[prim]
     cls = mesh.cam_class[prim]
-    tex = 0.8 + 0.2 * _hash(hit, 0.6) * (0.6 + 0.4 * _hash(hit, 0.07))
     road = cls == 0
+    tex = np.empty(hit.shape[0], np.float32)
     tex[road] = 0.82 + 0.3 * _hash(hit[road], 0.04)
+    rest = ~road  # the two-scale grain of every other surface (road pixels never need it)
+    hr = hit[rest]
+    tex[rest] = 0.8 + 0.2 * _hash(hr, 0.6) * (0.6 + 0.4 * _hash(hr, 0.07))
     facade = (cls == 3) & (np.abs(n[:, 2]) < 0.5)
     if facade.any():
         hp, nf = hit[facade], n[facade]
@@ -150,6 +153,17 @@ def _cast(scene: Any, origins: np.ndarray, dirs: np.ndarray, threads: int) -> tu
     rays[:, 3:] = dirs
     out = scene.cast_rays(o3d.core.Tensor(rays), nthreads=threads)
     return out["t_hit"].numpy(), out["primitive_ids"].numpy(), out["primitive_normals"].numpy()
+
+
+def _occluded(scene: Any, origins: np.ndarray, direction: np.ndarray, threads: int) -> np.ndarray:
+    """Whether each ray from ``origins`` along ``direction`` hits anything (any hit, not the nearest:
+    Embree stops at the first triangle, so shadow rays cost about half a nearest-hit cast)."""
+    import open3d as o3d
+
+    rays = np.empty((origins.shape[0], 6), np.float32)
+    rays[:, :3] = origins
+    rays[:, 3:] = direction
+    return scene.test_occlusions(o3d.core.Tensor(rays), nthreads=threads).numpy().astype(bool)
 
 
 def _bev_seg(lay: Layout, R: np.ndarray, o: np.ndarray, t: float) -> np.ndarray:
@@ -250,12 +264,14 @@ def render(seed: int, *, frame: int = 0, step_m: float = 2.0, camera_size: tuple
     if shadows:  # only surfaces facing the sun can be shadowed
         sun = lay.sun.astype(np.float32)
         front = np.flatnonzero(n[:, 0] * sun[0] + n[:, 1] * sun[1] + n[:, 2] * sun[2] > 0)
-        ts, _, _ = _cast(scene, pts[front] + n[front] * np.float32(0.02), np.broadcast_to(sun, (front.shape[0], 3)), threads)
-        lit[front[np.isfinite(ts)]] = 0.0
+        lit[front[_occluded(scene, pts[front] + n[front] * np.float32(0.02), sun, threads)]] = 0.0
     rgb = np.empty((h * w, 3), np.float32)
-    rgb[:] = _sky(lay, cdirs)
+    sky = np.isinf(depth)
+    rgb[sky] = _sky(lay, cdirs[sky])
     rgb[hit] = _shade(lay, mesh, prim_h, pts, n, lit)
-    img = _GAMMA[np.clip(rgb * 1023.0, 0, 1023).astype(np.int16)].reshape(h, w, 3)
+    rgb *= np.float32(1023.0)
+    np.clip(rgb, 0, 1023, out=rgb)
+    img = _GAMMA.take(rgb.astype(np.int16)).reshape(h, w, 3)
     img += 2.0 * normal_field8((h, w, 3), int(rng.integers(2**62)))
     image = np.clip(img + 0.5, 0, 255).astype(np.uint8)
     sem = np.full(h * w, 6, np.uint8)
