@@ -144,14 +144,14 @@ def directional_blur(linear: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     """Convolve a float32 (H, W, 3) frame with ``kernel`` (reflect-101 borders), as direct taps.
 
     The kernel is cropped to its non-zero taps first (a line's bounding box, not the square), so most
-    kernels run as one ``cv2.filter2D`` call. Returns a float32 (H, W, 3) array (a scratch array
-    when the kernel needs several pieces)."""
+    kernels run as one ``cv2.filter2D`` call. Returns a float32 (H, W, 3) scratch array."""
     rows, cols = np.nonzero(kernel)
     r_lo, r_hi, c_lo, c_hi = rows.min(), rows.max(), cols.min(), cols.max()
     R = kernel.shape[0] // 2
     if (r_hi - r_lo + 1) * (c_hi - c_lo + 1) < _DFT_AREA:
         crop = np.ascontiguousarray(kernel[r_lo : r_hi + 1, c_lo : c_hi + 1])
-        return cv2.filter2D(linear, -1, crop, anchor=(int(R - c_lo), int(R - r_lo)), borderType=cv2.BORDER_REFLECT_101)
+        out = scratch("blur.acc", linear.shape, np.float32)
+        return cv2.filter2D(linear, -1, crop, dst=out, anchor=(int(R - c_lo), int(R - r_lo)), borderType=cv2.BORDER_REFLECT_101)
     H, W, _ = linear.shape
     padded = cv2.copyMakeBorder(linear, R, R, R, R, cv2.BORDER_REFLECT_101, dst=scratch("blur.pad", (H + 2 * R, W + 2 * R, 3), np.float32))
     part = scratch("blur.part", padded.shape, np.float32)
@@ -169,7 +169,7 @@ def directional_blur(linear: np.ndarray, kernel: np.ndarray) -> np.ndarray:
 
 
 def radial_blur(linear: np.ndarray, zoom: float, vp: tuple[float, float]) -> np.ndarray:
-    """Average of magnified copies of a float32 (H, W, 3) frame about ``vp`` (pixels).
+    """Average of magnified copies of a float32 (H, W, 3) frame about ``vp`` (pixels); a scratch array.
 
     The copies' scales form a geometric series from ``(1 + zoom) ** -0.5`` to ``(1 + zoom) ** 0.5``;
     2 ** n of them (n <= 4, about one per pixel of streak at the frame's edge), built by doubling:
@@ -179,19 +179,23 @@ def radial_blur(linear: np.ndarray, zoom: float, vp: tuple[float, float]) -> np.
     n = min(_RADIAL_STEPS, max(1, math.ceil(math.log2(max(zoom * r_max, 2.0)))))
     step = (1.0 + zoom) ** (1.0 / (2**n - 1)) if zoom > 0 else 1.0
 
-    def warp(img: np.ndarray, scale: float) -> np.ndarray:
+    acc = scratch("blur.radial.acc", linear.shape, np.float32)
+    tmp = scratch("blur.radial.tmp", linear.shape, np.float32)
+
+    def warp(img: np.ndarray, scale: float, dst: np.ndarray) -> np.ndarray:
         A = np.array([[scale, 0.0, (1.0 - scale) * vp[0]], [0.0, scale, (1.0 - scale) * vp[1]]])
         # inverse map: dst(p) = img(vp + (p - vp) * scale), i.e. img magnified by 1 / scale
-        return cv2.warpAffine(img, A, (W, H), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+        flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+        return cv2.warpAffine(img, A, (W, H), dst=dst, flags=flags, borderMode=cv2.BORDER_REPLICATE)
 
     # first step: the two ends of the centred span, so the series stays centred on scale 1
     first = (1.0 + zoom) ** -0.5
-    out = warp(linear, 1.0 / first)
-    out = cv2.addWeighted(out, 0.5, warp(linear, 1.0 / (first * step)), 0.5, 0.0)
+    warp(linear, 1.0 / first, acc)
+    cv2.addWeighted(acc, 0.5, warp(linear, 1.0 / (first * step), tmp), 0.5, 0.0, dst=acc)
     for j in range(1, n):
         span = step ** (2**j)
-        out = cv2.addWeighted(out, 0.5, warp(out, 1.0 / span), 0.5, 0.0)
-    return out
+        cv2.addWeighted(acc, 0.5, warp(acc, 1.0 / span, tmp), 0.5, 0.0, dst=acc)
+    return acc
 
 
 @register_mode("camera/motion_blur")
