@@ -58,10 +58,8 @@ def test_albumentations_K_range_p_and_errors():
         Corrupt("local_noise", level=7)
 
 
-torch = pytest.importorskip("torch")
-
-
 def test_corrupt_batch_uint8_and_float():
+    torch = pytest.importorskip("torch")
     from corruptkit.torch import corrupt_batch
     from corruptkit.torch.transforms import item_seeds
 
@@ -92,6 +90,7 @@ def test_corrupt_batch_uint8_and_float():
 
 
 def test_corrupt_module_reproducible_without_torchvision():
+    torch = pytest.importorskip("torch")
     from corruptkit.torch import Corrupt
 
     x = torch.from_numpy(camera_frame(5, 48, 80).transpose(2, 0, 1).copy())
@@ -106,3 +105,32 @@ def test_corrupt_module_reproducible_without_torchvision():
     plain = Corrupt("camera/color_shift", level=1)(x.unsqueeze(0))
     assert plain.shape == (1, *x.shape)
     assert "motion_blur" in repr(a)
+
+
+def test_readme_pipeline_block_runs():
+    pytest.importorskip("albumentations")
+    torch = pytest.importorskip("torch")
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = text.split("**Inside a training or test pipeline**", 1)[1]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    img = camera_frame(6, 160, 256)
+    scope = {"image": img, "images": torch.from_numpy(np.stack([img, img]).transpose(0, 3, 1, 2).copy())}
+    exec(compile(code, "README.md", "exec"), scope)
+    out, r = scope["out"], scope["r"]
+    assert out["image"].shape == (128, 128, 3) and out["corruption_mask"].shape == (128, 128)
+    assert r.mask.shape == (2, 160, 256) and r.K.shape == (2,)
+    image_out, mask_out = scope["t"](scope["images"][0])
+    assert mask_out.shape == (160, 256)
+
+
+def test_missing_albumentations_names_the_extra(monkeypatch):
+    import importlib
+    import sys
+
+    monkeypatch.setitem(sys.modules, "albumentations", None)  # as if not installed
+    monkeypatch.delitem(sys.modules, "corruptkit.adapters.albumentations", raising=False)
+    with pytest.raises(ImportError, match=r"corruptkit\[albumentations\]"):
+        importlib.import_module("corruptkit.adapters.albumentations")
+    monkeypatch.delitem(sys.modules, "corruptkit.adapters.albumentations", raising=False)
