@@ -146,6 +146,10 @@ def test_unreachable_targets_are_counted_and_listed(tmp_path, monkeypatch):
     assert not (out / "camera" / "local_occlusion" / "5").exists()
     assert len((out / "camera" / "local_occlusion" / "1" / "params.jsonl").read_text().splitlines()) == 2
     assert verify_export(out)["ok"]
+    res = CliRunner().invoke(main, ["export", "--source", "synthetic", "--out", str(tmp_path / "u2"), "--n", "2", "--levels", "1,5",
+                                    "--modes", "camera/local_occlusion", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert "2 unreachable targets" in res.stderr and "camera/local_occlusion level 5: 2 frames: seed0-f0000, seed0-f0001" in res.stderr
 
 
 def test_cli_export_and_errors(tmp_path, monkeypatch):

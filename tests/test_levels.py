@@ -127,3 +127,15 @@ def test_render_level(tmp_path):
     assert rec["level"] == 2 and rec["K_target"] == ck.get_mode("camera/ghosting").spec.levels[1]
     res = CliRunner().invoke(main, ["render", "--mode", "camera/ghosting", "--level", "2", "--K", "0.3", "--out", str(tmp_path)])
     assert res.exit_code == 2 and "not both" in res.output
+
+
+def test_readme_levels_table_matches_the_catalog():
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = text.split("### Benchmark levels", 1)[1].split("**Level-stable draws.**", 1)[0]
+    rows = {line.split("|")[1].strip().strip("`"): line for line in section.splitlines() if line.startswith("| `")}
+    assert set(rows) == set(MODES)
+    for mode, line in rows.items():
+        cells = [c.strip() for c in line.split("|")[2:7]]
+        assert [float(c) for c in cells] == list(ck.get_mode(mode).spec.levels), mode
