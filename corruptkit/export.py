@@ -28,6 +28,7 @@ A level a frame cannot reach (e.g. a ceiling of the mode on that frame) writes n
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import multiprocessing as mp
@@ -35,6 +36,7 @@ import os
 import re
 import shutil
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -60,6 +62,7 @@ __all__ = [
 MANIFEST = "manifest.json"
 FORMAT = "corruptkit-export/1"
 WORK = ".export-work"
+LOCK = ".export.lock"
 _SAFE_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
@@ -347,16 +350,41 @@ def export(
         {"frame_id", "mode", "level", "feasible"}), left_out, frames_per_s.
 
     Raises:
-        ValueError: ``out`` holds a different export, the source is empty, or a frame id is unsafe.
+        ValueError: ``out`` holds a different export (or another export is writing to it), the
+            source is empty, or a frame id is unsafe.
     """
-    import time
-
-    from corruptkit.shards.progress import Progress
-
     for lv in config.levels:
         check_level(lv, "levels")
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
+    with _locked(root):
+        return _export(config, root, workers=workers, progress=progress, left_out=left_out)
+
+
+@contextlib.contextmanager
+def _locked(root: Path) -> Iterator[None]:
+    """An exclusive lock on ``root`` for the run, so two exports never write one folder at once."""
+    f = open(root / LOCK, "a")
+    try:
+        try:
+            import fcntl
+
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except ImportError:  # no flock on this platform: run without the guard
+            pass
+        except OSError:
+            raise ValueError(f"another corruptkit export is writing to {root}; wait for it or use another --out") from None
+        yield
+        (root / LOCK).unlink(missing_ok=True)  # a finished run leaves no lock behind (a killed one may)
+    finally:
+        f.close()
+
+
+def _export(config: ExportConfig, root: Path, *, workers: int, progress: bool, left_out: list[dict[str, str]] | None) -> dict[str, Any]:
+    import time
+
+    from corruptkit.shards.progress import Progress
+
     cfg = config.to_dict()
     here = versions()
     manifest_path = root / MANIFEST
@@ -375,7 +403,7 @@ def export(
             diff = [f"{k}: {old.get('config', {}).get(k)!r} there, {cfg[k]!r} now" for k in cfg if old.get("config", {}).get(k) != cfg[k]]
             diff += [f"{k} {old.get('versions', {}).get(k)} there, {here[k]} now" for k in here if old.get("versions", {}).get(k) != here[k]]
             raise ValueError(f"{root} holds an unfinished export of another config ({'; '.join(diff)}); rerun that command or use another --out")
-    elif any(p.name != WORK for p in root.iterdir()):
+    elif any(p.name not in (WORK, LOCK) for p in root.iterdir()):
         raise ValueError(f"{root} is not empty and holds no export; use an empty or new --out")
     else:
         atomic_write(cfg_path, json.dumps(state, sort_keys=True).encode())

@@ -108,8 +108,20 @@ def test_same_bytes_for_any_workers_and_after_a_kill(exported, tmp_path, monkeyp
     assert s["resumed"] == 1 and s["written_now"] == 1
     assert _tree(killed) == reference
     assert export(CONFIG, killed, progress=False)["written_now"] == 0  # finished: nothing to do
+    assert not (killed / ".export.lock").exists()
     with pytest.raises(ValueError, match="another config"):
         export(ExportConfig(**{**CONFIG.to_dict(), "seed": 12, "modes": MODES, "levels": (1, 4)}), killed, progress=False)
+
+
+def test_two_exports_never_share_a_folder(tmp_path):
+    import fcntl
+
+    out = tmp_path / "busy"
+    out.mkdir()
+    with open(out / ".export.lock", "a") as f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)  # a running export holds it
+        with pytest.raises(ValueError, match="another corruptkit export"):
+            export(CONFIG, out, progress=False)
 
 
 def test_verify_finds_damage(exported, tmp_path):
