@@ -109,11 +109,11 @@ def test_known_ground_z_is_used_recorded_and_replayed():
         ck.replay(pts, {**ck.corrupt(pts, "lidar/range_dropout", K=30.0, seed=0).params, "ground_z": None})
 
 
-def test_encode_rows_is_encode_bev():
+def test_encode_cells_is_encode_bev():
     pts = np.concatenate([point_cloud(5), point_cloud(6, 500) * np.float32([1, 1, 1, 0])])  # zero-intensity rows too
     for cloud in (pts, pts[:0], pts[pts[:, 0] < 0]):
         bev, occ = encode_bev(cloud, ground_z=-1.73)
-        bev2, occ2 = _points.encode_rows(cloud, _points.cell_rows(cloud), -1.73)
+        bev2, occ2 = _points.encode_cells(cloud, _points.cells_of(cloud), -1.73)
         assert bev.tobytes() == bev2.tobytes() and np.array_equal(occ, occ2)
 
 
@@ -121,9 +121,10 @@ def test_keep_points_couples_cells_to_one_uniform():
     rng = np.random.default_rng(0)
     rows = rng.integers(0, 2001, 50_000).astype(np.intp)  # ~25 returns a cell, some outside
     rows[rows == 2000] = _points.OUTSIDE
-    p = rng.uniform(0.5, 1.0, rows.size).astype(np.float32)
-    keep = _points.keep_points(p, rows, [1, 1], [1, 2])
     inside = rows != _points.OUTSIDE
+    cells = _points.Cells(inside, np.flatnonzero(inside), rows[inside])
+    p = rng.uniform(0.5, 1.0, rows.size).astype(np.float32)
+    keep = _points.keep_points(p, cells, [1, 1], [1, 2])
     assert abs((~keep).mean() - p.mean()) < 0.01, "marginals stay p_j"
     prod = np.ones(65536, np.float32)
     np.multiply.at(prod, rows[inside], p[inside])

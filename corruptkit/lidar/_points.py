@@ -24,12 +24,13 @@ per-cell uniform (``u_c < P_c``), so on the same params they lose nearly the sam
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from corruptkit._kernels import scratch
 from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, PX_PER_M, check_points, estimate_ground_z, occupancy_of
+from corruptkit.lidar._grid import grid
 from corruptkit.lidar._returns import Appearance, false_points
 from corruptkit.rng import make_rng
 
@@ -38,8 +39,10 @@ __all__ = [
     "uniform16",
     "finish",
     "checked_points",
+    "Cells",
+    "cells_of",
     "cell_rows",
-    "encode_rows",
+    "encode_cells",
     "expected_returns",
     "estimate_returns_10m",
     "keep_points",
@@ -108,54 +111,80 @@ def uniform16(n: int, seed: Any) -> np.ndarray:
     return raw.view(np.uint16)[:n]
 
 
-def cell_rows(points: np.ndarray) -> np.ndarray:
-    """Flat BEV cell (row * 256 + col) of every point, intp (N,); :data:`OUTSIDE` (65536, a spare
-    bin one past the grid) for points outside the grid.
+class Cells(NamedTuple):
+    """Where a cloud's points fall on the grid (:func:`cells_of`).
 
-    The encoder's cell arithmetic (:func:`corruptkit.datasets.bev.encode_bev`: row = 255 - floor(8 x),
-    col = floor(128 - 8 y), exact in float32), done once per call so a mode can both decide per cell
-    and encode its result (:func:`encode_rows`) without binning the cloud twice.
+    Attributes:
+        inside: bool (N,), the point lies in the grid.
+        ins: intp (m,), the rows of the in-grid points, ascending.
+        flat: intp (m,), their flat cells (row * 256 + col).
     """
+
+    inside: np.ndarray
+    ins: np.ndarray
+    flat: np.ndarray
+
+    def rows(self) -> np.ndarray:
+        """The flat cell of every point, intp (N,), :data:`OUTSIDE` outside the grid."""
+        rows = np.full(self.inside.shape[0], OUTSIDE, np.intp)
+        rows[self.ins] = self.flat
+        return rows
+
+
+def cells_of(points: np.ndarray) -> Cells:
+    """The BEV cells of a cloud's points (:class:`Cells`), with the encoder's arithmetic
+    (:func:`corruptkit.datasets.bev.encode_bev`: row = 255 - floor(8 x), col = floor(128 - 8 y), exact
+    in float32), computed once per call so a mode can both decide per cell and encode its result
+    (:func:`finish`) without binning the cloud twice."""
     n = points.shape[0]
     v = np.multiply(points[:, 0], np.float32(PX_PER_M), out=scratch("points.v", (n,), np.float32))
     u = np.multiply(points[:, 1], np.float32(-PX_PER_M), out=scratch("points.u", (n,), np.float32))
     u += np.float32(GRID_SIZE // 2)
-    inside = np.greater_equal(v, 0, out=scratch("points.inside", (n,), np.bool_))
+    inside = np.greater_equal(v, 0)
     test = scratch("points.test", (n,), np.bool_)
     inside &= np.less(v, GRID_SIZE, out=test)
     inside &= np.greater_equal(u, 0, out=test)
     inside &= np.less(u, GRID_SIZE, out=test)
-    np.trunc(v, out=v)
-    np.trunc(u, out=u)
-    v *= np.float32(-GRID_SIZE)
-    v += u
-    v += np.float32((GRID_SIZE - 1) * GRID_SIZE)
-    np.copyto(v, np.float32(OUTSIDE), where=~inside)
-    rows = np.empty(n, np.intp)
-    np.copyto(rows, v, casting="unsafe")
-    return rows
+    ins = np.flatnonzero(inside)
+    m = ins.size
+    row = np.trunc(np.take(v, ins, out=scratch("points.vk", (m,), np.float32), mode="clip"), out=scratch("points.vk", (m,), np.float32))
+    col = np.trunc(np.take(u, ins, out=scratch("points.uk", (m,), np.float32), mode="clip"), out=scratch("points.uk", (m,), np.float32))
+    row *= np.float32(-GRID_SIZE)
+    row += col
+    row += np.float32((GRID_SIZE - 1) * GRID_SIZE)
+    flat = np.empty(m, np.intp)
+    np.copyto(flat, row, casting="unsafe")
+    return Cells(inside, ins, flat)
 
 
-def encode_rows(data: np.ndarray, rows: np.ndarray, ground_z: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`corruptkit.datasets.bev.encode_bev` of ``data`` (checked, float32 (N', C)) whose flat
-    cells ``rows`` (intp (N',), :data:`OUTSIDE` outside) are already known: bit-identical output (the
-    same float32 heights, float64 intensity sums accumulated in row order), without the binning."""
+def cell_rows(points: np.ndarray) -> np.ndarray:
+    """Flat BEV cell of every point, intp (N,); :data:`OUTSIDE` (65536, a spare bin one past the
+    grid) for points outside it (``cells_of(points).rows()``)."""
+    return cells_of(points).rows()
+
+
+def _encode(flat: np.ndarray, h: np.ndarray, i: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The BEV of in-grid returns given as flat cells, heights above ground (float32, clamped here
+    to >= 0, in place) and intensities (float32), in the encoder's order: max height, mean
+    intensity from float64 sums in input order (bit-identical to :func:`encode_bev`)."""
     bev = np.zeros((2, _N_CELLS), np.float32)
-    inside = np.flatnonzero(rows != OUTSIDE)
-    m = inside.size
-    if m == 0:
-        return bev.reshape(2, GRID_SIZE, GRID_SIZE), np.zeros((GRID_SIZE, GRID_SIZE), bool)
-    flat = np.take(rows, inside, out=scratch("points.flat", (m,), np.intp), mode="clip")
-    h = np.take(data[:, 2], inside, out=scratch("points.h", (m,), np.float32), mode="clip")
-    h -= np.float32(ground_z)
     np.maximum(h, np.float32(0.0), out=h)
     np.maximum.at(bev[0], flat, h)
-    w = scratch("points.w", (m,), np.float64)
-    np.copyto(w, np.take(data[:, 3], inside, out=scratch("points.i", (m,), np.float32), mode="clip"))
+    w = scratch("points.w", (i.size,), np.float64)
+    np.copyto(w, i)
     counts = np.bincount(flat, minlength=_N_CELLS)
     sums = np.bincount(flat, weights=w, minlength=_N_CELLS)
     np.divide(sums, np.maximum(counts, 1), out=bev[1], casting="unsafe")
     return bev.reshape(2, GRID_SIZE, GRID_SIZE), (counts > 0).reshape(GRID_SIZE, GRID_SIZE)
+
+
+def encode_cells(points: np.ndarray, cells: Cells, ground_z: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`corruptkit.datasets.bev.encode_bev` of a checked cloud whose :class:`Cells` are known:
+    bit-identical output without binning the cloud again."""
+    m = cells.ins.size
+    h = np.take(points[:, 2], cells.ins, out=scratch("points.h", (m,), np.float32), mode="clip")
+    h -= np.float32(ground_z)
+    return _encode(cells.flat, h, np.take(points[:, 3], cells.ins, out=scratch("points.i", (m,), np.float32), mode="clip"))
 
 
 def expected_returns(r: np.ndarray, returns_10m: float) -> np.ndarray:
@@ -177,15 +206,15 @@ def estimate_returns_10m(points: np.ndarray) -> float:
     band = np.flatnonzero((d2 > np.float32(36.0)) & (d2 < np.float32(196.0)) & (points[:, 0] >= 0))
     if band.size == 0:
         return RETURNS_10M
-    counts = np.bincount(cell_rows(np.take(points, band, axis=0)), minlength=_N_CELLS + 1)
-    occ = np.flatnonzero(counts[:_N_CELLS])
+    counts = np.bincount(cells_of(np.take(points, band, axis=0)).flat, minlength=_N_CELLS)
+    occ = np.flatnonzero(counts)
     rows, cols = np.divmod(occ, GRID_SIZE)
     dist = np.hypot(GRID_SIZE - 0.5 - rows, GRID_SIZE // 2 - 0.5 - cols) / PX_PER_M
     est = float(np.mean(counts[occ] * dist / 10.0))
     return float(min(max(est, RETURNS_10M_RANGE[0]), RETURNS_10M_RANGE[1]))
 
 
-def keep_points(p: np.ndarray | float, rows: np.ndarray, cell_seed: Any, point_seed: Any) -> np.ndarray:
+def keep_points(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed: Any) -> np.ndarray:
     """Which returns survive when each return j is lost with probability ``p[j]``, bool (N,).
 
     Per cell c, the probability that all its returns are lost is ``P_c = prod_j p_j``; the cell is
@@ -199,18 +228,17 @@ def keep_points(p: np.ndarray | float, rows: np.ndarray, cell_seed: Any, point_s
 
     Args:
         p: float32 (N,) loss probability of each return, in [0, 1], or one probability for all.
-        rows: intp (N,) flat cell of each return, :data:`OUTSIDE` outside the grid (:func:`cell_rows`).
+        cells: where the returns fall on the grid (:func:`cells_of`).
     """
-    n = rows.shape[0]
+    n = cells.inside.shape[0]
     scalar = np.ndim(p) == 0
     u = uniform16(n, point_seed)
     # outside the grid: plain independent loss
     lost = u < (np.float32(p) * np.float32(65536.0) if scalar else np.multiply(p, np.float32(65536.0), out=scratch("points.t", (n,), np.float32)))
-    ins = np.flatnonzero(rows != OUTSIDE)
+    ins, f = cells.ins, cells.flat
     m = ins.size
     if m == 0:
         return ~lost
-    f = np.take(rows, ins, out=scratch("points.kf", (m,), np.intp), mode="clip")
     if scalar:  # one probability: P_c = p ** count, the conditional one per cell
         prod = np.power(np.float32(p), np.bincount(f, minlength=_N_CELLS).astype(np.float32))
         cond_cell = (np.float32(p) - prod) / np.maximum(np.float32(1.0) - prod, np.float32(1e-30))
@@ -246,21 +274,28 @@ def keep_points(p: np.ndarray | float, rows: np.ndarray, cell_seed: Any, point_s
     return ~lost
 
 
-def lose_cells(bev: np.ndarray, p: float | np.ndarray, n: np.ndarray, seed: Any) -> np.ndarray:
+def lose_cells(bev: np.ndarray, occ: np.ndarray, p: float | np.ndarray, returns_10m: float, seed: Any) -> np.ndarray:
     """The BEV form of losing returns (the emulation of :func:`keep_points`): a copy of ``bev``
     with each occupied cell emptied when its uniform ``u_c`` falls below ``E[p ** N]``.
 
-    ``p`` is the loss probability of one of the cell's returns (a scalar or a (256, 256) map) and
-    ``N`` the number of returns the cell holds, which a BEV does not record: it is taken as geometric
-    with mean ``n`` ((256, 256), :func:`expected_returns`), the law of a surface crossed by a random
-    stretch of a scan line (real scans: the share of single-return cells is ~1 / mean), so
+    Args:
+        bev: float32 (2, 256, 256).
+        occ: flat indices of its occupied cells.
+        p: the loss probability of one of a cell's returns: a scalar or one per ``occ`` cell.
+        returns_10m: the sensor's returns per occupied cell at 10 m (:func:`expected_returns`).
+        seed: the per-cell uniforms' stream (the one :func:`keep_points` reads as ``cell_seed``).
+
+    ``N``, the number of returns a cell holds, is not recorded by a BEV: it is taken as geometric with
+    mean ``n(r)`` (:func:`expected_returns`), the law of a surface crossed by a random stretch of a
+    scan line (real scans: the share of single-return cells is ~1 / mean), so
     ``E[p ** N] = p / (n (1 - p) + p)``.
     """
     out = bev.copy()
-    occ = np.flatnonzero(occupancy_of(bev))
-    p_occ = np.full(occ.size, p, np.float32) if np.isscalar(p) else np.asarray(p, np.float32).ravel()[occ]
-    denom = n.ravel()[occ] * (np.float32(1.0) - p_occ) + p_occ
-    P = np.divide(p_occ, denom, out=np.zeros_like(p_occ), where=denom > 0)
+    p_occ = np.full(occ.size, p, np.float32) if np.ndim(p) == 0 else np.asarray(p, np.float32)
+    n = expected_returns(grid().r_flat[occ], returns_10m)
+    n *= np.float32(1.0) - p_occ
+    n += p_occ
+    P = np.divide(p_occ, n, out=np.zeros_like(p_occ), where=n > 0)
     u = uniform16(_N_CELLS, seed)[occ]
     out.reshape(2, -1)[:, occ[u < P * np.float32(65536.0)]] = 0.0
     return out
@@ -305,9 +340,9 @@ def finish(
     ground_z: float,
     mask: np.ndarray,
     *,
-    rows: np.ndarray | None = None,
+    cells: Cells | None = None,
     fake: np.ndarray | None = None,
-    edit: Callable[[np.ndarray, np.ndarray], None] | None = None,
+    scale: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """Assemble a point-level result.
 
@@ -321,21 +356,20 @@ def finish(
         look_seed, look: seed and appearance of the false returns.
         ground_z: ground plane z used for the false returns' height and for the encoding.
         mask: the (256, 256) float32 grid mask.
-        rows: the flat cell of every input point (:func:`cell_rows`) when the mode has it already;
-            the encoding then reuses it instead of binning the cloud again.
+        cells: the input points' :class:`Cells` when the mode has them already; the encoding of the
+            kept points then reuses them instead of binning the cloud again.
         fake: the false returns as points (n, C), when the mode built them itself (e.g. on beams,
             :func:`beam_heights`); by default :func:`corruptkit.lidar._returns.false_points` of
             ``false_cells``.
-        edit: ``edit(kept_idx, kept_rows)`` changes the kept rows in place (e.g. attenuated
-            intensity); x and y must stay.
+        scale: float32 (N,) factors on the kept points' intensity (e.g. the fog's attenuation).
 
     Raises:
         ValueError: ``ground_z`` not finite in float32.
     """
     if not np.isfinite(np.float32(ground_z)):
         raise ValueError(f"params['ground_z'] must be a finite number (z of the ground in the sensor frame); got {ground_z!r}")
-    if rows is None:
-        rows = cell_rows(points)
+    if cells is None:
+        cells = cells_of(points)
     kept_idx = np.flatnonzero(keep)
     k = kept_idx.size
     if fake is None:
@@ -344,8 +378,8 @@ def finish(
     # np.take with out= is buffered (slow) in its default mode="raise"; the indices are in range
     np.take(points, kept_idx, axis=0, out=data[:k], mode="clip")
     data[k:] = fake
-    if edit is not None:
-        edit(kept_idx, data[:k])
+    if scale is not None:
+        data[:k, 3] *= np.take(scale, kept_idx, mode="clip")
     dmg = np.empty(data.shape[0], np.float32)
     if callable(damage):
         damage(kept_idx, data[:k], dmg[:k])
@@ -354,9 +388,21 @@ def finish(
     else:
         dmg[:k] = damage
     dmg[k:] = 1.0
-    out_rows = np.empty(data.shape[0], np.intp)
-    np.take(rows, kept_idx, out=out_rows[:k], mode="clip")
-    out_rows[k:] = cell_rows(fake)  # small; exactly the encoder's arithmetic
-    # data is a checked cloud plus false returns that are finite and in range by construction
-    bev, occupancy = encode_rows(data, out_rows, ground_z)
+    # the encoding of data (kept rows in input order, then the false returns) from the known cells:
+    # the same values in the same order as encode_bev(data) would bin them
+    km = np.take(keep, cells.ins, mode="clip")
+    ins_k = cells.ins[km]
+    fc = cells_of(fake)
+    m, mf = ins_k.size, fc.ins.size
+    flat = np.concatenate([cells.flat[km], fc.flat])
+    h = scratch("points.h", (m + mf,), np.float32)
+    np.take(points[:, 2], ins_k, out=h[:m], mode="clip")
+    h[m:] = fake[fc.ins, 2]
+    h -= np.float32(ground_z)
+    i = scratch("points.i", (m + mf,), np.float32)
+    np.take(points[:, 3], ins_k, out=i[:m], mode="clip")
+    if scale is not None:
+        i[:m] *= np.take(scale, ins_k, mode="clip")
+    i[m:] = fake[fc.ins, 3]
+    bev, occupancy = _encode(flat, h, i)
     return data, mask, {"bev": bev, "occupancy": occupancy, "point_damage": dmg, "kept": keep}

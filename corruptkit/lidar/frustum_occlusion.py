@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit._kernels import new_noise_seed
+from corruptkit._kernels import new_noise_seed, scratch
 from corruptkit.datasets.bev import MAX_RANGE_M
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
@@ -157,20 +157,23 @@ class FrustumOcclusion(Mode):
                 raise ValueError("params['ground_z'] must be a number for a point cloud (z of the ground in the sensor frame); got None")
             pts = _points.checked_points(x)
             ground_z = float(params["ground_z"])
-            rows = _points.cell_rows(pts)
+            cells_pts = _points.cells_of(pts)
             # in the grid the cell decides (M > 1/2 blocked), so M <= 1/2 cells keep every return;
-            # outside it (spare bin) the wedge at the return's own azimuth does
-            keep = np.take(np.append(~blocked.ravel(), True), rows, mode="clip")
+            # outside it the wedge at the return's own azimuth does
+            keep = np.ones(pts.shape[0], bool)
+            keep[cells_pts.ins] = ~blocked.ravel()[cells_pts.flat]
             azimuth0, hw = float(params["azimuth"]), float(params["half_width"])
-            outside = rows == _points.OUTSIDE
+            outside = ~cells_pts.inside
             if abs(azimuth0) + hw < 0.5 * math.pi:  # a wedge in the front half-plane misses x <= 0
                 outside &= pts[:, 0] > 0
             sel = np.flatnonzero(outside)
             keep[sel] = ~_in_wedge(pts, sel, azimuth0, hw)
-            dmg = np.take(np.append(mask.ravel(), np.float32(0.0)), rows, mode="clip")
+            dmg = scratch("frustum_occlusion.dmg", (pts.shape[0],), np.float32)  # finish copies it
+            dmg.fill(0.0)
+            dmg[cells_pts.ins] = mask.ravel()[cells_pts.flat]
             fake = _returns.false_points(cells, look_seed, _returns.MUD, ground_z, pts.shape[1])
             _points.beam_heights(fake, pts, ~keep)
-            return _points.finish(pts, keep, dmg, cells, look_seed, _returns.MUD, ground_z, mask, rows=rows, fake=fake)
+            return _points.finish(pts, keep, dmg, cells, look_seed, _returns.MUD, ground_z, mask, cells=cells_pts, fake=fake)
         out_bev = x * ~blocked  # exact copy outside the wedge (x * 1), zeros inside
         _returns.write_cells(out_bev, cells, look_seed, _returns.MUD)
         return out_bev, mask

@@ -41,6 +41,7 @@ drawn weak, low false return.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -49,7 +50,7 @@ from corruptkit._kernels import new_noise_seed, scratch
 from corruptkit.datasets.bev import MAX_RANGE_M, occupancy_of
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
-from corruptkit.lidar._grid import N_CELLS, grid
+from corruptkit.lidar._grid import grid
 from corruptkit.mode import Mode
 from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
@@ -67,7 +68,7 @@ SPECKLE = 0.5
 BACKSCATTER_M = 1.5
 #: Intensity histogram bins of the rank transform.
 _BINS = 256
-_DROP, _CELLS, _LOOK, _POINT, _RANK = 1, 2, 3, 4, 5
+_DROP, _CELLS, _LOOK, _POINT = 1, 2, 3, 4
 
 
 def drop_probability(r: np.ndarray, beta: float, gamma: float) -> np.ndarray:
@@ -102,45 +103,59 @@ def _loss_given_rank(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     return np.clip(a, 0.0, 1.0, out=a)
 
 
-def _ranks(intensity: np.ndarray, u: np.ndarray | None) -> np.ndarray:
-    """Randomised probability-integral transform of ``intensity`` against its own histogram: ranks
-    uniform in [0, 1], float32 (``u`` 16-bit uniforms break ties inside a bin; None: bin centres)."""
-    b = np.minimum((intensity * np.float32(_BINS)).astype(np.intp), _BINS - 1)
-    hist = np.bincount(b, minlength=_BINS).astype(np.float64)
-    below = (np.cumsum(hist) - hist) / max(hist.sum(), 1.0)
-    width = hist / max(hist.sum(), 1.0)
-    q = below.astype(np.float32)[b]
-    frac = np.float32(0.5) if u is None else (u.astype(np.float32) + np.float32(0.5)) * np.float32(1.0 / 65536.0)
-    q += width.astype(np.float32)[b] * frac
-    return q
+def _rank_bins(intensity: np.ndarray, slot: str) -> tuple[np.ndarray, np.ndarray]:
+    """Intensity bin of every value (intp, in a work array ``slot``) and the rank table: the
+    probability-integral transform of each bin against the values' own histogram (mid-bin), scaled
+    by (1 - SPECKLE) / SPECKLE, float32 (:data:`_BINS`,). Ranks are uniform up to ties within a bin;
+    the histogram is taken on a strided eighth of a large cloud (its shape, not its count, matters)."""
+    n = intensity.shape[0]
+    f = np.multiply(intensity, np.float32(_BINS - 1e-3), out=scratch(slot + ".f", (n,), np.float32))
+    b = scratch(slot, (n,), np.intp)
+    np.copyto(b, f, casting="unsafe")  # intensity in [0, 1]: truncation is the floor, <= _BINS - 1
+    hist = np.bincount(b[:: max(1, n // 16384)], minlength=_BINS).astype(np.float64)
+    total = max(hist.sum(), 1.0)
+    rank = (np.cumsum(hist) - 0.5 * hist) / total
+    return b, (rank * ((1.0 - SPECKLE) / SPECKLE)).astype(np.float32)
 
 
 #: Range step of the per-point tables, metres, and their reach (farther returns read the last entry).
 _TABLE_STEP_M = 0.01
 _TABLE_REACH_M = 4.0 * MAX_RANGE_M
+_TABLE_SIZE = int(_TABLE_REACH_M / _TABLE_STEP_M) + 1
 
 
-def _point_tables(pts: np.ndarray, beta: float, gamma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-point range tables: ``index`` (N,) intp into ``a_table`` (T^-1(p) at that planar range)
-    and ``fade_table`` (exp(-2 alpha R)), tabulated every 1 cm (p moves < 1e-3 within a step).
+def _range_tables(beta: float, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Tables over planar range every 1 cm (p moves < 1e-3 within a step), float32 (T,):
+    ``T^-1(p(R)) / SPECKLE`` (the loss of a rank-0 return, before the rank term) and the survivors'
+    fade ``exp(-2 alpha R)``, so each return or cell needs one table index instead of a power, two
+    exponentials and the piecewise inverse."""
+    dist = np.arange(_TABLE_SIZE, dtype=np.float64) * _TABLE_STEP_M
+    a = _blur_inverse(drop_probability(dist / MAX_RANGE_M, beta, gamma))
+    a *= np.float32(1.0 / SPECKLE)
+    return a, np.exp(-MARGIN_NEPERS * beta * dist / MAX_RANGE_M).astype(np.float32)
 
-    One square root and one table index per point instead of a power, two exponentials and the
-    piecewise inverse (r > 1 beyond the grid's corners).
-    """
+
+def _point_index(pts: np.ndarray) -> np.ndarray:
+    """Index of every point's planar range into :func:`_range_tables`, intp (N,) in a work array
+    (r > 1 beyond the grid's corners; farther than the tables reach: the last entry)."""
     n = pts.shape[0]
     d = np.multiply(pts[:, 0], pts[:, 0], out=scratch("range_dropout.d", (n,), np.float32))
     d += np.multiply(pts[:, 1], pts[:, 1], out=scratch("range_dropout.y2", (n,), np.float32))
     np.sqrt(d, out=d)
     d *= np.float32(1.0 / _TABLE_STEP_M)
     d += np.float32(0.5)
-    size = int(_TABLE_REACH_M / _TABLE_STEP_M) + 1
-    np.minimum(d, np.float32(size - 1), out=d)
+    np.minimum(d, np.float32(_TABLE_SIZE - 1), out=d)
     index = scratch("range_dropout.index", (n,), np.intp)
     np.copyto(index, d, casting="unsafe")
-    dist = np.arange(size, dtype=np.float64) * _TABLE_STEP_M
-    a_table = _blur_inverse(drop_probability(dist / MAX_RANGE_M, beta, gamma))
-    fade_table = np.exp(-MARGIN_NEPERS * beta * dist / MAX_RANGE_M).astype(np.float32)
-    return index, a_table, fade_table
+    return index
+
+
+@functools.cache
+def _cell_index() -> np.ndarray:
+    """Index of every cell centre's planar range into :func:`_range_tables`, intp (65536,)."""
+    idx = np.round(grid().r_flat.astype(np.float64) * MAX_RANGE_M / _TABLE_STEP_M).astype(np.intp)
+    idx.setflags(write=False)
+    return idx
 
 
 def _K_of(beta: float, gamma: float) -> float:
@@ -172,12 +187,13 @@ def _echo_profile() -> np.ndarray:
     return _PROFILE[0]
 
 
-def _untouched_rows(mask: np.ndarray, rows: np.ndarray) -> np.ndarray | None:
+def _untouched(mask: np.ndarray, cells: _points.Cells) -> np.ndarray | None:
     """bool (N,): returns in cells whose M is 0 (only at vanishing beta), or None when there are none."""
     if mask.min() > 0:
         return None
-    zero = np.append(mask.ravel() == 0, False)  # rows == OUTSIDE read the spare False
-    return zero[rows]
+    zero = np.zeros(cells.inside.shape[0], bool)
+    zero[cells.ins] = mask.ravel()[cells.flat] == 0
+    return zero
 
 
 @register_mode("lidar/range_dropout")
@@ -223,38 +239,35 @@ class RangeDropout(Mode):
                 raise ValueError("params['ground_z'] must be a number for a point cloud (z of the ground in the sensor frame); got None")
             pts = _points.checked_points(x)
             ground_z = float(params["ground_z"])
-            rows = _points.cell_rows(pts)
-            q = _ranks(pts[:, 3], _points.uniform16(pts.shape[0], [seed, _RANK]))
-            index, a_table, fade_table = _point_tables(pts, beta, gamma)
+            cells_pts = _points.cells_of(pts)
+            a_table, fade_table = _range_tables(beta, gamma)
+            index = _point_index(pts)
+            b, rank = _rank_bins(pts[:, 3], "range_dropout.bins")
             # p_j = clip((T^-1(p(R_j)) - (1 - SPECKLE) q_j) / SPECKLE, 0, 1)
-            p = np.take(a_table, index, out=scratch("range_dropout.a", q.shape, np.float32), mode="clip")
-            q *= np.float32(1.0 - SPECKLE)
-            p -= q
-            p *= np.float32(1.0 / SPECKLE)
+            p = np.take(a_table, index, out=scratch("range_dropout.p", (pts.shape[0],), np.float32), mode="clip")
+            p -= np.take(rank, b, out=scratch("range_dropout.q", (pts.shape[0],), np.float32), mode="clip")
             np.clip(p, 0.0, 1.0, out=p)
-            untouched = _untouched_rows(mask, rows)
+            fade = np.take(fade_table, index, out=scratch("range_dropout.fade", (pts.shape[0],), np.float32), mode="clip")
+            untouched = _untouched(mask, cells_pts)
             if untouched is not None:  # cells where M underflowed to 0 keep every return as it was
                 p[untouched] = 0.0
-            keep = _points.keep_points(p, rows, [seed, _DROP], [seed, _POINT])
+                fade[untouched] = 1.0
+            keep = _points.keep_points(p, cells_pts, [seed, _DROP], [seed, _POINT])
             fake = _returns.false_points(cells, look_seed, _returns.BACKSCATTER, ground_z, pts.shape[1])
             _points.beam_heights(fake, pts, ~keep)
-
-            def attenuate(kept_idx: np.ndarray, kept: np.ndarray) -> None:
-                # exp(-2 alpha R) at each survivor's own planar range
-                fade = fade_table[index[kept_idx]]
-                if untouched is not None:
-                    fade[untouched[kept_idx]] = 1.0
-                kept[:, 3] *= fade
-
-            return _points.finish(pts, keep, p, cells, look_seed, _returns.BACKSCATTER, ground_z, mask, rows=rows, fake=fake, edit=attenuate)
+            return _points.finish(pts, keep, p, cells, look_seed, _returns.BACKSCATTER, ground_z, mask, cells=cells_pts, fake=fake, scale=fade)
         if beta == 0.0:
             return x.copy(), mask
-        occ = occupancy_of(x)
-        q = np.zeros(N_CELLS, np.float32)
-        q[occ.ravel()] = _ranks(x[1][occ], None)
-        p_cell = _loss_given_rank(mask.ravel(), q)
-        n = _points.expected_returns(g.r, float(params["returns_10m"]))
-        out = _points.lose_cells(x, p_cell.reshape(mask.shape), n, [seed, _DROP])
-        out[1] *= np.where(mask > 0, np.exp(np.float32(-MARGIN_NEPERS * beta) * g.r), np.float32(1.0))
+        a_table, fade_table = _range_tables(beta, gamma)
+        occ = np.flatnonzero(occupancy_of(x))
+        b, rank = _rank_bins(x[1].ravel()[occ], "range_dropout.cell_bins")
+        at = _cell_index()[occ]
+        p_occ = a_table[at] - rank[b]
+        np.clip(p_occ, 0.0, 1.0, out=p_occ)
+        p_occ[mask.ravel()[occ] == 0] = 0.0  # where M underflowed to 0 nothing is lost
+        out = _points.lose_cells(x, occ, p_occ, float(params["returns_10m"]), [seed, _DROP])
+        fade = fade_table[at]
+        fade[mask.ravel()[occ] == 0] = 1.0
+        out[1].ravel()[occ] *= fade
         _returns.write_cells(out, cells, look_seed, _returns.BACKSCATTER)
         return out, mask

@@ -34,10 +34,9 @@ from typing import Any
 import numpy as np
 
 from corruptkit._kernels import new_noise_seed
-from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, PX_PER_M
+from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, PX_PER_M, occupancy_of
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
-from corruptkit.lidar._grid import grid
 from corruptkit.mode import Mode
 from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
@@ -88,6 +87,12 @@ def spurious_cells(params: dict[str, Any], s: float) -> np.ndarray:
     return np.unique(row[ok].astype(np.int64) * GRID_SIZE + col[ok].astype(np.int64))
 
 
+def _no_cells(n: int) -> _points.Cells:
+    # the cells of a cloud none of whose points is kept: none are needed
+    empty = np.zeros(0, np.intp)
+    return _points.Cells(np.zeros(n, bool), empty, empty)
+
+
 @register_mode("lidar/signal_drop")
 class SignalDrop(Mode):
     accepts_points = True
@@ -109,7 +114,8 @@ class SignalDrop(Mode):
             "strength": K / 100.0,
             "peak": peak,
             "noise_seed": noise_seed,
-            "returns_10m": _points.estimate_returns_10m(x) if points else _points.RETURNS_10M,
+            # the cell loss s^n only depends on n below full strength
+            "returns_10m": _points.estimate_returns_10m(x) if points and K < 100.0 else _points.RETURNS_10M,
             "ground_z": _points.ground_of(x, ground_z) if points else None,
         }
 
@@ -124,16 +130,18 @@ class SignalDrop(Mode):
             if params["ground_z"] is None:
                 raise ValueError("params['ground_z'] must be a number for a point cloud (z of the ground in the sensor frame); got None")
             pts = _points.checked_points(x)
-            rows = _points.cell_rows(pts)
+            ground_z = float(params["ground_z"])
+            if s == 1:  # every return is lost: nothing to bin
+                keep = np.zeros(pts.shape[0], bool)
+                return _points.finish(pts, keep, 1.0, cells, look_seed, _returns.SPURIOUS, ground_z, mask, cells=_no_cells(pts.shape[0]))
+            cells_pts = _points.cells_of(pts)
             if s == 0:
                 keep = np.ones(pts.shape[0], bool)
             else:
-                keep = _points.keep_points(float(s), rows, [seed, _DROP], [seed, _POINT])
-            ground_z = float(params["ground_z"])
-            return _points.finish(pts, keep, float(s), cells, look_seed, _returns.SPURIOUS, ground_z, mask, rows=rows)
+                keep = _points.keep_points(float(s), cells_pts, [seed, _DROP], [seed, _POINT])
+            return _points.finish(pts, keep, float(s), cells, look_seed, _returns.SPURIOUS, ground_z, mask, cells=cells_pts)
         if s == 0:
             return x.copy(), mask
-        n = _points.expected_returns(grid().r, float(params["returns_10m"]))
-        out = _points.lose_cells(x, s, n, [seed, _DROP])
+        out = _points.lose_cells(x, np.flatnonzero(occupancy_of(x)), float(s), float(params["returns_10m"]), [seed, _DROP])
         _returns.write_cells(out, cells, look_seed, _returns.SPURIOUS)
         return out, mask

@@ -58,7 +58,7 @@ def test_survivors_are_attenuated_in_both_forms():
     kept = occupancy_of(r.data) & occupancy_of(x) & (r.data[0] == x[0])
     fade = np.exp(np.float32(-MARGIN_NEPERS * r.params["beta"]) * R)
     assert kept.sum() > 100
-    assert np.allclose(r.data[1][kept], x[1][kept] * fade[kept], rtol=1e-6)
+    assert np.allclose(r.data[1][kept], x[1][kept] * fade[kept], rtol=2e-3)  # tabulated every 1 cm
     pts = point_cloud(4)
     rp = ck.corrupt(pts, "lidar/range_dropout", K=40.0, seed=2, ground_z=-1.73)
     k = int(rp.extras["kept"].sum())
@@ -116,6 +116,6 @@ def test_vanishing_beta_leaves_M0_cells_bit_identical():
         assert zero.any()
         assert np.array_equal(r.data[:, zero].view(np.uint32), x[:, zero].view(np.uint32))
         rp = ck.corrupt(pts, "lidar/range_dropout", K=K, seed=0, ground_z=-1.73)
-        clean, _ = _points.encode_rows(pts, _points.cell_rows(pts), -1.73)
+        clean, _ = _points.encode_cells(pts, _points.cells_of(pts), -1.73)
         zero = rp.mask == 0
         assert np.array_equal(rp.extras["bev"][:, zero].view(np.uint32), clean[:, zero].view(np.uint32))
