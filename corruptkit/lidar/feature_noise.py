@@ -38,10 +38,11 @@ import functools
 import math
 from typing import Any
 
+import cv2
 import numpy as np
 
-from corruptkit._kernels import gaussian_field, new_noise_seed
-from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, PX_PER_M, cell_centres, encode_bev, occupancy_of
+from corruptkit._kernels import _normal_lut8, new_noise_seed, random_bytes, scratch
+from corruptkit.datasets.bev import MAX_RANGE_M, PX_PER_M, cell_centres, encode_bev, normalised_range, occupancy_of
 from corruptkit.errors import SeverityError
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points
@@ -64,76 +65,112 @@ N_SUB = 2
 
 
 def noise_level(r: np.ndarray) -> np.ndarray:
-    """g(r) = (S0 + S1 R) / (S0 + S1 R_MAX) of a normalised planar range ``r``, float32."""
-    g = np.asarray(r, np.float32) * np.float32(S1 * MAX_RANGE_M)
-    g += np.float32(S0)
-    g *= np.float32(1.0 / (S0 + S1 * MAX_RANGE_M))
+    """g(r) = min(1, (S0 + S1 R) / (S0 + S1 R_MAX)) of a normalised planar range ``r``, float32."""
+    g = np.asarray(r, np.float32) * np.float32(S1 * MAX_RANGE_M / _NORM)
+    g += np.float32(S0 / _NORM)
     return np.minimum(g, 1.0, out=g)
+
+
+_NORM = S0 + S1 * MAX_RANGE_M  # the range-noise sigma at the grid's far corner at s = 1, metres
 
 
 @functools.cache
 def _level_grid() -> tuple[np.ndarray, float]:
-    from corruptkit.datasets.bev import normalised_range
-
     g = noise_level(normalised_range())
     g.setflags(write=False)
     return g, float(np.mean(g, dtype=np.float64))
 
 
-def jitter(xyz: np.ndarray, intensity: np.ndarray, s: float, noise_seed: int) -> np.ndarray:
-    """The measured positions of returns under the fault, float32 (n, 3).
+@functools.cache
+def _normal_lut() -> np.ndarray:
+    return _normal_lut8().reshape(256)
 
-    Args:
-        xyz: (n, 3) float32 true positions in the sensor frame (metres).
-        intensity: (n,) float32 in [0, 1].
-        s: severity in [0, 1].
-        noise_seed: seed of the (3, n) standard normals (range, azimuth, elevation).
-    """
-    n = xyz.shape[0]
-    z = gaussian_field((3, n), noise_seed)
-    x, y, h = xyz[:, 0], xyz[:, 1], xyz[:, 2]
-    rho = np.hypot(x, y)
-    R = np.hypot(rho, h)
-    f = np.maximum(intensity, np.float32(I_FLOOR))
-    np.divide(np.float32(I_REF), f, out=f)
-    np.sqrt(f, out=f)
-    np.clip(f, F_MIN, F_MAX, out=f)
-    sigma = R * np.float32(s * S1)
-    sigma += np.float32(s * S0)
-    sigma *= f
-    # k = 1 + dR / R moves the point along its ray; the angular terms move it across
-    k = z[0] * sigma
-    k /= np.maximum(R, np.float32(1e-3))
-    k += np.float32(1.0)
-    d_az = z[1] * np.float32(s * ANGLE)
-    d_el = z[2] * np.float32(s * ANGLE)
-    tilt = d_el * h
-    tilt /= np.maximum(rho, np.float32(1e-3))  # d_el * z / rho
-    out = np.empty((n, 3), np.float32)
-    out[:, 0] = x * (k - tilt) - d_az * y
-    out[:, 1] = y * (k - tilt) + d_az * x
-    out[:, 2] = h * k + d_el * rho
+
+def _normals(n: int, noise_seed: int, scales: tuple[float, float, float]) -> list[np.ndarray]:
+    """Three (n,) float32 normal fields, each times its scale: one random byte per sample through a
+    256-level inverse-CDF table (tails cut at 2.9 sigma, exact unit variance; ``cv2.LUT``)."""
+    bits = random_bytes(3 * n, noise_seed).reshape(3, 1, n)
+    lut = _normal_lut()
+    return [cv2.LUT(bits[k], (lut * np.float32(sc)).reshape(1, 256)).reshape(n) for k, sc in enumerate(scales)]
+
+
+def _contiguous(v: np.ndarray, out: np.ndarray) -> np.ndarray:
+    np.copyto(out, v)
     return out
 
 
+def jitter(x: np.ndarray, y: np.ndarray, h: np.ndarray, intensity: np.ndarray, s: float, noise_seed: int) -> tuple[np.ndarray, ...]:
+    """The measured positions of returns under the fault.
+
+    Args:
+        x, y, h: (n,) float32 true positions in the sensor frame (metres).
+        intensity: (n,) float32 in [0, 1].
+        s: severity in [0, 1].
+        noise_seed: seed of the (3, n) normals (range, azimuth, elevation).
+
+    Returns:
+        x', y', z' and the true planar range of each return, float32 (n,) each (per-thread work
+        arrays, valid until the next call on this thread).
+    """
+    n = x.shape[0]
+    buf = lambda name: scratch(f"feature_noise.{name}", (n,), np.float32)  # noqa: E731
+    # contiguous copies: each coordinate is read three times, and a strided column costs 3x a pass
+    x, y, h = _contiguous(x, buf("x")), _contiguous(y, buf("y")), _contiguous(h, buf("h"))
+    z_r, d_az, d_el = _normals(n, noise_seed, (1.0, s * ANGLE, s * ANGLE))
+    rho = np.multiply(x, x, out=buf("rho"))
+    t = buf("t")
+    rho += np.multiply(y, y, out=t)
+    k = np.multiply(h, h, out=buf("k"))
+    k += rho
+    np.sqrt(k, out=k)
+    np.sqrt(rho, out=rho)
+    np.maximum(k, np.float32(1e-3), out=k)
+    # relative range error dR / R = z * f(I) * s * (S0 / R + S1): k = 1 + dR / R moves the point along its ray
+    np.divide(np.float32(s * S0), k, out=k)
+    k += np.float32(s * S1)
+    f = np.maximum(intensity, np.float32(I_FLOOR), out=buf("f"))
+    np.divide(np.float32(I_REF), f, out=f)
+    np.sqrt(f, out=f)
+    np.clip(f, F_MIN, F_MAX, out=f)
+    k *= f
+    k *= z_r
+    k += np.float32(1.0)
+    # elevation jitter turns the ray in its vertical plane: its horizontal part is d_el * h / rho
+    tilt = np.maximum(rho, np.float32(1e-3), out=f)
+    np.divide(d_el, tilt, out=tilt)
+    tilt *= h
+    np.subtract(k, tilt, out=tilt)
+    x2 = np.multiply(x, tilt, out=buf("x2"))
+    x2 -= np.multiply(d_az, y, out=t)
+    y2 = np.multiply(y, tilt, out=tilt)
+    y2 += np.multiply(d_az, x, out=t)
+    z2 = np.multiply(h, k, out=k)
+    z2 += np.multiply(d_el, rho, out=t)
+    return x2, y2, z2, rho
+
+
+#: BEV form: where in its cell each of the N_SUB returns sits (two opposite quadrant centres), metres.
+_SUB_OFFSETS = ((0.25 / PX_PER_M, 0.25 / PX_PER_M), (-0.25 / PX_PER_M, -0.25 / PX_PER_M))
+
+
 @functools.cache
-def _sub_offsets() -> np.ndarray:
-    q = 0.25 / PX_PER_M  # quadrant centres, metres from the cell centre
-    return np.array([[q, q], [-q, -q]], np.float32)
-
-
-def _bev_returns(x: np.ndarray) -> np.ndarray:
-    """The pseudo-returns an occupied-cell BEV stands for, float32 (n * N_SUB, 4), ground at z = -SENSOR_HEIGHT."""
-    occ = np.flatnonzero(occupancy_of(x))
+def _centres() -> tuple[np.ndarray, np.ndarray]:
     cx, cy = cell_centres()
+    return cx.ravel().astype(np.float32), cy.ravel().astype(np.float32)
+
+
+def _bev_returns(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The pseudo-returns an occupied-cell BEV stands for: x, y, z (ground at z = -SENSOR_HEIGHT)
+    and intensity, float32 (n * N_SUB,) each, the N_SUB returns of a cell side by side."""
+    occ = np.flatnonzero(occupancy_of(x))
+    cx, cy = _centres()
     flat = x.reshape(2, -1)
-    pts = np.empty((occ.size, N_SUB, 4), np.float32)
-    off = _sub_offsets()
-    pts[:, :, 0] = cx.ravel()[occ, None].astype(np.float32) + off[None, :, 0]
-    pts[:, :, 1] = cy.ravel()[occ, None].astype(np.float32) + off[None, :, 1]
-    pts[:, :, 2] = (flat[0, occ] - np.float32(SENSOR_HEIGHT))[:, None]
-    pts[:, :, 3] = flat[1, occ][:, None]
-    return pts.reshape(-1, 4)
+    off = np.array(_SUB_OFFSETS, np.float32)
+    px = (cx[occ][:, None] + off[None, :, 0]).ravel()
+    py = (cy[occ][:, None] + off[None, :, 1]).ravel()
+    pz = np.repeat(flat[0, occ] - np.float32(SENSOR_HEIGHT), N_SUB)
+    pi = np.repeat(flat[1, occ], N_SUB)
+    return px, py, pz, pi
 
 
 @register_mode("lidar/feature_noise")
@@ -161,17 +198,28 @@ class FeatureNoise:
             g = params["ground_z"]
             if g is None:
                 raise ValueError("params['ground_z'] must be a finite number for a point cloud (z of the ground in the sensor frame); got None")
-            data = pts.copy()
-            if s > 0.0:
-                data[:, :3] = jitter(pts[:, :3], pts[:, 3], s, seed)
+            if s == 0.0:
+                data = pts.copy()
+                rho = np.hypot(pts[:, 0], pts[:, 1])
+            else:
+                data = np.empty_like(pts)
+                data[:, 3:] = pts[:, 3:]
+                *moved, rho = jitter(pts[:, 0], pts[:, 1], pts[:, 2], pts[:, 3], s, seed)
+                for c, v in enumerate(moved):
+                    data[:, c] = v
+            # M at each return's own planar range
+            damage = np.multiply(rho, np.float32(s * S1 / _NORM))
+            damage += np.float32(s * S0 / _NORM)
+            np.minimum(damage, np.float32(s), out=damage)
             bev, occupancy = encode_bev(data, ground_z=float(g), checked=True)
-            rng_ = np.hypot(data[:, 0], data[:, 1]) * np.float32(1.0 / MAX_RANGE_M)
-            damage = noise_level(rng_) * np.float32(s)
             keep = np.ones(pts.shape[0], bool)
             return data, mask, {"bev": bev, "occupancy": occupancy, "point_damage": damage, "kept": keep}
         if s == 0.0:
             return x.copy(), mask
-        sub = _bev_returns(x)
-        sub[:, :3] = jitter(sub[:, :3], sub[:, 3], s, seed)
-        out, _ = encode_bev(sub, ground_z=-SENSOR_HEIGHT, checked=True)
+        sx, sy, sh, si = _bev_returns(x)
+        moved = np.empty((sx.size, 4), np.float32)
+        moved[:, 3] = si
+        for c, v in enumerate(jitter(sx, sy, sh, si, s, seed)[:3]):
+            moved[:, c] = v
+        out, _ = encode_bev(moved, ground_z=-SENSOR_HEIGHT, checked=True)
         return out, mask

@@ -14,15 +14,17 @@ Mask: the probability that the ray to the cell is intercepted by dust, ``1 - exp
 clouds and on occupied cells of their shadows; 0 elsewhere (in front of the dust, and on empty
 cells of the shadow, which hold nothing to hide). Every cell is damaged with exactly its mask value:
 one uniform per cell, an echo when it falls below the in-cloud part, the return hidden when it falls
-below the shadow part. ``tau`` is computed on a polar lattice (128 azimuths x 96 ranges, the ray
-integral is a cumulative sum along range) and mapped to the grid by one fixed bilinear remap, so K
-is linear in the lattice values and the blobs' common size is solved exactly on the lattice.
+below the shadow part. ``tau`` is computed on a polar lattice (96 azimuths x 64 ranges, 1.9 deg x
+0.56 m: the ray integral is a cumulative sum along range), resampled bilinearly at the centres of
+4 x 4 cell blocks and upsampled 4x: the map is linear and fixed, so K is a dot product with the
+lattice values and the blobs' common size is solved exactly on the lattice.
 
 Departure from Table S2: the paper gates its dust to empty cells and thins it with the
 range-modulated Bernoulli rule (peak 1-3 %); dust is a scatterer with an optical depth, not
 range-modulated noise, so here its echoes follow Beer-Lambert and it also hides what is behind it.
 
-BEV (2, 256, 256): echo cells get a dust return (``_returns.DUST``), hidden cells are emptied.
+BEV (2, 256, 256): echo cells get a dust return (height and intensity in ``_returns.DUST``'s
+ranges), hidden cells are emptied.
 Points (N, 4+): the same cells, decided on the clean cloud's occupancy: every point in an echo or a
 hidden cell is dropped, an echo cell gets one dust point; ``point_damage`` is M at each kept
 point's cell and 1 for dust.
@@ -38,13 +40,14 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import new_noise_seed
-from corruptkit.datasets.bev import MAX_RANGE_M, PX_PER_M, _work_cells, occupancy_of
+from corruptkit.datasets.bev import MAX_RANGE_M, PX_PER_M, occupancy_of
+from corruptkit.errors import SeverityError
 from corruptkit.inputs import is_points
-from corruptkit.lidar import _points, _returns
+from corruptkit.lidar import _points
 from corruptkit.lidar._grid import GRID_SIZE, N_CELLS
+from corruptkit.lidar._returns import DUST
 from corruptkit.params import Int, Num, Opt, Seq
 from corruptkit.registry import register_mode
-from corruptkit.errors import SeverityError
 from corruptkit.severity import SOLVE_TOLERANCE, draw_target, solve_strength
 
 N_BLOBS = (2, 5)
@@ -58,7 +61,9 @@ BETA_RANGE = (0.3, 1.2)
 N_AZ, N_RANGE = 96, 64
 _D_AZ, _D_R = math.pi / N_AZ, MAX_RANGE_M / N_RANGE
 _E_T = math.exp(-0.5 * TRUNCATE**2)
-_STRIDE = 4  # the polar lattice is resampled to a 64 x 64 block lattice, then upsampled 4x
+_BLOCK = 4  # the polar lattice is resampled at the centres of 4 x 4 cell blocks, then upsampled 4x
+_NB = GRID_SIZE // _BLOCK
+_Q = 32  # cv2.remap resolves positions to 1/32 of a node: the block map is built on that grid
 _CELLS, _LOOK = 2, 3
 
 
@@ -82,55 +87,68 @@ def _nodes() -> tuple[np.ndarray, np.ndarray]:
 
 
 @functools.cache
-def _polar_to_blocks() -> tuple[np.ndarray, np.ndarray]:
-    """Bilinear resampling of the polar lattice at the 64 x 64 block centres: for every block its
-    four polar nodes (flat indices, intp (4096, 4)) and weights (float32 (4096, 4), summing to 1)."""
-    c = (np.arange(GRID_SIZE // _STRIDE) * _STRIDE + _STRIDE / 2 - 0.5).astype(np.float64)
-    x = ((GRID_SIZE - 0.5 - c) / PX_PER_M)[:, None].repeat(c.size, 1)
-    y = ((GRID_SIZE / 2 - 0.5 - c) / PX_PER_M)[None, :].repeat(c.size, 0)
-    fr = np.clip(np.hypot(x, y) / _D_R - 0.5, 0.0, N_RANGE - 1.0).ravel()
-    fa = np.clip((np.arctan2(y, x) + 0.5 * math.pi) / _D_AZ - 0.5, 0.0, N_AZ - 1.0).ravel()
-    r0, a0 = np.floor(fr).astype(np.intp), np.floor(fa).astype(np.intp)
-    tr, ta = fr - r0, fa - a0
+def _block_map() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Where each 4 x 4 block centre lies on the polar lattice: cv2.remap maps (azimuth and range
+    node coordinates, float32 (64, 64), multiples of 1/32 so cv2's bilinear weights are exact), and
+    the four nodes (flat indices, intp (4096, 4)) and weights (float64 (4096, 4)) they blend."""
+    c = np.arange(_NB) * _BLOCK + _BLOCK / 2 - 0.5
+    x = ((GRID_SIZE - 0.5 - c) / PX_PER_M)[:, None].repeat(_NB, 1)
+    y = ((GRID_SIZE / 2 - 0.5 - c) / PX_PER_M)[None, :].repeat(_NB, 0)
+    fr = np.round(np.clip(np.hypot(x, y) / _D_R - 0.5, 0.0, N_RANGE - 1.0) * _Q) / _Q
+    fa = np.round(np.clip((np.arctan2(y, x) + 0.5 * math.pi) / _D_AZ - 0.5, 0.0, N_AZ - 1.0) * _Q) / _Q
+    r0, a0 = np.floor(fr).astype(np.intp).ravel(), np.floor(fa).astype(np.intp).ravel()
+    tr, ta = fr.ravel() - r0, fa.ravel() - a0
     r1, a1 = np.minimum(r0 + 1, N_RANGE - 1), np.minimum(a0 + 1, N_AZ - 1)
     idx = np.stack([r0 * N_AZ + a0, r0 * N_AZ + a1, r1 * N_AZ + a0, r1 * N_AZ + a1], -1)
-    w = np.stack([(1 - tr) * (1 - ta), (1 - tr) * ta, tr * (1 - ta), tr * ta], -1).astype(np.float32)
-    return idx, w
+    w = np.stack([(1 - tr) * (1 - ta), (1 - tr) * ta, tr * (1 - ta), tr * ta], -1)
+    return fa.astype(np.float32), fr.astype(np.float32), idx, w
 
 
-def _up(parts: np.ndarray) -> np.ndarray:
-    """Polar lattice values (C, N_RANGE, N_AZ) -> the grid, float32 (256, 256, C): resampled at the
-    block centres, then upsampled 4x bilinearly (cv2, half-pixel centres, replicated border)."""
-    idx, w = _polar_to_blocks()
-    flat = parts.reshape(parts.shape[0], -1)
-    blocks = np.einsum("cbk,bk->bc", flat[:, idx], w).reshape(GRID_SIZE // _STRIDE, GRID_SIZE // _STRIDE, -1)
-    up = cv2.resize(blocks, (GRID_SIZE, GRID_SIZE), interpolation=cv2.INTER_LINEAR)
-    return up.reshape(GRID_SIZE, GRID_SIZE, -1)
+def _up(parts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Polar lattice values float32 (N_RANGE, N_AZ, 2) -> the grid, float32 (256, 256) per channel:
+    resampled at the block centres, then upsampled 4x (both bilinear, cv2 half-pixel centres)."""
+    map_a, map_r, _, _ = _block_map()
+    blocks = cv2.remap(parts, map_a, map_r, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    up = lambda b: cv2.resize(b, (GRID_SIZE, GRID_SIZE), interpolation=cv2.INTER_LINEAR)  # noqa: E731
+    return up(np.ascontiguousarray(blocks[..., 0])), up(np.ascontiguousarray(blocks[..., 1]))
 
 
-#: Bilinear weights (cv2's half-pixel convention) of the 4 cells of a block for the block centre of
-#: its own, the one above and the one below (rows 4j..4j+3 sit at j - 3/8, -1/8, +1/8, +3/8).
+#: Bilinear weights of cv2's 4x upsampling (half-pixel centres): rows 4j..4j+3 sit at j - 3/8, -1/8,
+#: +1/8, +3/8 of block j, so they weigh (5/8, 7/8, 7/8, 5/8) on block j, the first two 3/8 and 1/8
+#: on block j - 1, the last two 1/8 and 3/8 on block j + 1 (columns: to itself, the one before, after).
 _PHASE_W = np.array([[0.625, 0.375, 0.0], [0.875, 0.125, 0.0], [0.875, 0.0, 0.125], [0.625, 0.0, 0.375]], np.float32)
 
 
-def _adjoint_rows(a: np.ndarray) -> np.ndarray:
-    """Transpose of the 4x bilinear upsampling (cv2 INTER_LINEAR, replicated border) along axis 0:
-    ``sum(up(E) * A) == sum(E * adjoint(A))`` for this axis."""
-    p = a.reshape(GRID_SIZE // _STRIDE, _STRIDE, -1).transpose(0, 2, 1)  # (64, C, 4)
-    w = p @ _PHASE_W  # (64, C, 3): to the block row itself, the one above, the one below
-    w, down, up = w[..., 0], w[..., 1], w[..., 2]
-    w[:-1] += down[1:]
-    w[0] += down[0]
-    w[1:] += up[:-1]
-    w[-1] += up[-1]
+def _fold(t: np.ndarray, axis: int) -> np.ndarray:
+    """Sum the (to itself, to the one before, to the one after) shares of ``t`` (..., 3 on ``axis``)
+    into the blocks; the replicated border folds the missing neighbours' shares into the edge blocks."""
+    w, down, up = (np.take(t, k, axis=axis) for k in range(3))
+    w = w.copy()
+    if axis == 1:
+        w[:-1] += down[1:]
+        w[0] += down[0]
+        w[1:] += up[:-1]
+        w[-1] += up[-1]
+    else:
+        w[:, :-1] += down[:, 1:]
+        w[:, 0] += down[:, 0]
+        w[:, 1:] += up[:, :-1]
+        w[:, -1] += up[:, -1]
     return w
+
+
+def _adjoint_blocks(cells: np.ndarray) -> np.ndarray:
+    """Transpose of cv2's 4x bilinear upsampling (replicated border), float32 (256, 256) -> (64, 64):
+    ``sum(up(E) * cells) == sum(E * _adjoint_blocks(cells))``."""
+    rows = _fold(np.matmul(_PHASE_W.T, cells.reshape(_NB, _BLOCK, GRID_SIZE)), axis=1)  # (64, 256)
+    return _fold(rows.reshape(_NB, _NB, _BLOCK) @ _PHASE_W, axis=2)
 
 
 def _adjoint(cells: np.ndarray) -> np.ndarray:
     """Polar lattice weights W with ``sum(up(L) * cells) == dot(W, L)``, float32 (N_RANGE * N_AZ,),
     for a (256, 256) weight map ``cells`` (the occupancy, or ones)."""
-    blocks = _adjoint_rows(_adjoint_rows(cells.astype(np.float32)).T).T.ravel()
-    idx, w = _polar_to_blocks()
+    blocks = _adjoint_blocks(cells.astype(np.float32)).ravel()
+    _, _, idx, w = _block_map()
     return np.bincount(idx.ravel(), weights=(w * blocks[:, None]).ravel(), minlength=N_RANGE * N_AZ).astype(np.float32)
 
 
@@ -139,64 +157,93 @@ def _adjoint_all() -> np.ndarray:
     return _adjoint(np.ones((GRID_SIZE, GRID_SIZE), np.float32))
 
 
-def _lattice_q(blobs: list[list[float]]) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_blob_lattice` of the blobs (cached: the sampler and the kernel ask for the same ones)."""
-    return _blob_lattice(tuple(tuple(float(v) for v in blob) for blob in blobs))
+def _lattice_q(blobs: list[list[float]]) -> tuple[tuple[float, ...], ...]:
+    """Per blob: its centre on the grid (row, col, cells), the four coefficients of its
+    unit-scale Mahalanobis coordinates, its amplitude over the bump's normaliser, and its centre's
+    range (m), azimuth (rad) and major axis (cells per unit scale), which bound its support."""
+    out = []
+    for blob in blobs:
+        r0, c0, a_major, a_minor, angle, amp = _blob_axes(blob)
+        ca, sa = math.cos(angle), math.sin(angle)
+        x, y = (GRID_SIZE - 0.5 - r0) / PX_PER_M, (GRID_SIZE / 2 - 0.5 - c0) / PX_PER_M
+        out.append((r0, c0, ca / a_major, sa / a_major, ca / a_minor, sa / a_minor, amp / (1.0 - _E_T), math.hypot(x, y), math.atan2(y, x), a_major))
+    return tuple(out)
 
 
-@functools.lru_cache(maxsize=8)
-def _blob_lattice(blobs: tuple[tuple[float, ...], ...]) -> tuple[np.ndarray, np.ndarray]:
-    """Unit-scale squared Mahalanobis distance of every lattice node to every blob, float32
-    (n, N_RANGE, N_AZ), and the blobs' amplitudes divided by the bump's normaliser, float32 (n,)."""
-    b = np.array([_blob_axes(blob) for blob in blobs], np.float64).reshape(-1, 6)
-    row, col = _nodes()
-    f = lambda v: v.astype(np.float32)[:, None, None]  # noqa: E731
-    dr = row[None] - f(b[:, 0])
-    dc = col[None] - f(b[:, 1])
-    ca, sa = np.cos(b[:, 4]), np.sin(b[:, 4])
-    u = dr * f(ca / b[:, 2]) + dc * f(sa / b[:, 2])
-    v = dc * f(ca / b[:, 3]) - dr * f(sa / b[:, 3])
-    u *= u
-    v *= v
-    u += v
-    amp = (b[:, 5] / (1.0 - _E_T)).astype(np.float32)
-    u.setflags(write=False)
-    amp.setflags(write=False)
-    return u, amp
+def _window(R: float, az: float, radius: float) -> tuple[slice, slice]:
+    """Lattice rows and columns holding every node within ``radius`` metres of (R, az)."""
+    r0 = max(0, math.floor((R - radius) / _D_R - 0.5))
+    r1 = min(N_RANGE, math.ceil((R + radius) / _D_R - 0.5) + 1)
+    if radius >= R:
+        return slice(r0, r1), slice(0, N_AZ)
+    half = math.asin(radius / R)
+    a0 = max(0, math.floor((az - half + 0.5 * math.pi) / _D_AZ - 0.5))
+    a1 = min(N_AZ, math.ceil((az + half + 0.5 * math.pi) / _D_AZ - 0.5) + 1)
+    return slice(r0, r1), slice(a0, a1)
 
 
-def _density(q: np.ndarray, amp: np.ndarray, scale: float) -> np.ndarray:
-    """Dust density min(1, sum_k amp_k * bump(q_k / scale^2)) on the lattice, float32 (N_RANGE, N_AZ)."""
+def _density(lattice: tuple[tuple[float, ...], ...], scale: float) -> tuple[np.ndarray, slice]:
+    """Dust density min(1, sum_k amp_k * bump(q_k / scale^2)) on the lattice, float32 (N_RANGE, N_AZ),
+    with ``q_k`` the squared Mahalanobis distance to blob k at unit scale, and the span of azimuth
+    columns that hold any dust.
+
+    Each blob is evaluated only inside the window of its support (``q <= (2 scale)^2`` lies within
+    ``2 * scale * a_major`` cells of its centre), where the bump is non-zero; outside it is exactly 0.
+    """
+    rho = np.zeros((N_RANGE, N_AZ), np.float32)
     if scale <= 0:
-        return np.zeros(q.shape[1:], np.float32)
-    t = np.multiply(q, np.float32(-0.5 / scale**2))
-    np.exp(t, out=t)
-    t -= np.float32(_E_T)
-    np.maximum(t, 0.0, out=t)
-    e = (amp @ t.reshape(len(amp), -1)).reshape(q.shape[1:])
-    return np.minimum(e, 1.0, out=e)
+        return rho, slice(0, 0)
+    row, col = _nodes()
+    c = np.float32(-0.5 / scale**2)
+    c0, c1 = N_AZ, 0
+    for r0, cc0, ka, kb, kc, kd, amp, R, az, a_major in lattice:
+        rows, cols = _window(R, az, TRUNCATE * scale * a_major / PX_PER_M)
+        c0, c1 = min(c0, cols.start), max(c1, cols.stop)
+        dr = row[rows, cols] - np.float32(r0)
+        dc = col[rows, cols] - np.float32(cc0)
+        u = dr * np.float32(ka) + dc * np.float32(kb)
+        t = dc * np.float32(kc) - dr * np.float32(kd)
+        u *= u
+        t *= t
+        t += u
+        t *= c
+        np.exp(t, out=t)
+        t -= np.float32(_E_T)
+        np.maximum(t, 0.0, out=t)
+        t *= np.float32(amp)
+        rho[rows, cols] += t
+    return np.minimum(rho, 1.0, out=rho), slice(c0, max(c0, c1))
+
+
+@functools.cache
+def _ray_integral() -> np.ndarray:
+    """Lower-triangular (N_RANGE, N_RANGE) float32: ``L @ rho`` is the sum of ``rho`` from the
+    sensor to each node along its azimuth, the node itself counted half (midpoint rule)."""
+    L = np.tril(np.ones((N_RANGE, N_RANGE), np.float32))
+    np.fill_diagonal(L, 0.5)
+    return L
 
 
 def interception(rho: np.ndarray, beta: float) -> np.ndarray:
     """``1 - exp(-tau)`` at every lattice node, ``tau = beta * integral rho dR`` from the sensor to
-    the node (midpoint rule along each azimuth), float32 of ``rho``'s shape (N_RANGE, N_AZ)."""
-    tau = np.cumsum(rho, axis=0, dtype=np.float32)
-    tau -= np.float32(0.5) * rho
+    the node (midpoint rule along each azimuth), float32 of ``rho``'s shape (N_RANGE, n_az)."""
+    tau = _ray_integral() @ rho
     tau *= np.float32(-beta * _D_R)
     np.expm1(tau, out=tau)
     np.negative(tau, out=tau)
     return tau
 
 
-def _split(q: np.ndarray, amp: np.ndarray, scale: float, beta: float) -> np.ndarray:
-    """The interception probability on the lattice split into the part inside the dust (echoes)
-    and the part behind it (shadow), float32 (2, N_RANGE, N_AZ): each node holds one of the two."""
-    rho = _density(q, amp, scale)
-    m = interception(rho, beta)
-    parts = np.zeros((2, *m.shape), np.float32)
-    dust = rho > 0
-    np.copyto(parts[0], m, where=dust)
-    np.copyto(parts[1], m, where=~dust)
+def _parts(params: dict[str, Any]) -> np.ndarray:
+    """The interception probability on the lattice split into the part inside the dust (echoes,
+    channel 0) and the part behind it (shadow, channel 1), float32 (N_RANGE, N_AZ, 2): each node
+    holds one of the two."""
+    rho, cols = _density(_lattice_q(params["blobs"]), float(params["scale"]))
+    rho = rho[:, cols]  # the rays that cross no dust are not intercepted
+    m = interception(rho, float(params["beta"]))
+    parts = np.zeros((N_RANGE, N_AZ, 2), np.float32)
+    np.multiply(m, rho > 0, out=parts[:, cols, 0])
+    np.subtract(m, parts[:, cols, 0], out=parts[:, cols, 1])
     return parts
 
 
@@ -207,10 +254,8 @@ def speckle_mask(params: dict[str, Any], occupied: np.ndarray) -> tuple[np.ndarr
         params: the mode's params (``blobs``, ``scale``, ``beta``).
         occupied: bool (256, 256), cells of the clean frame holding a return.
     """
-    q, amp = _lattice_q(params["blobs"])
-    up = _up(_split(q, amp, float(params["scale"]), float(params["beta"])))
-    echo = np.ascontiguousarray(up[..., 0])
-    mask = up[..., 1] * occupied
+    echo, mask = _up(_parts(params))
+    np.multiply(mask, occupied, out=mask)
     mask += echo
     np.minimum(mask, 1.0, out=mask)  # each node holds one part and the weights sum to 1
     return mask, echo
@@ -223,25 +268,28 @@ def _solve(blobs: list[list[float]], beta: float, occupied: np.ndarray, K: float
     ``W`` the adjoint of the lattice -> grid map over all cells and over the occupied ones, so each
     solver step costs one lattice evaluation and no full-grid pass.
     """
-    q, amp = _lattice_q(blobs)
-    w_occ = _adjoint(occupied) * np.float32(100.0 / N_CELLS)
-    w_dust = _adjoint_all() * np.float32(100.0 / N_CELLS) - w_occ
+    lattice = _lattice_q(blobs)
+    w_occ = (_adjoint(occupied) * np.float32(100.0 / N_CELLS)).reshape(N_RANGE, N_AZ)
+    w_dust = _adjoint_all().reshape(N_RANGE, N_AZ) * np.float32(100.0 / N_CELLS) - w_occ
 
     def K_of(area: float) -> float:  # solved in scale^2: K is close to linear in it until blobs merge
-        rho = _density(q, amp, math.sqrt(area))
+        rho, cols = _density(lattice, math.sqrt(area))
+        rho = rho[:, cols]  # the rays that cross no dust add nothing
         m = interception(rho, beta)
-        k = float(np.dot(w_occ, m.ravel()))
+        k = float(np.einsum("ij,ij->", w_occ[:, cols], m))
         m *= rho > 0
-        return k + float(np.dot(w_dust, m.ravel()))
+        return k + float(np.einsum("ij,ij->", w_dust[:, cols], m))
 
     minor = min(float(blob[3]) for blob in blobs)
     top = min(SCALE_MAX, 1.05 * math.hypot(GRID_SIZE, GRID_SIZE) / (TRUNCATE * minor)) ** 2
-    # Two secant steps through the origin (K ~ area while the blobs stay apart) from the area at
-    # which the blobs' footprints alone would cover K narrow the bracket the regula falsi starts from.
+    # Secant steps on K(area), kept inside the bracket: the first from the area at which the blobs'
+    # footprints alone would cover K, the second through the origin (K ~ area while the blobs stay
+    # apart); K is smooth in the area, so they converge in 2-4 evaluations. Regula falsi otherwise.
     footprint = math.pi * TRUNCATE**2 * sum(float(b[2]) * float(b[3]) for b in blobs)
     lo, k_lo, hi, k_hi = 0.0, 0.0, top, None
+    prev, k_prev = 0.0, 0.0
     area = min(K / 100.0 * N_CELLS / footprint, top)
-    for _ in range(2):
+    for _ in range(6):
         k = K_of(area)
         if abs(k - K) <= SOLVE_TOLERANCE:
             return math.sqrt(area)
@@ -249,7 +297,8 @@ def _solve(blobs: list[list[float]], beta: float, occupied: np.ndarray, K: float
             lo, k_lo = area, k
         else:
             hi, k_hi = area, k
-        area = min(area * K / max(k, 1e-6), top)
+        step = area + (K - k) * (area - prev) / (k - k_prev) if k != k_prev else -1.0
+        prev, k_prev, area = area, k, step
         if not lo < area < hi:
             break
     if k_hi is None:
@@ -259,29 +308,50 @@ def _solve(blobs: list[list[float]], beta: float, occupied: np.ndarray, K: float
     return math.sqrt(solve_strength(K_of, K, lo, hi, mode=LocalSpeckle.qualified, K_lo=k_lo, K_hi=k_hi))
 
 
-def _decide(mask: np.ndarray, echo: np.ndarray, occupied: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def _decide(mask: np.ndarray, echo: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Flat indices of the echo cells and of the hidden cells, from one 16-bit uniform per cell:
-    ``u < echo`` gives a dust echo, ``echo <= u < M`` on an occupied cell hides its return."""
-    u = _points.uniform16(N_CELLS, [seed, _CELLS])
-    live = np.flatnonzero(mask)
-    uu = u[live].astype(np.float32)
-    is_echo = uu < echo.ravel()[live] * np.float32(65536.0)
-    hit = uu < mask.ravel()[live] * np.float32(65536.0)
-    hidden = hit & ~is_echo & occupied.ravel()[live]
-    return live[is_echo], live[hidden]
+    ``u < echo`` gives a dust echo, ``echo <= u < M`` hides the cell's return (M exceeds the echo
+    part only on occupied cells)."""
+    u = _points.uniform16(N_CELLS, [seed, _CELLS]).reshape(GRID_SIZE, GRID_SIZE).astype(np.float32)
+    u *= np.float32(1.0 / 65536.0)
+    is_echo = u < echo
+    hit = u < mask
+    hit ^= is_echo  # is_echo implies hit: echo <= M
+    return np.flatnonzero(is_echo), np.flatnonzero(hit)
 
 
-def _point_cells(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Flat cell of the in-grid points (int64) and their row indices in ``pts``: the encoder's own
-    binning, so every decision lands in the cell the BEV of the cloud puts the point in."""
-    flat, inside = _work_cells(pts)
-    return flat.astype(np.int64), inside
+def echo_values(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Heights above ground (m) and intensities of ``n`` dust echoes, uniform in ``DUST``'s ranges,
+    float32 (n,) each, from 16-bit uniforms of the seed (the same in both forms)."""
+    u = _points.uniform16(2 * n, [seed, _LOOK]).reshape(2, n).astype(np.float32)
+    u *= np.float32(1.0 / 65536.0)
+    h = u[0] * np.float32(DUST.height[1] - DUST.height[0])
+    h += np.float32(DUST.height[0])
+    i = u[1] * np.float32(DUST.intensity[1] - DUST.intensity[0])
+    i += np.float32(DUST.intensity[0])
+    return h, i
+
+
+def _dust_points(cells: np.ndarray, seed: int, ground_z: float, ncols: int) -> np.ndarray:
+    """One dust return per echo cell, float32 (n, ncols): x, y inside the cell, z the echo height
+    over the ground, column 3 its intensity, extra columns 0."""
+    h, i = echo_values(cells.size, seed)
+    offset = _points.uniform16(2 * cells.size, [seed, _LOOK, 1]).reshape(cells.size, 2).astype(np.float32)
+    offset *= np.float32(0.9 / 65536.0)  # position inside the cell, in [-0.45, 0.45] cells
+    offset -= np.float32(0.45)
+    rows, cols = np.divmod(cells, GRID_SIZE)
+    pts = np.zeros((cells.size, ncols), np.float32)
+    pts[:, 0] = (np.float32(GRID_SIZE - 0.5) - rows + offset[:, 0]) / np.float32(PX_PER_M)
+    pts[:, 1] = (np.float32(GRID_SIZE // 2 - 0.5) - cols + offset[:, 1]) / np.float32(PX_PER_M)
+    pts[:, 2] = np.float32(ground_z) + h
+    pts[:, 3] = i
+    return pts
 
 
 def _occupancy(x: np.ndarray) -> np.ndarray:
     if is_points(x):
         occ = np.zeros(N_CELLS, bool)
-        occ[_point_cells(x)[0]] = True
+        occ[_points.cells_of(x).flat] = True
         return occ.reshape(GRID_SIZE, GRID_SIZE)
     return occupancy_of(x)
 
@@ -334,30 +404,38 @@ class LocalSpeckle:
     @staticmethod
     def apply(x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, ...]:
         seed = int(params["noise_seed"])
-        look = [seed, _LOOK]
         if is_points(x):
-            pts = _points.checked_points(x)
-            g = params["ground_z"]
-            if g is None:
-                raise ValueError("params['ground_z'] must be a finite number for a point cloud (z of the ground in the sensor frame); got None")
-            flat, inside = _point_cells(pts)
-            occ = np.zeros(N_CELLS, bool)
-            occ[flat] = True
-            occ = occ.reshape(GRID_SIZE, GRID_SIZE)
-            mask, echo = speckle_mask(params, occ)
-            echo_cells, hidden_cells = _decide(mask, echo, occ, seed)
-            struck = np.zeros(N_CELLS, bool)
-            struck[echo_cells] = True
-            struck[hidden_cells] = True
-            keep = np.ones(pts.shape[0], bool)
-            keep[inside[struck[flat]]] = False  # the cell's surface is replaced by dust or hidden
-            damage = np.zeros(pts.shape[0], np.float32)
-            damage[inside] = mask.ravel()[flat]
-            return _points.finish(pts, keep, damage, echo_cells, look, _returns.DUST, float(g), mask)
-        occ = occupancy_of(x)
-        mask, echo = speckle_mask(params, occ)
-        echo_cells, hidden_cells = _decide(mask, echo, occ, seed)
+            return _apply_points(_points.checked_points(x), params, seed)
+        mask, echo = speckle_mask(params, occupancy_of(x))
+        echo_cells, hidden_cells = _decide(mask, echo, seed)
         out = x.copy()
-        out.reshape(2, -1)[:, hidden_cells] = 0.0
-        _returns.write_cells(out, echo_cells, look, _returns.DUST)
+        flat = out.reshape(2, -1)
+        flat[:, hidden_cells] = 0.0
+        h, i = echo_values(echo_cells.size, seed)
+        flat[0, echo_cells] = h  # the first echo is the dust's: it replaces the cell's reading
+        flat[1, echo_cells] = i
         return out, mask
+
+
+def _apply_points(pts: np.ndarray, params: dict[str, Any], seed: int) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """The point form: every point of a struck cell dropped, one dust return per echo cell. The
+    cells are the encoder's own binning (:func:`corruptkit.lidar._points.cells_of`), so every
+    decision lands in the cell the BEV of the cloud puts the point in."""
+    g = params["ground_z"]
+    if g is None:
+        raise ValueError("params['ground_z'] must be a finite number for a point cloud (z of the ground in the sensor frame); got None")
+    g = float(g)
+    cells = _points.cells_of(pts)
+    occ = np.zeros(N_CELLS, bool)
+    occ[cells.flat] = True
+    mask, echo = speckle_mask(params, occ.reshape(GRID_SIZE, GRID_SIZE))
+    echo_cells, hidden_cells = _decide(mask, echo, seed)
+    struck = np.zeros(N_CELLS, bool)
+    struck[echo_cells] = True
+    struck[hidden_cells] = True
+    keep = np.ones(pts.shape[0], bool)
+    keep[cells.ins[struck[cells.flat]]] = False  # the cell's surface is replaced by dust or hidden
+    damage = np.zeros(pts.shape[0], np.float32)
+    damage[cells.ins] = mask.ravel()[cells.flat]
+    fake = _dust_points(echo_cells, seed, g, pts.shape[1])
+    return _points.finish(pts, keep, damage, echo_cells, None, DUST, g, mask, cells=cells, fake=fake)

@@ -24,7 +24,9 @@ def _ring(n: int, R: float, intensity: float) -> np.ndarray:
 def test_range_noise_is_radial_and_grows_with_range_and_darkness(R, intensity, factor):
     pts = _ring(40000, R, intensity)
     s = 0.6
-    out = fn.jitter(pts[:, :3], pts[:, 3], s, noise_seed=3)
+    *moved, rho = fn.jitter(pts[:, 0], pts[:, 1], pts[:, 2], pts[:, 3], s, 3)
+    out = np.stack(moved, 1)
+    assert np.allclose(rho, np.hypot(pts[:, 0], pts[:, 1]), rtol=1e-6)
     u = pts[:, :3] / np.linalg.norm(pts[:, :3], axis=1, keepdims=True)
     d = out - pts[:, :3]
     radial = (d * u).sum(1)

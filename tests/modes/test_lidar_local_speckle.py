@@ -126,3 +126,15 @@ def test_envelope_scale_is_monotone():
     r = ck.corrupt(x, "lidar/local_speckle", K=5.0, seed=9)
     bigger = ck.replay(x, {**r.params, "scale": r.params["scale"] * 1.5})
     assert bigger.K > r.K and np.all(bigger.mask >= r.mask - 1e-6)
+
+
+def test_lattice_to_grid_map_and_its_adjoint_agree():
+    # K is solved as a dot product with the adjoint of the lattice -> grid map: the two must agree
+    g = np.random.default_rng(0)
+    lattice = g.random((ls.N_RANGE, ls.N_AZ, 2), dtype=np.float32)
+    weights = g.random((256, 256)) < 0.3
+    up = ls._up(lattice)
+    for c, w in ((0, np.ones((256, 256), bool)), (1, weights)):
+        direct = float(up[c].astype(np.float64)[w].sum())
+        via = float(np.dot(ls._adjoint(w).astype(np.float64), lattice[..., c].ravel().astype(np.float64)))
+        assert via == pytest.approx(direct, rel=1e-5)
