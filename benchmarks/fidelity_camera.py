@@ -244,7 +244,9 @@ def main(argv: list[str] | None = None) -> int:
             "numpy": np.__version__,
             "cv2": cv2.__version__,
         }
-        path.write_text(json.dumps({"meta": meta, "modes": results}, indent=1, default=float))
+        # per-run damage bins are pooled into each summary's damage_by_M; the runs keep the scalars
+        slim = [{**res, "runs": [{k: v for k, v in r.items() if k != "damage_by_M"} for r in res["runs"]]} for res in results]
+        path.write_text(json.dumps({"meta": meta, "modes": slim}, indent=1, default=float))
     return 0
 
 
