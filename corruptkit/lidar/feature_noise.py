@@ -21,15 +21,18 @@ Mask: the relative range-noise level at the cell for a reference target (``I = I
 ``M = s * (S0 + S1 * R_cell) / (S0 + S1 * R_MAX)`` with ``R_cell`` the cell centre's distance and
 ``R_MAX`` the grid's far corner (35.8 m): a global, sensor-wide fault whose M spans the frame and
 varies with range like the noise does. ``K = 100 * s * mean(g)``, solved exactly for ``s``; K up to
-~75 % is reachable on any frame (s = 1).
+~70 % is reachable on any frame (s = 1).
 
 Points (N, 4+): the jittered cloud (same rows, same order, extra columns unchanged), the grid mask,
 extras ``bev`` / ``occupancy`` (the jittered cloud encoded at the recorded ``ground_z``),
 ``point_damage`` (M at each point's own planar range) and ``kept`` (all True).
-BEV (2, 256, 256): an emulation of the same process: each occupied cell stands for ``N_SUB`` = 2
-returns at two opposite quadrant centres, at the cell's height above a ground at ``SENSOR_HEIGHT`` below
-the sensor and with its intensity; they are jittered exactly as points are and re-encoded (max
-height, mean intensity), so readings move between neighbouring cells along and across the ray.
+BEV (2, 256, 256): an emulation of the same process: each occupied cell stands for the returns a
+surface leaves in a cell at its range (``n(r) = returns_10m * 10 m / R``, at least 1, at most
+``N_SUB_MAX`` = 3; ``returns_10m`` is the cloud's own when the params were drawn on points, else
+:data:`corruptkit.lidar._points.RETURNS_10M`), spread over the cell, at its height above a ground
+``SENSOR_HEIGHT`` below the sensor and with its intensity; they are jittered exactly as points are
+and re-encoded (max height, mean intensity), so readings move between neighbouring cells along and
+across the ray and a cell empties only when all its returns leave it.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ from corruptkit.datasets.bev import MAX_RANGE_M, PX_PER_M, cell_centres, encode_
 from corruptkit.errors import SeverityError
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points
+from corruptkit.lidar._grid import grid
 from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
 from corruptkit.severity import draw_target
@@ -58,12 +62,12 @@ ANGLE = math.radians(0.2)
 I_REF, I_FLOOR, F_MIN, F_MAX = 0.3, 0.02, 0.5, 3.0
 #: BEV form: height of the sensor above the ground (KITTI's HDL-64E: 1.73 m).
 SENSOR_HEIGHT = 1.73
-#: BEV form: returns one occupied cell stands for, at two opposite quadrant centres (on ray-cast
-#: synthetic scenes, 2 matches the occupancy growth and IoU of jittered points best: 1 under-, 4
-#: over-spreads; see benchmarks/fidelity_lidar.py).
-N_SUB = 2
-
-
+#: BEV form: an occupied cell stands for n(r) returns, the returns a surface leaves in a cell at that
+#: range (:func:`corruptkit.lidar._points.expected_returns`, from the sensor's ``returns_10m``),
+#: capped here: beyond 3 a cell hardly ever empties. On the ray-cast synthetic scene this cap matches
+#: the jittered points' occupancy growth (1.20 / 1.20, 1.39 / 1.37 at K = 20, 40) and lost cells
+#: (0.098 / 0.097 at K = 40) best (2 under-spreads, 4 over-spreads).
+N_SUB_MAX = 3
 def noise_level(r: np.ndarray) -> np.ndarray:
     """g(r) = min(1, (S0 + S1 R) / (S0 + S1 R_MAX)) of a normalised planar range ``r``, float32."""
     g = np.asarray(r, np.float32) * np.float32(S1 * MAX_RANGE_M / _NORM)
@@ -149,8 +153,11 @@ def jitter(x: np.ndarray, y: np.ndarray, h: np.ndarray, intensity: np.ndarray, s
     return x2, y2, z2, rho
 
 
-#: BEV form: where in its cell each of the N_SUB returns sits (two opposite quadrant centres), metres.
-_SUB_OFFSETS = ((0.25 / PX_PER_M, 0.25 / PX_PER_M), (-0.25 / PX_PER_M, -0.25 / PX_PER_M))
+#: BEV form: where in its cell each of a cell's n = 1, 2, 3 returns sits, metres (spread over it).
+_Q = 0.25 / PX_PER_M
+_SUB_OFFSETS = np.array(
+    [[(0, 0)] * 3, [(0, 0)] * 3, [(_Q, _Q), (-_Q, -_Q), (0, 0)], [(_Q, _Q), (-_Q, 0), (0, -_Q)]], np.float32
+)  # (n, j, xy)
 
 
 @functools.cache
@@ -159,24 +166,36 @@ def _centres() -> tuple[np.ndarray, np.ndarray]:
     return cx.ravel().astype(np.float32), cy.ravel().astype(np.float32)
 
 
-def _bev_returns(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _bev_returns(x: np.ndarray, returns_10m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The pseudo-returns an occupied-cell BEV stands for: x, y, z (ground at z = -SENSOR_HEIGHT)
-    and intensity, float32 (n * N_SUB,) each, the N_SUB returns of a cell side by side."""
+    and intensity, float32 (sum n,) each, a cell's n = min(N_SUB_MAX, round(n(r))) returns side by side."""
     occ = np.flatnonzero(occupancy_of(x))
+    n = np.rint(_points.expected_returns(grid().r_flat[occ], returns_10m))
+    n = np.minimum(n, np.float32(N_SUB_MAX)).astype(np.intp)  # expected_returns is >= 1
+    cell = np.repeat(occ, n)
+    nn = np.repeat(n, n)
+    j = np.arange(cell.size) - np.repeat(np.cumsum(n) - n, n)  # index of the return in its cell
     cx, cy = _centres()
+    off = _SUB_OFFSETS[nn, j]
     flat = x.reshape(2, -1)
-    off = np.array(_SUB_OFFSETS, np.float32)
-    px = (cx[occ][:, None] + off[None, :, 0]).ravel()
-    py = (cy[occ][:, None] + off[None, :, 1]).ravel()
-    pz = np.repeat(flat[0, occ] - np.float32(SENSOR_HEIGHT), N_SUB)
-    pi = np.repeat(flat[1, occ], N_SUB)
-    return px, py, pz, pi
+    px = np.take(cx, cell)
+    px += off[:, 0]
+    py = np.take(cy, cell)
+    py += off[:, 1]
+    pz = np.take(flat[0], cell)
+    pz -= np.float32(SENSOR_HEIGHT)
+    return px, py, pz, np.take(flat[1], cell)
 
 
 @register_mode("lidar/feature_noise")
 class FeatureNoise:
     accepts_points = True
-    params_schema = {"strength": Num(0.0, 1.0), "noise_seed": Int(0, 2**63 - 1), "ground_z": Opt(Num(-100.0, 100.0))}
+    params_schema = {
+        "strength": Num(0.0, 1.0),
+        "noise_seed": Int(0, 2**63 - 1),
+        "returns_10m": Num(*_points.RETURNS_10M_RANGE),
+        "ground_z": Opt(Num(-100.0, 100.0)),
+    }
 
     @staticmethod
     def sample(x: np.ndarray, *, rng: np.random.Generator, K_target: float | None, ground_z: float | None = None) -> dict[str, Any]:
@@ -186,8 +205,14 @@ class FeatureNoise:
         s = K / (100.0 * mean_g)
         if s > 1.0 + 1e-9:
             raise SeverityError(FeatureNoise.qualified, K, (0.0, 100.0 * mean_g))
-        ground = (float(ground_z) if ground_z is not None else _points.ground_of(x)) if is_points(x) else None
-        return {"strength": min(s, 1.0), "noise_seed": noise_seed, "ground_z": ground}
+        points = is_points(x)
+        return {
+            "strength": min(s, 1.0),
+            "noise_seed": noise_seed,
+            # the sensor's returns per cell, which the BEV form's emulation needs (a BEV has the default)
+            "returns_10m": _points.estimate_returns_10m(x) if points else _points.RETURNS_10M,
+            "ground_z": _points.ground_of(x, ground_z) if points else None,
+        }
 
     @staticmethod
     def apply(x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, ...]:
@@ -216,7 +241,7 @@ class FeatureNoise:
             return data, mask, {"bev": bev, "occupancy": occupancy, "point_damage": damage, "kept": keep}
         if s == 0.0:
             return x.copy(), mask
-        sx, sy, sh, si = _bev_returns(x)
+        sx, sy, sh, si = _bev_returns(x, float(params["returns_10m"]))
         moved = np.empty((sx.size, 4), np.float32)
         moved[:, 3] = si
         for c, v in enumerate(jitter(sx, sy, sh, si, s, seed)[:3]):
