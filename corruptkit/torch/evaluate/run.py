@@ -64,6 +64,7 @@ class EvalSettings:
         schemes: generic mask schemes, pooled.
         seed: seed of the evaluation draws. scene_base: base of the evaluation seed pool.
         batch_size: frames per forward pass.
+        device: torch device of the forward passes (``"cpu"``, ``"cuda"``).
     """
 
     routes: int = 8
@@ -73,6 +74,7 @@ class EvalSettings:
     seed: int = 0
     scene_base: int = 0
     batch_size: int = 8
+    device: str = "cpu"
 
 
 def _non_increasing(xs: list[float]) -> bool:
@@ -157,6 +159,7 @@ def evaluate(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     model, run = load_model(checkpoint_dir)
+    model.to(settings.device)
     if scenes is None:
         scenes = EvalScenes(settings.routes, settings.frames, model.config, base=settings.scene_base)
     with torch.no_grad():

@@ -28,10 +28,15 @@ from corruptkit.torch.config import ATTENTION_CONFIGS
 from corruptkit.torch.evaluate.data import EvalScenes, RouteViews, tertile
 from corruptkit.torch.train.state import Progress
 
-__all__ = ["SCENARIOS", "forward_all", "head_ratios", "mode_table", "sweep", "clean_stats"]
+__all__ = ["SCENARIOS", "forward_all", "head_ratios", "l1_per_model", "mode_table", "sweep", "clean_stats"]
 
 #: Which modalities each sweep scenario corrupts.
 SCENARIOS = {"camera": ("camera",), "lidar": ("lidar",), "both": ("camera", "lidar")}
+
+
+def _device(model: Any) -> torch.device:
+    # the suite follows the model: inputs go where its weights are, outputs come back to the CPU
+    return next(model.parameters()).device
 
 
 def _images(frames: Sequence[np.ndarray]) -> torch.Tensor:
@@ -48,25 +53,26 @@ def forward_all(model: Any, images: Sequence[np.ndarray], bevs: Sequence[np.ndar
         (softmax trust), ``A_rgb``, ``A_lid``, ``V_wp`` (full setting, or the first given), and
         ``l1_<setting>`` for each setting.
     """
-    rgb = _images(images)
-    bev = torch.from_numpy(np.stack(bevs)).float().contiguous()
-    goal = torch.from_numpy(np.stack(goals)).float()
-    target = torch.from_numpy(np.stack(waypoints)).float()
+    dev = _device(model)
+    rgb = _images(images).to(dev)
+    bev = torch.from_numpy(np.stack(bevs)).float().contiguous().to(dev)
+    goal = torch.from_numpy(np.stack(goals)).float().to(dev)
+    target = torch.from_numpy(np.stack(waypoints)).float().to(dev)
     cam, lid = model.camera(rgb), model.lidar(bev)
     out: dict[str, np.ndarray] = {}
     main = "full" if "full" in configs else configs[0]
     for c in configs:
         f = model.fusion(cam, lid, goal, attention=c)
-        out[f"l1_{c}"] = (f.waypoints - target).abs().sum(-1).mean(1).double().numpy()
+        out[f"l1_{c}"] = (f.waypoints - target).abs().sum(-1).mean(1).double().cpu().numpy()
         if c == main:
             out.update(
-                Vbar_rgb=f.Vbar_rgb.double().mean((1, 2)).numpy(),
-                Vbar_lid=f.Vbar_lid.double().mean((1, 2)).numpy(),
-                t_rgb=f.trust[:, 0].double().numpy(),
-                t_lid=f.trust[:, 1].double().numpy(),
-                A_rgb=f.A_rgb.double().mean((1, 2)).numpy(),
-                A_lid=f.A_lid.double().mean((1, 2)).numpy(),
-                V_wp=f.V_wp.double().numpy(),
+                Vbar_rgb=f.Vbar_rgb.double().mean((1, 2)).cpu().numpy(),
+                Vbar_lid=f.Vbar_lid.double().mean((1, 2)).cpu().numpy(),
+                t_rgb=f.trust[:, 0].double().cpu().numpy(),
+                t_lid=f.trust[:, 1].double().cpu().numpy(),
+                A_rgb=f.A_rgb.double().mean((1, 2)).cpu().numpy(),
+                A_lid=f.A_lid.double().mean((1, 2)).cpu().numpy(),
+                V_wp=f.V_wp.double().cpu().numpy(),
             )
     return out
 
@@ -211,7 +217,9 @@ HEADS = {"camera": (("V_seg", "seg_rgb"), ("V_dep", "dep")), "lidar": (("V_bev",
 
 
 @torch.no_grad()
-def head_ratios(model: Any, scenes: EvalScenes, *, seed: int = 0, batch_size: int = 8, progress: bool = False) -> list[dict[str, Any]]:
+def head_ratios(
+    model: Any, scenes: EvalScenes, *, seed: int = 0, batch_size: int = 8, progress: bool = False, modalities: Sequence[str] = ("camera", "lidar")
+) -> list[dict[str, Any]]:
     """Mask-weighted variance at head resolution, per mode, on the frames of Table II.
 
     Table II's statistic is a worst-case max-pool of V over coarse windows, averaged and compared with
@@ -230,14 +238,14 @@ def head_ratios(model: Any, scenes: EvalScenes, *, seed: int = 0, batch_size: in
     :func:`mode_table` draws (same seed, same route-persistent parameters).
 
     Returns:
-        one row per catalog mode: ``mode``, ``modality``, and per statistic name (``"V"``, then the
+        one row per catalog mode of ``modalities``: ``mode``, ``modality``, and per statistic name (``"V"``, then the
         head names) ``{"in_vs_out", "in_vs_clean", "sums"}``, ``sums`` holding the per-frame
         [sum M V_n, sum M, sum (1-M) V_n, sum (1-M), sum M V_c] lists (for bootstrap intervals).
     """
     from corruptkit.torch.losses import resize_mask
 
     norms = model.fusion.get_normalisers()
-    specs = ck.catalog()
+    specs = [s for s in ck.catalog() if s.modality in modalities]
     bar = Progress(len(specs), "evaluate: head-level ratios", enabled=progress)
     rows = []
     for spec in specs:
@@ -257,13 +265,13 @@ def head_ratios(model: Any, scenes: EvalScenes, *, seed: int = 0, batch_size: in
             else:
                 xc = torch.from_numpy(np.stack(clean_x)).float().contiguous()
                 xn = torch.from_numpy(np.stack(noisy_x)).float().contiguous()
-            oc, on = expert(xc), expert(xn)
+            oc, on = expert(xc.to(_device(model))), expert(xn.to(_device(model)))
             maps_c = {h: getattr(oc, h) / norms[n] for h, n in HEADS[m]}
             maps_n = {h: getattr(on, h) / norms[n] for h, n in HEADS[m]}
             maps_c["V"] = sum(maps_c.values())
             maps_n["V"] = sum(maps_n.values())
             size = tuple(maps_n["V"].shape[-2:])
-            M = resize_mask(torch.from_numpy(np.stack([v.mask for v in vs])), size).double()
+            M = resize_mask(torch.from_numpy(np.stack([v.mask for v in vs])), size).double().to(maps_n["V"].device)
             for n in names:
                 vn, vc = maps_n[n].double(), maps_c[n].double()
                 per = torch.stack([(M * vn).sum((1, 2)), M.sum((1, 2)), ((1 - M) * vn).sum((1, 2)), (1 - M).sum((1, 2)), (M * vc).sum((1, 2))], 1)
@@ -281,3 +289,62 @@ def head_ratios(model: Any, scenes: EvalScenes, *, seed: int = 0, batch_size: in
         bar.update()
     bar.close()
     return rows
+
+
+@torch.no_grad()
+def l1_per_model(
+    models: dict[str, Any],
+    scenes: EvalScenes,
+    K_grid: Sequence[float],
+    *,
+    schemes: Sequence[str] = ("uniform", "elliptical"),
+    seed: int = 0,
+    batch_size: int = 8,
+    progress: bool = False,
+) -> dict[str, dict[str, Any]]:
+    """Waypoint L1 of fusion stages trained one per attention setting, both modalities corrupted.
+
+    The paper's ablation evaluates one trained model under four attention settings; a model trained
+    under ``full`` then sees, under ``none`` or ``trust``, pooled features rescaled far outside
+    what its FFN was trained on. Here each setting has its own fusion stage (``models``: setting ->
+    VG-SAF whose fusion was trained under it, on the same frozen experts) and is evaluated under that
+    setting. The experts are run once per frame (they must be the same weights in every model).
+
+    Returns:
+        ``{setting: {"K": [...], "median": [...], "frames": [[...] per K]}}``, the frames of each K
+        scheme by scheme in scene order (K = 0: the clean frames once per scheme).
+
+    Raises:
+        ValueError: the models do not share their experts.
+    """
+    first = next(iter(models.values()))
+    for name, m in models.items():
+        for part in ("camera", "lidar"):
+            a, b = getattr(first, part).state_dict(), getattr(m, part).state_dict()
+            if any(not torch.equal(a[k], b[k]) for k in a):
+                raise ValueError(f"models[{name!r}].{part} differs from the first model's: the ablation needs the same experts")
+    out: dict[str, dict[str, Any]] = {c: {"K": [float(k) for k in K_grid], "median": [], "frames": []} for c in models}
+    bar = Progress(len(K_grid), "evaluate: L1 of the per-setting fusion stages", enabled=progress)
+    for K in K_grid:
+        acc: dict[str, list[float]] = {c: [] for c in models}
+        for scheme in schemes:
+            views = {} if K == 0 else {m: RouteViews(scenes, m, scheme, K, seed=seed) for m in ("camera", "lidar")}
+            for start in range(0, len(scenes), batch_size):
+                idx = list(range(start, min(len(scenes), start + batch_size)))
+                items = [scenes[i] for i in idx]
+                imgs = [views["camera"][i].data if views else scenes[i]["image"] for i in idx]
+                bevs = [views["lidar"][i].data if views else scenes[i]["bev"] for i in idx]
+                dev = _device(first)
+                cam = first.camera(_images(imgs).to(dev))
+                lid = first.lidar(torch.from_numpy(np.stack(bevs)).float().contiguous().to(dev))
+                goal = torch.from_numpy(np.stack([it["goal"] for it in items])).float().to(dev)
+                target = torch.from_numpy(np.stack([it["waypoints"] for it in items])).float().to(dev)
+                for c, m in models.items():
+                    f = m.fusion(cam, lid, goal, attention=c)
+                    acc[c] += (f.waypoints - target).abs().sum(-1).mean(1).double().tolist()
+        for c in models:
+            out[c]["frames"].append(acc[c])
+            out[c]["median"].append(float(np.median(acc[c])))
+        bar.update()
+    bar.close()
+    return out

@@ -27,7 +27,7 @@ from corruptkit.torch.config import VGSAFConfig
 from corruptkit.torch.data import collate, mode_id
 from corruptkit.torch.train.targets import camera_targets, lidar_targets
 
-__all__ = ["SceneSet", "FusionViews", "perception_batch", "fusion_batch", "default_frame_fn", "TARGET_KEYS"]
+__all__ = ["SceneSet", "FusionViews", "perception_batch", "fusion_batch", "to_device", "default_frame_fn", "TARGET_KEYS"]
 
 #: Target entries of a scene item, per task.
 TARGET_KEYS = {
@@ -128,6 +128,13 @@ class _ModalityView(torch.utils.data.Dataset):
     def __getitem__(self, index: int) -> dict[str, Any]:
         item = self.scenes[index]
         return {k: item[k] for k in self.keys}
+
+
+def to_device(batch: dict[str, Any], device: str | torch.device) -> dict[str, Any]:
+    """The batch with every tensor moved to ``device`` (lists and strings stay)."""
+    if str(device) == "cpu":
+        return batch
+    return {k: (v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
 
 
 def perception_batch(dataset: Any, indices: Sequence[int]) -> dict[str, Any]:

@@ -21,7 +21,7 @@ from corruptkit.curriculum import FusionAugmentor
 from corruptkit.torch.config import get_config
 from corruptkit.torch.losses import fusion_loss
 from corruptkit.torch.model import VGSAF
-from corruptkit.torch.train.data import FusionViews, SceneSet, fusion_batch
+from corruptkit.torch.train.data import FusionViews, SceneSet, fusion_batch, to_device
 from corruptkit.torch.train.experts import expert_dirs, load_expert
 from corruptkit.torch.train.loop import EpochInfo, StageJob, epoch_order, run_epochs
 from corruptkit.torch.train.scenes import split_scenes
@@ -74,6 +74,7 @@ def train_fusion(
     if scenes is None:
         scenes = split_scenes(settings, "train", settings.samples, cfg)
     model, norms, experts = assemble(settings)
+    model.to(settings.device)
     sched = schedule("fusion")
     corrupt_seed = epoch_seed(settings.seed, 0, "flags") % (2**62)
 
@@ -92,7 +93,7 @@ def train_fusion(
         return epoch_order(settings.seed, info.epoch, len(views), settings.batch_size)
 
     def step(indices: list[int], info: EpochInfo) -> tuple[torch.Tensor, dict[str, float]]:
-        b = fusion_batch(views, indices)
+        b = to_device(fusion_batch(views, indices), settings.device)
         out = model(b["image"], b["bev"], b["goal"])
         terms = fusion_loss(out.waypoints, b["waypoints"], out.V_wp, out.trust, b["faults"], lambda_tb=LAMBDA_TB)
         l1 = (out.waypoints.detach() - b["waypoints"]).abs().sum(-1).mean(1)

@@ -30,7 +30,7 @@ from corruptkit.torch.config import get_config
 from corruptkit.torch.data import OnlineCorruption
 from corruptkit.torch.losses import CameraTargets, LidarTargets, camera_perception_loss, lidar_perception_loss
 from corruptkit.torch.model import VGSAF, freeze_batchnorm_stats, split_batch
-from corruptkit.torch.train.data import SceneSet, perception_batch
+from corruptkit.torch.train.data import SceneSet, perception_batch, to_device
 from corruptkit.torch.train.loop import EpochInfo, StageJob, epoch_order, run_epochs
 from corruptkit.torch.train.scenes import split_scenes
 from corruptkit.torch.train.schedule import paper_epoch, schedule
@@ -60,15 +60,16 @@ def measure_normalisers(expert: torch.nn.Module, modality: str, scenes: SceneSet
     view = scenes.view(modality)
     for start in range(0, len(view), batch_size):
         items = [view[i] for i in range(start, min(start + batch_size, len(view)))]
+        dev = next(expert.parameters()).device
         if modality == "camera":
             x = torch.from_numpy(np.stack([it["image"] for it in items])).permute(0, 3, 1, 2).float() / 255.0
-            out = expert(x)
+            out = expert(x.contiguous().to(dev))
             maps = (out.V_seg, out.V_dep)
         else:
             x = torch.from_numpy(np.stack([it["bev"] for it in items])).float()
-            out = expert(x)
+            out = expert(x.to(dev))
             maps = (out.V_bev, out.V_det)
-        sums += torch.stack([m.double().mean((1, 2)).sum() for m in maps])
+        sums += torch.stack([m.double().mean((1, 2)).sum() for m in maps]).cpu()
         count += len(items)
     expert.train(was_training)
     means = (sums / count).tolist()
@@ -111,7 +112,7 @@ def train_perception(
         if val_scenes is None:
             val_scenes = split_scenes(settings, "val", settings.val_samples, cfg)
     model = VGSAF(cfg, generator=torch_generator(epoch_seed(settings.seed, 0, "init")))
-    expert = model.camera if modality == "camera" else model.lidar
+    expert = (model.camera if modality == "camera" else model.lidar).to(settings.device)
     sched = schedule("perception")
     modes = registered_modes(modality)
     corrupt_seed = epoch_seed(settings.seed, 0, "corrupt") % (2**62)
@@ -155,7 +156,7 @@ def train_perception(
         return epoch_order(settings.seed, info.epoch, len(online), settings.batch_size)
 
     def step(indices: list[int], info: EpochInfo) -> tuple[torch.Tensor, dict[str, float]]:
-        b = perception_batch(online, indices)
+        b = to_device(perception_batch(online, indices), settings.device)
         noisy_x = b[key]
         if info.values["dual"]:
             n = noisy_x.shape[0]

@@ -72,6 +72,8 @@ class TrainSettings:
         attention: the fusion stage's attention setting during training and evaluation
             (``"full"``, the default, or ``"none"`` / ``"local"`` / ``"trust"`` for an ablation
             trained per setting).
+        device: torch device of the model and batches (``"cpu"``, ``"cuda"``); not part of the run's
+            identity (a run may resume on another device).
     """
 
     stage: str
@@ -92,8 +94,11 @@ class TrainSettings:
     cal_target: str = DEFAULT_CAL_TARGET
     lambda_cal_scale: float = 1.0
     attention: str = "full"
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
+        if not isinstance(self.device, str) or not (self.device == "cpu" or self.device.startswith("cuda") or self.device == "mps"):
+            raise ValueError(f"device must be 'cpu', 'cuda', 'cuda:N' or 'mps'; got {self.device!r}")
         object.__setattr__(self, "supervision_variance", normalise_supervision_variance(self.supervision_variance))
         if self.cal_target not in CAL_TARGETS:
             raise ValueError(f"cal_target must be one of {list(CAL_TARGETS)}; got {self.cal_target!r}")
