@@ -19,7 +19,10 @@ on the encoded noisy values, the encoded noise is larger in the shadows than in 
 encoded shot noise is (a gamma after the noise would crush it there instead).
 
 Everything after the noise is one monotone curve of the noisy linear value, evaluated through a
-4096-entry table indexed by ``sqrt(y)`` (finer than the 8-bit step at every level).
+4096-entry table indexed by ``sqrt(y)`` (finer than the 8-bit step at every level). The noise is one
+of 64 standard-normal levels per sample (the top 6 bits of a random byte), so the whole fault is a
+pure function of (channel, clean code, noise level): one 49,152-entry table built per call and one
+gather per sample (about 1 ms at 160 x 704).
 
 Mask: the darkness level s in [0, 1], uniform over the frame (the fault is sensor-wide); K = 100 * s
 exactly. s = 0 is daylight (the identity); at s = 1 a few percent of the light is left and the frame
@@ -28,13 +31,15 @@ carries the noise of an 8-32x gain.
 
 from __future__ import annotations
 
+import functools
 import math
+import statistics
 from typing import Any
 
 import cv2
 import numpy as np
 
-from corruptkit._kernels import new_noise_seed, noise_field8, scratch
+from corruptkit._kernels import new_noise_seed, scratch, uniform_field
 from corruptkit.camera._ops import decode_lut, srgb_eotf, srgb_oetf
 from corruptkit.params import Int, Num
 from corruptkit.mode import Mode
@@ -54,6 +59,10 @@ ELECTRONS = (1500.0, 8000.0)
 READ_SLOPE, READ_OFFSET, READ_SPREAD = 2.18, 1.20, 0.26
 #: Entries of the tone table, indexed by round((TABLE - 1) * sqrt(y)).
 TABLE = 4096
+#: Noise levels: the top Z_BITS of one random byte per sample pick one of 2 ** Z_BITS standard-normal
+#: levels (inverse-CDF mid-points, tails cut at +-2.4 sigma).
+Z_BITS = 6
+Z_LEVELS = 2**Z_BITS
 
 _NAMES = ("floor", "gamma", "warm_r", "warm_g", "warm_b", "contrast", "lift")
 _RANGES = (FLOOR, GAMMA, WARM_R, WARM_G, WARM_B, CONTRAST, LIFT)
@@ -80,6 +89,39 @@ def tone_table(s: float, brightness: float, p: dict[str, Any]) -> np.ndarray:
     pivot = float(srgb_oetf(brightness * srgb_eotf(0.5) ** (1.0 + s * p["gamma"])))
     e = pivot + (e - pivot) * (1.0 - s * p["contrast"]) + s * p["lift"]
     return np.clip(np.rint(255.0 * e), 0, 255).astype(np.uint8)
+
+
+def noise_table(s: float, brightness: float, warm: np.ndarray, shot: float, read: float, p: dict[str, Any]) -> np.ndarray:
+    """(3 * 256 * Z_LEVELS,) uint8: the output for channel c, clean code x and noise level k.
+
+    Entry ``(c * 256 + x) * Z_LEVELS + k`` is the tone-mapped value of the noisy linear signal
+    ``y = mean + std * z_k``, with ``mean = brightness * warm_c * lin(x) ** (1 + s G)`` and
+    ``std = sqrt(shot * mean + read)``, clipped to the sensor's range [0, 1]."""
+    lin = decode_lut().reshape(256).astype(np.float64)
+    mean = brightness * warm[:, None] * lin[None, :] ** (1.0 + s * float(p["gamma"]))  # (3, 256)
+    std = np.sqrt(shot * mean + read)
+    # float32 from here: 49k values, and the 4096-step code is far coarser than float32's rounding
+    y = mean.astype(np.float32)[:, :, None] + std.astype(np.float32)[:, :, None] * _z_levels()[None, None, :]
+    np.clip(y, 0.0, 1.0, out=y)
+    np.sqrt(y, out=y)
+    y *= np.float32(TABLE - 1)
+    y += np.float32(0.5)
+    return np.take(tone_table(s, brightness, p), y.astype(np.intp).ravel())
+
+
+@functools.cache
+def _z_levels() -> np.ndarray:
+    """(Z_LEVELS,) float32 standard-normal levels: inverse-CDF mid-points, exactly zero mean, unit variance."""
+    inv = statistics.NormalDist().inv_cdf
+    z = np.array([inv((k + 0.5) / Z_LEVELS) for k in range(Z_LEVELS)])
+    return ((z - z.mean()) / z.std()).astype(np.float32)
+
+
+@functools.cache
+def _base_index() -> np.ndarray:
+    """(1, 256, 3) uint16 cv2.LUT table: (c * 256 + x) * Z_LEVELS for code x of channel c."""
+    x, c = np.meshgrid(np.arange(256), np.arange(3), indexing="ij")
+    return ((c * 256 + x) * Z_LEVELS).astype(np.uint16).reshape(1, 256, 3)
 
 
 @register_mode("camera/night_lowlight")
@@ -123,22 +165,14 @@ class NightLowlight(Mode):
         if s == 0.0:
             return image.copy(), mask
         brightness, warm, shot, read = sensor_model(s, params)
-        # mean and noise std of the output-referred linear signal, per 8-bit code and channel
-        lin = decode_lut().reshape(256, 1).astype(np.float64)
-        mean = brightness * lin ** (1.0 + s * float(params["gamma"])) * warm[None, :]
-        std = np.sqrt(shot * mean + read)
-        y = cv2.LUT(image, mean.astype(np.float32).reshape(1, 256, 3), dst=scratch("night.y", image.shape, np.float32))
-        noise = cv2.LUT(image, std.astype(np.float32).reshape(1, 256, 3), dst=scratch("night.n", image.shape, np.float32))
-        cv2.multiply(noise, noise_field8(image.shape, int(params["noise_seed"]), slot="night.z"), dst=noise)
-        cv2.add(y, noise, dst=y)
-        np.maximum(y, 0.0, out=y)
-        cv2.sqrt(y, dst=y)
-        # saturating conversion: values above the sensor's white (sqrt(y) > 1) index the flat tail
-        idx = scratch("night.idx", (H, 3 * W), np.uint16)
-        cv2.multiply(y.reshape(H, -1), float(TABLE - 1), dst=idx, dtype=cv2.CV_16U)
-        table = np.empty(65536, np.uint8)
-        table[:TABLE] = tone_table(s, brightness, params)
-        table[TABLE:] = table[TABLE - 1]
+        # the whole fault as one table over (channel, clean code, noise level): 3 x 256 x 64 entries,
+        # each the tone-mapped noisy linear value; a pixel reads entry (c * 256 + x) * 64 + k
+        table = noise_table(s, brightness, warm, shot, read, params)
+        idx = cv2.LUT(image, _base_index(), dst=scratch("night.idx", image.shape, np.uint16))
+        level = np.right_shift(
+            uniform_field(image.shape, int(params["noise_seed"])), 8 - Z_BITS, out=scratch("night.k", image.shape, np.uint8)
+        )
+        cv2.add(idx, level, dst=idx, dtype=cv2.CV_16U)
         out = np.empty((H, W, 3), np.uint8)
-        np.take(table, idx, out=out.reshape(H, 3 * W))
+        np.take(table, idx, out=out)
         return out, mask

@@ -11,8 +11,19 @@ from corruptkit.camera.night_lowlight import READ_OFFSET, READ_SLOPE, sensor_mod
 from _frames import camera_frame
 
 MODE = "camera/night_lowlight"
-P = {"floor": 0.05, "gamma": 1.0, "warm_r": 0.2, "warm_g": 0.05, "warm_b": 0.4, "contrast": 0.4, "lift": 0.02,
-     "max_gain": 16.0, "electrons": 3000.0, "read_offset": 0.0, "noise_seed": 11}
+P = {
+    "floor": 0.05,
+    "gamma": 1.0,
+    "warm_r": 0.2,
+    "warm_g": 0.05,
+    "warm_b": 0.4,
+    "contrast": 0.4,
+    "lift": 0.02,
+    "max_gain": 16.0,
+    "electrons": 3000.0,
+    "read_offset": 0.0,
+    "noise_seed": 11,
+}
 
 
 def _night(x, s, **over):
@@ -77,3 +88,19 @@ def test_same_seed_higher_K_scales_the_same_noise():
     no = other - np.median(other, axis=(0, 1))
     sel = (np.abs(no) >= 1) & (np.abs(nb) >= 1)
     assert abs((np.sign(no[sel]) == np.sign(nb[sel])).mean() - 0.5) < 0.1  # another seed: independent
+
+
+def test_noise_table_entries_hand_computed():
+    from corruptkit.camera._ops import srgb_eotf
+    from corruptkit.camera.night_lowlight import TABLE, Z_LEVELS, _z_levels, noise_table
+
+    s = 0.6
+    brightness, warm, shot, read = sensor_model(s, P)
+    table = noise_table(s, brightness, warm, shot, read, P)
+    tone = tone_table(s, brightness, P)
+    z = _z_levels()
+    assert table.shape == (3 * 256 * Z_LEVELS,) and abs(z.mean()) < 1e-6 and z.std() == pytest.approx(1.0, abs=1e-5)
+    for c, x, k in ((0, 200, 0), (1, 17, 40), (2, 128, 63), (1, 0, 10)):
+        mean = brightness * warm[c] * srgb_eotf(x / 255.0) ** (1 + s * P["gamma"])
+        y = min(max(mean + math.sqrt(shot * mean + read) * z[k], 0.0), 1.0)
+        assert table[(c * 256 + x) * Z_LEVELS + k] == tone[int(round(math.sqrt(y) * (TABLE - 1)))]
