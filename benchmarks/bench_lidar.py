@@ -1,11 +1,16 @@
 """Time of every LiDAR mode, BEV and point level, including mask and K targeting.
 
 Run: ``.venv/bin/python benchmarks/bench_lidar.py [--repeat N] [--json PATH]``.
-Single thread (BLAS/OpenMP/OpenCV pinned to one). Each figure is the median (and minimum) wall time
-of a full ``ck.corrupt(x, mode, K=..., seed=i)`` call: input validation, parameter draw, the severity
+Single thread (BLAS/OpenMP/OpenCV pinned to one). Each figure is the median (and minimum) time of a
+full ``ck.corrupt(x, mode, K=..., seed=i)`` call: input validation, parameter draw, the severity
 solve, the kernel, the mask and K. Inputs: the BEV of the real KITTI scan (2 x 256 x 256) and the scan
-itself grown to 120,000 points, from ../shared/data/real when present, else a generated scan.
-Targets cycle through the Table II value and the training range. Budgets: 1 ms (BEV), 5 ms (points).
+itself grown to 120,000 points, from ../shared/data/real when present, else a generated scan; point
+clouds are timed with the source's ground z passed (``ground_z=-1.73``, as sources do) and, for
+comparison, with the plane fitted. BEV and point calls are interleaved, so their ratio compares like
+with like. ``--clock cpu`` (the default) reads the process's CPU time, which other processes on a
+shared machine do not inflate; ``--clock wall`` the wall clock.
+Targets cycle through the Table II value and the training range. Budgets: 1 ms (BEV), 5 ms (points),
+point form <= 3x its BEV form.
 """
 
 from __future__ import annotations
@@ -53,43 +58,54 @@ def targets(mode: str) -> list[float]:
     return [spec.eval_K, lo, 0.5 * (lo + hi), hi]
 
 
-def bench(x: np.ndarray, mode: str, repeat: int) -> dict[str, float]:
+def bench(inputs: list[tuple[np.ndarray, dict[str, Any]]], mode: str, repeat: int, clock: Any) -> list[dict[str, float]]:
+    """Interleaved timings of ``ck.corrupt`` on each (input, extra kwargs), one summary each."""
     Ks = targets(mode)
     for i in range(3):
-        ck.corrupt(x, mode, K=Ks[i % len(Ks)], seed=i)
-    times = []
+        for x, kw in inputs:
+            ck.corrupt(x, mode, K=Ks[i % len(Ks)], seed=i, **kw)
+    times: list[list[float]] = [[] for _ in inputs]
     for i in range(repeat):
-        t = time.perf_counter()
-        ck.corrupt(x, mode, K=Ks[i % len(Ks)], seed=100 + i)
-        times.append(time.perf_counter() - t)
-    return {"median_ms": 1e3 * statistics.median(times), "min_ms": 1e3 * min(times), "runs": repeat}
+        for j, (x, kw) in enumerate(inputs):
+            t = clock()
+            ck.corrupt(x, mode, K=Ks[i % len(Ks)], seed=100 + i, **kw)
+            times[j].append(clock() - t)
+    return [{"median_ms": 1e3 * statistics.median(ts), "min_ms": 1e3 * min(ts), "runs": repeat} for ts in times]
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=200, help="timed calls per mode and input")
+    parser.add_argument("--repeat", type=int, default=100, help="timed calls per mode and input")
+    parser.add_argument("--clock", choices=["cpu", "wall"], default="cpu", help="process CPU time (default) or wall time")
     parser.add_argument("--json", default=None, help="write the results here")
     args = parser.parse_args()
     cv2.setNumThreads(1)
+    clock = time.process_time if args.clock == "cpu" else time.perf_counter
     pts, source = scan()
     bev = encode_bev(pts[:115_384] if REAL.exists() else pts, ground_z=-1.73)[0]
     rows: list[dict[str, Any]] = []
     for mode, cls in ck.modes().items():
         if cls.spec.modality != "lidar":
             continue
-        rows.append({"mode": mode, "input": "bev", **bench(bev, mode, args.repeat)})
-        if getattr(cls, "accepts_points", False):
-            rows.append({"mode": mode, "input": "points", **bench(pts, mode, max(20, args.repeat // 5))})
-    print(f"LiDAR modes, one thread, {source}; ck.corrupt with a K target (mask and solve included)\n")
-    print("| mode | input | median ms | min ms | budget ms | within |")
-    print("|---|---|---:|---:|---:|---|")
+        if "points" not in cls.inputs:
+            rows.append({"mode": mode, "input": "bev", **bench([(bev, {})], mode, args.repeat, clock)[0]})
+            continue
+        b, p, f = bench([(bev, {}), (pts, {"ground_z": -1.73}), (pts, {})], mode, args.repeat, clock)
+        rows.append({"mode": mode, "input": "bev", **b})
+        rows.append({"mode": mode, "input": "points", "ground_z": "given", **p, "ratio_to_bev": p["median_ms"] / b["median_ms"]})
+        rows.append({"mode": mode, "input": "points", "ground_z": "fitted", **f, "ratio_to_bev": f["median_ms"] / b["median_ms"]})
+    print(f"LiDAR modes, one thread, {args.clock} time, {source}; ck.corrupt with a K target (mask and solve included)\n")
+    print("| mode | input | median ms | min ms | budget ms | within | points / BEV |")
+    print("|---|---|---:|---:|---:|---|---:|")
     for r in rows:
         budget = BUDGET_MS[r["input"]]
-        r["budget_ms"], r["within_budget"] = budget, r["median_ms"] <= budget
-        shape = "2x256x256 BEV" if r["input"] == "bev" else f"{N_POINTS // 1000}k points"
-        print(f"| {r['mode']} | {shape} | {r['median_ms']:.3f} | {r['min_ms']:.3f} | {budget:g} | {'yes' if r['within_budget'] else 'NO'} |")
+        r["budget_ms"] = budget
+        r["within_budget"] = r["median_ms"] <= budget and r.get("ratio_to_bev", 0.0) <= 3.0
+        shape = "2x256x256 BEV" if r["input"] == "bev" else f"{N_POINTS // 1000}k points, ground {r['ground_z']}"
+        ratio = f"{r['ratio_to_bev']:.2f}" if "ratio_to_bev" in r else ""
+        print(f"| {r['mode']} | {shape} | {r['median_ms']:.3f} | {r['min_ms']:.3f} | {budget:g} | {'yes' if r['within_budget'] else 'NO'} | {ratio} |")
     if args.json:
-        Path(args.json).write_text(json.dumps({"source": source, "numpy": np.__version__, "results": rows}, indent=2))
+        Path(args.json).write_text(json.dumps({"source": source, "clock": args.clock, "numpy": np.__version__, "results": rows}, indent=2))
     return 0
 
 

@@ -90,7 +90,8 @@ def render(mode: str | None, K: float | None, level: int | None, input_path: str
     use_points = modality == "lidar" and input_path is not None and frame.points is not None and _points_variant(cls)
     x = frame.points if use_points else _input_for(frame, modality, source)
     try:
-        r = ck.corrupt(x, cls.qualified, K=K, seed=seed, level=level)
+        ground = {"ground_z": frame.ground_z} if use_points and frame.ground_z is not None else {}  # the source knows it
+        r = ck.corrupt(x, cls.qualified, K=K, seed=seed, level=level, **ground)
     except ck.SeverityError as exc:
         raise exc.with_context(frame=getattr(frame, "frame_id", None) if input_path else None) from None
     os.makedirs(out, exist_ok=True)

@@ -199,18 +199,23 @@ def expected_returns(r: np.ndarray, returns_10m: float) -> np.ndarray:
 
 def estimate_returns_10m(points: np.ndarray) -> float:
     """The cloud's returns per occupied cell scaled to 10 m (what :func:`expected_returns` takes):
-    mean of ``count * R / 10 m`` over the occupied cells 6-14 m from the sensor, from the returns
-    in that band only (~0.2 ms at 120k points). :data:`RETURNS_10M` where the band is empty."""
-    d2 = np.multiply(points[:, 0], points[:, 0], out=scratch("points.d2", (points.shape[0],), np.float32))
-    d2 += np.multiply(points[:, 1], points[:, 1], out=scratch("points.y2", (points.shape[0],), np.float32))
-    band = np.flatnonzero((d2 > np.float32(36.0)) & (d2 < np.float32(196.0)) & (points[:, 0] >= 0))
-    if band.size == 0:
+    mean of ``count * R / 10 m`` over the occupied cells of the box 6-14 m ahead, |y| < 6 m, from the
+    returns in that box only (four comparisons a point). :data:`RETURNS_10M` where the box is empty."""
+    n = points.shape[0]
+    # contiguous copies: each pass over a strided column reads the whole cloud
+    x = np.copyto(scratch("points.x", (n,), np.float32), points[:, 0]) or scratch("points.x", (n,), np.float32)
+    y = np.copyto(scratch("points.y", (n,), np.float32), points[:, 1]) or scratch("points.y", (n,), np.float32)
+    box = np.greater(x, np.float32(6.0), out=scratch("points.box", (n,), np.bool_))
+    test = scratch("points.test", (n,), np.bool_)
+    box &= np.less(x, np.float32(14.0), out=test)
+    box &= np.less(y, np.float32(6.0), out=test)
+    box &= np.greater(y, np.float32(-6.0), out=test)
+    sel = np.flatnonzero(box)
+    if sel.size == 0:
         return RETURNS_10M
-    counts = np.bincount(cells_of(np.take(points, band, axis=0)).flat, minlength=_N_CELLS)
-    occ = np.flatnonzero(counts)
-    rows, cols = np.divmod(occ, GRID_SIZE)
-    dist = np.hypot(GRID_SIZE - 0.5 - rows, GRID_SIZE // 2 - 0.5 - cols) / PX_PER_M
-    est = float(np.mean(counts[occ] * dist / 10.0))
+    counts = np.bincount(cells_of(np.take(points, sel, axis=0)).flat, minlength=_N_CELLS)
+    occ = np.flatnonzero(counts > 0)
+    est = float(np.mean(counts[occ] * grid().r_flat[occ].astype(np.float64) * (MAX_RANGE_M / 10.0)))
     return float(min(max(est, RETURNS_10M_RANGE[0]), RETURNS_10M_RANGE[1]))
 
 
@@ -260,7 +265,8 @@ def keep_points(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed:
     lost_in = np.take(u, ins, out=scratch("points.uin", (m,), np.uint16), mode="clip") < cond
     lost_in |= np.take(cell_lost, f, mode="clip")
     # rescue: a surviving cell whose returns all fell by chance keeps its strongest one
-    rescue = np.bincount(f[~lost_in], minlength=_N_CELLS) == 0
+    kept_in = np.flatnonzero(~lost_in)
+    rescue = np.bincount(np.take(f, kept_in, out=scratch("points.fk", (kept_in.size,), np.intp), mode="clip"), minlength=_N_CELLS) == 0
     rescue &= ~cell_lost
     cand = np.flatnonzero(np.take(rescue, f, mode="clip"))
     if cand.size:
@@ -312,10 +318,11 @@ def beam_heights(fake: np.ndarray, points: np.ndarray, lost: np.ndarray, bins: i
     """
     if fake.shape[0] == 0:
         return fake
-    idx = np.flatnonzero(lost)
+    step = max(1, lost.shape[0] // 16384)  # a strided subset of the rays: 16k fill 1k bins
+    idx = np.flatnonzero(lost[::step]) * step
     if idx.size == 0:
         return fake
-    src = points[idx[:: max(1, idx.size // 8192)], :3]  # a strided subset: 8k rays fill 1k bins
+    src = points[idx, :3]
     two_pi = np.float32(2.0 * np.pi)
     b_src = ((np.arctan2(src[:, 1], src[:, 0]) + np.float32(np.pi)) / two_pi * bins).astype(np.intp) % bins
     pick = np.full(bins, -1, np.intp)
@@ -390,11 +397,14 @@ def finish(
     dmg[k:] = 1.0
     # the encoding of data (kept rows in input order, then the false returns) from the known cells:
     # the same values in the same order as encode_bev(data) would bin them
-    km = np.take(keep, cells.ins, mode="clip")
-    ins_k = cells.ins[km]
+    at = np.flatnonzero(np.take(keep, cells.ins, mode="clip"))  # kept among the in-grid points
+    m = at.size
+    ins_k = np.take(cells.ins, at, out=scratch("points.ins_k", (m,), np.intp), mode="clip")
     fc = cells_of(fake)
-    m, mf = ins_k.size, fc.ins.size
-    flat = np.concatenate([cells.flat[km], fc.flat])
+    mf = fc.ins.size
+    flat = scratch("points.flat_k", (m + mf,), np.intp)
+    np.take(cells.flat, at, out=flat[:m], mode="clip")
+    flat[m:] = fc.flat
     h = scratch("points.h", (m + mf,), np.float32)
     np.take(points[:, 2], ins_k, out=h[:m], mode="clip")
     h[m:] = fake[fc.ins, 2]
