@@ -27,7 +27,7 @@ def _parse_size(ctx: click.Context, param: click.Parameter, value: str | None) -
 @click.option("--out", "out", type=click.Path(file_okay=False), required=True, help="Output folder.")
 @click.option("--rows-per-shard", type=click.IntRange(min=1), default=256, show_default=True)
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Worker processes (or Ray CPUs). Each worker builds and writes whole shards, so size "
+              help="Worker processes in all, this one included (or Ray CPUs). Each builds and writes whole shards, so size "
                    "--rows-per-shard to give every worker several (rows / shards >= 2 x workers keeps the last "
                    "shards from running alone); with fewer shards than workers they share the row groups (32 rows) "
                    "and this process writes, so a one-shard run uses them too.")

@@ -27,6 +27,15 @@ def test_row_groups_cover_every_row_of_every_shard_once():
     assert groups == [(0, 0, 16), (0, 16, 32), (0, 32, 40), (2, 80, 96), (2, 96, 100)]
 
 
+def test_many_shards_with_two_workers_write_the_bytes_of_one_worker(tmp_path):
+    cfg = GenerateConfig(source="synthetic", split="train", n=9, seed=2, phase=3, rows_per_shard=4)
+    assert cfg.shard_count == 5  # this process and one spawned worker claim them in turn
+    one = generate(cfg, tmp_path / "one", workers=1, progress=False)
+    two = generate(cfg, tmp_path / "two", workers=2, progress=False)
+    assert one["rows"] == two["rows"] == 18 and two["shards"] == 5
+    assert _shas(tmp_path / "one") == _shas(tmp_path / "two")
+
+
 def test_one_shard_run_with_two_workers_writes_the_bytes_of_one_worker(tmp_path):
     # 2 x 20 rows in one shard of 3 row groups: the workers share the groups of the single shard
     cfg = GenerateConfig(source="synthetic", split="train", n=20, seed=3, phase=4, row_group_rows=16,
@@ -60,8 +69,9 @@ def _alive(pid: int) -> bool:
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to find the worker processes")
 def test_kill_9_of_the_parent_ends_its_workers_within_seconds(tmp_path):
+    # --workers 3 on 4 shards: this process and two spawned workers share the shards
     cmd = [sys.executable, "-c", "from corruptkit.cli.main import main; main()", "generate", "--source", "synthetic",
-           "--split", "train", "--n", "400", "--phase", "3", "--seed", "5", "--workers", "2", "--no-progress",
+           "--split", "train", "--n", "400", "--phase", "3", "--seed", "5", "--workers", "3", "--no-progress",
            "--out", str(tmp_path / "out")]
     proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -73,7 +83,7 @@ def test_kill_9_of_the_parent_ends_its_workers_within_seconds(tmp_path):
             if len(workers) == 2:
                 break
             time.sleep(0.05)
-        assert proc.poll() is None and len(workers) == 2, "the two workers never started"
+        assert proc.poll() is None and len(workers) == 2, "the two spawned workers never started"
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
         deadline = time.time() + 10

@@ -22,7 +22,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from concurrent.futures import FIRST_EXCEPTION, Future, ProcessPoolExecutor, wait
+from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -105,12 +105,36 @@ def build_rows(config: dict[str, Any], start: int, stop: int) -> Any:
     return rows_to_table(list(maker.rows(range(start, stop))), schema)
 
 
-def _worker_init(parent_pid: int) -> None:
+#: This worker process's handle on the shared position in the list of shards to build.
+_NEXT: Any = None
+
+
+def _worker_init(parent_pid: int, counter: Any = None) -> None:
     # one process per core: keep OpenCV from starting its own thread pool in every worker
     import cv2
 
+    global _NEXT
     cv2.setNumThreads(1)
+    _NEXT = counter
     _exit_with_parent(parent_pid)
+
+
+def _take(counter: Any, n: int) -> int | None:
+    """The next position in a list of ``n`` shards (shared by every process of a run), or None."""
+    with counter.get_lock():
+        k = counter.value
+        if k >= n:
+            return None
+        counter.value = k + 1
+        return int(k)
+
+
+def _shard_loop(config: dict[str, Any], todo: list[int], out: str) -> list[dict[str, Any]]:
+    """A worker's share of a run: build the next unclaimed shard of ``todo`` until none is left."""
+    entries = []
+    while (k := _take(_NEXT, len(todo))) is not None:
+        entries.append(build_shard(config, todo[k], out))
+    return entries
 
 
 def _exit_with_parent(parent_pid: int) -> None:
@@ -216,7 +240,8 @@ def generate(
     Args:
         config: the dataset recipe.
         out: output folder (created if missing).
-        workers: processes (local engine) or Ray CPUs (ray engine, when this call starts Ray).
+        workers: processes in all, this one included (local engine: it builds shards beside
+            ``workers - 1`` spawned ones), or Ray CPUs (ray engine, when this call starts Ray).
         engine: ``"local"`` (this process for 1 worker, spawned processes otherwise) or ``"ray"``.
         progress: draw a progress bar on stderr.
 
@@ -278,7 +303,7 @@ def _generate_locked(config: GenerateConfig, out: Path, workers: int, engine: st
         for j in todo:
             record(build_shard(config, j, str(out), on_row=bar.update), False)
     elif len(todo) >= workers:  # every worker builds and writes whole shards
-        _run_shards(config, todo, out, workers, lambda e: record(e, True))
+        _run_shards(config, todo, out, workers, lambda e: record(e, False), bar.update)
     else:  # fewer shards than workers: they share the row groups, this process writes
         _run_groups(config, groups, out, min(workers, len(groups)), lambda e: record(e, False), bar.update)
     rows = sum(s["rows"] for s in manifest["shards"])
@@ -312,23 +337,29 @@ def row_groups(config: GenerateConfig, shards: list[int]) -> list[tuple[int, int
     return out
 
 
-def _pool(workers: int) -> ProcessPoolExecutor:
+def _pool(workers: int, counter: Any = None) -> ProcessPoolExecutor:
     ctx = mp.get_context("spawn")
-    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),))
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                               initargs=(os.getpid(), counter))
 
 
 def _run_shards(config: GenerateConfig, todo: list[int], out: Path, workers: int,
-                record: Callable[[dict[str, Any]], None]) -> None:
-    """Whole shards built and written by ``workers`` spawned processes (this process only records)."""
-    ex = _pool(workers)
+                record: Callable[[dict[str, Any]], None], on_row: Callable[[int], None]) -> None:
+    """Whole shards built and written by ``workers`` processes: this one (which has its imports and
+    source open already, so it starts at once) and ``workers - 1`` spawned ones, each claiming the
+    next unbuilt shard from a shared counter until none is left."""
+    counter = mp.get_context("spawn").Value("q", 0)
+    ex = _pool(workers - 1, counter)
     try:
-        futures = {ex.submit(build_shard, config.to_dict(), j, str(out)) for j in todo}
-        while futures:
-            finished, futures = wait(futures, return_when=FIRST_EXCEPTION)
-            for f in finished:
-                if f.exception() is not None:
-                    raise f.exception()  # type: ignore[misc]
-                record(f.result())
+        futures = [ex.submit(_shard_loop, config.to_dict(), todo, str(out)) for _ in range(workers - 1)]
+        while (k := _take(counter, len(todo))) is not None:
+            record(build_shard(config, todo[k], str(out), on_row=on_row))
+            for f in [f for f in futures if f.done() and f.exception() is not None]:
+                raise f.exception()  # type: ignore[misc]
+        for f in futures:
+            for entry in f.result():
+                record(entry)
+                on_row(entry["rows"])
     finally:
         ex.shutdown(wait=True, cancel_futures=True)
 
