@@ -32,7 +32,7 @@ from corruptkit.camera._ops import srgb_eotf, srgb_oetf
 from corruptkit.params import Num, Seq
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
-from corruptkit.severity import draw_target, unit_strength
+from corruptkit.severity import draw_target, uniform_mask, unit_strength
 
 #: Mired offset of the cast per unit s (magnitude; the sign picks warm or cool), Duv tint per unit s.
 MIRED, TINT = (400.0, 1000.0), (-0.08, 0.08)
@@ -129,13 +129,13 @@ class ColorShift(Mode):
         """Re-render a uint8 (H, W, 3) frame through the miscalibrated pipeline.
 
         Returns:
-            (H, W, 3) uint8 output and the (H, W) float32 mask, uniform = strength.
+            (H, W, 3) uint8 output and the (H, W) float32 mask: strength everywhere, as a read-only zero-stride view (``severity.uniform_mask``).
         """
         H, W, _ = image.shape
         s = unit_strength(params)
         if len(params["log_gamma"]) != 3:
             raise ValueError(f"params['log_gamma'] needs 3 entries; got {len(params['log_gamma'])}")
-        mask = np.full((H, W), s, np.float32)
+        mask = uniform_mask((H, W), s)
         if s == 0.0:
             return image.copy(), mask
         return cv2.LUT(image, shift_lut(s, params)), mask

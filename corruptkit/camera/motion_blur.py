@@ -45,7 +45,7 @@ from corruptkit.camera._ops import decode_srgb, encode_srgb
 from corruptkit.params import Num
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
-from corruptkit.severity import draw_target, unit_strength
+from corruptkit.severity import draw_target, uniform_mask, unit_strength
 
 #: Largest angular rate of the camera (rad/s), longest exposure (s), assumed horizontal field of view.
 OMEGA_MAX, T_EXPOSURE, HFOV_DEG = 2.0, 1.0 / 30.0, 90.0
@@ -226,13 +226,13 @@ class MotionBlur(Mode):
         """Blur a uint8 (H, W, 3) frame along the camera's motion, in linear light.
 
         Returns:
-            (H, W, 3) uint8 output and the (H, W) float32 mask, uniform = strength.
+            (H, W, 3) uint8 output and the (H, W) float32 mask: strength everywhere, as a read-only zero-stride view (``severity.uniform_mask``).
         """
         H, W, _ = image.shape
         s, angle = unit_strength(params), float(params["angle"])
         if not math.isfinite(angle):
             raise ValueError(f"params['angle'] must be a finite angle in radians; got {angle}")
-        mask = np.full((H, W), s, np.float32)
+        mask = uniform_mask((H, W), s)
         if s == 0.0:
             return image.copy(), mask
         L = s * max_length(W)

@@ -44,7 +44,7 @@ from corruptkit.camera._ops import decode_lut, srgb_eotf, srgb_oetf
 from corruptkit.params import Int, Num
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
-from corruptkit.severity import draw_target, unit_strength
+from corruptkit.severity import draw_target, uniform_mask, unit_strength
 
 #: Remaining light fraction at s = 1 (the exposure loss is floor ** s), gamma slope G,
 #: warm shift of red / green / blue at s = 1, contrast loss at s = 1 and black-level lift at s = 1.
@@ -157,11 +157,11 @@ class NightLowlight(Mode):
         """Night exposure of a uint8 (H, W, 3) frame.
 
         Returns:
-            (H, W, 3) uint8 output and the (H, W) float32 mask, uniform = strength.
+            (H, W, 3) uint8 output and the (H, W) float32 mask: strength everywhere, as a read-only zero-stride view (``severity.uniform_mask``).
         """
         H, W, _ = image.shape
         s = unit_strength(params)
-        mask = np.full((H, W), s, np.float32)
+        mask = uniform_mask((H, W), s)
         if s == 0.0:
             return image.copy(), mask
         brightness, warm, shot, read = sensor_model(s, params)

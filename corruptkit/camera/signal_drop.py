@@ -30,7 +30,7 @@ from corruptkit._kernels import new_noise_seed, noise_field8, uniform_field
 from corruptkit.params import Choice, Int, Num
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
-from corruptkit.severity import draw_target, unit_strength
+from corruptkit.severity import draw_target, uniform_mask, unit_strength
 
 VARIANTS = ("blackout", "whiteout", "snow")
 #: Standard deviation of 8-bit quantisation (a uniform error of one level).
@@ -107,14 +107,14 @@ class SignalDrop(Mode):
         """Blend (H, W, 3) uint8 toward the failure field and add the failing link's noise.
 
         Returns:
-            (H, W, 3) uint8 output and the (H, W) float32 mask, uniform = strength.
+            (H, W, 3) uint8 output and the (H, W) float32 mask: strength everywhere, as a read-only zero-stride view (``severity.uniform_mask``).
         """
         h, w, _ = image.shape
         s = unit_strength(params)
         variant = params["variant"]
         if variant not in VARIANTS:
             raise ValueError(f"params['variant'] must be one of {VARIANTS}; got {variant!r}")
-        mask = np.full((h, w), s, np.float32)
+        mask = uniform_mask((h, w), s)
         if s == 0.0:
             return image.copy(), mask
         seed = int(params["noise_seed"])
