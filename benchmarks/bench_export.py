@@ -3,9 +3,10 @@ every exportable mode at all five levels, on one worker.
 
 One exported frame is one source frame under every mode and level: 8 camera modes x 5 levels of PNG
 + 16-bit mask at the input's size, and the LiDAR modes x 5 levels of velodyne .bin + grid mask.
-Reports the median over ``--repeat`` fresh exports of wall-clock seconds per frame, frames/s per core
-(frames / CPU seconds of the process), outputs ((mode, level) items) per second, bytes per frame, and
-the share of time spent in the corruptions themselves (``ck.corrupt`` on the same inputs, no I/O).
+Reports the median over ``--repeat`` fresh exports of wall-clock and CPU seconds per frame, frames/s
+per core (frames / CPU seconds of the process), (mode, level) items per CPU second, bytes per frame,
+and the share of the wall time spent in the corruptions themselves (``ck.corrupt`` on the same inputs,
+no I/O). On a loaded machine read the CPU-time columns; wall time also waits on fsync.
 
     .venv/bin/python benchmarks/bench_export.py [--repeat 3] [--json benchmarks/results/bench_export.json]
 """
@@ -83,18 +84,20 @@ def main() -> int:
             "frames": frames,
             "items_per_frame": runs[0][3] // frames,
             "s_per_frame_median": round(wall, 3),
+            "cpu_s_per_frame": round(cpu, 3),
             "frames_per_s_per_core": round(1.0 / cpu, 3),
+            "items_per_s_per_core": round(runs[0][3] / frames / cpu, 1),
             "items_per_s": round(runs[0][3] / frames / wall, 1),
             "MB_per_frame": round(runs[0][4] / frames / 1e6, 2),
             "corrupt_share": round(corrupt_s / frames / wall, 3),
             "runs_s": [round(r[0], 3) for r in runs],
         }
     out = {"modes": list(modes), "left_out": left_out, "levels": 5, "workers": 1, "repeat": args.repeat, "results": results}
-    print("| source | frames | items / frame | s / frame (median) | frames/s per core | items/s | MB / frame | corrupt share |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| source | frames | items / frame | wall s / frame | CPU s / frame | frames/s per core | items/s per core | MB / frame | corrupt share of wall |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name, r in results.items():
-        print(f"| {name} | {r['frames']} | {r['items_per_frame']} | {r['s_per_frame_median']} | {r['frames_per_s_per_core']} | "
-              f"{r['items_per_s']} | {r['MB_per_frame']} | {r['corrupt_share']:.0%} |")
+        print(f"| {name} | {r['frames']} | {r['items_per_frame']} | {r['s_per_frame_median']} | {r['cpu_s_per_frame']} | "
+              f"{r['frames_per_s_per_core']} | {r['items_per_s_per_core']} | {r['MB_per_frame']} | {r['corrupt_share']:.0%} |")
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
     return 0
