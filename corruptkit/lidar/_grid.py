@@ -14,7 +14,7 @@ import numpy as np
 
 from corruptkit.datasets.bev import GRID_SIZE, PX_PER_M, cell_centres, normalised_range
 
-__all__ = ["Grid", "grid", "N_CELLS", "GRID_SIZE", "PX_PER_M"]
+__all__ = ["Grid", "grid", "near_cells", "N_CELLS", "GRID_SIZE", "PX_PER_M"]
 
 N_CELLS = GRID_SIZE * GRID_SIZE
 _RADIAL_BINS = 1024
@@ -67,3 +67,19 @@ def grid() -> Grid:
         radial_r=sums[keep] / counts[keep],
         radial_w=counts[keep] / N_CELLS,
     )
+
+
+@functools.cache
+def near_cells(radius_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cells whose centre lies within ``radius_m`` of the sensor: flat indices (intp, ascending),
+    normalised range (float32) and distance in metres (float64), read-only. Draws of false returns
+    that physics confines to the first metres (fog backscatter, mud on the dome) run over these."""
+    from corruptkit.datasets.bev import MAX_RANGE_M
+
+    g = grid()
+    idx = np.flatnonzero(g.r_flat.astype(np.float64) * MAX_RANGE_M < radius_m)
+    r = g.r_flat[idx].copy()
+    dist = r.astype(np.float64) * MAX_RANGE_M
+    for a in (idx, r, dist):
+        a.setflags(write=False)
+    return idx, r, dist

@@ -36,7 +36,7 @@ from corruptkit._kernels import new_noise_seed, scratch
 from corruptkit.datasets.bev import MAX_RANGE_M
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
-from corruptkit.lidar._grid import N_CELLS, grid
+from corruptkit.lidar._grid import N_CELLS, grid, near_cells
 from corruptkit.mode import Mode
 from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
@@ -109,17 +109,17 @@ def _in_wedge(pts: np.ndarray, sel: np.ndarray, azimuth0: float, half_width: flo
 
 
 @functools.cache
-def _mud_profile() -> np.ndarray:
-    dist = grid().r.astype(np.float64) * MAX_RANGE_M
-    prof = np.exp(-((dist / MUD_M) ** 2)).astype(np.float32)
+def _mud_profile() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    idx, r, dist = near_cells(4.0 * MUD_M)  # beyond, the mud's echo is below 1e-7 of its peak
+    prof = np.exp(-((dist / MUD_M) ** 2))
     prof.setflags(write=False)
-    return prof
+    return idx, r, prof
 
 
 def _false_cells(params: dict[str, Any], blocked: np.ndarray) -> np.ndarray:
-    weight = np.where(blocked, _mud_profile(), np.float32(0.0))
-    cells = bernoulli.draw(grid().r, params["peak"], [int(params["noise_seed"]), _CELLS], weight=weight)
-    return np.flatnonzero(cells)
+    idx, r, profile = _mud_profile()
+    hit = bernoulli.draw(r, params["peak"], [int(params["noise_seed"]), _CELLS], weight=profile * blocked.ravel()[idx])
+    return idx[hit]
 
 
 @register_mode("lidar/frustum_occlusion")

@@ -50,7 +50,7 @@ from corruptkit._kernels import new_noise_seed, scratch
 from corruptkit.datasets.bev import MAX_RANGE_M, occupancy_of
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
-from corruptkit.lidar._grid import grid
+from corruptkit.lidar._grid import grid, near_cells
 from corruptkit.mode import Mode
 from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
@@ -166,25 +166,23 @@ def _K_of(beta: float, gamma: float) -> float:
 
 def _backscatter_cells(params: dict[str, Any], beta: float, gamma: float, mask: np.ndarray) -> np.ndarray:
     """Flat cells of the fog's false returns: range-modulated Bernoulli with the medium's density
-    p(1) times the backscatter echo's fall-off with range."""
+    p(1) times the backscatter echo's fall-off ``exp(-(R / BACKSCATTER_M) ** 2)``, drawn over the cells
+    within 4 BACKSCATTER_M (beyond, the echo is below 1e-7 of its peak)."""
     if beta == 0.0:
-        return np.zeros(0, np.int64)
+        return np.zeros(0, np.intp)
     fog = float(-np.expm1(-(beta**gamma)))  # p at r = 1: how dense the medium is
-    weight = fog * _echo_profile()
-    cells = np.flatnonzero(bernoulli.draw(grid().r, params["peak"], [int(params["noise_seed"]), _CELLS], weight=weight))
+    idx, r, profile = _echo_profile()
+    hit = bernoulli.draw(r, params["peak"], [int(params["noise_seed"]), _CELLS], weight=fog * profile)
+    cells = idx[hit]
     return cells[mask.ravel()[cells] > 0]  # never where M underflowed to 0 (honesty)
 
 
-_PROFILE: list[np.ndarray] = []
-
-
-def _echo_profile() -> np.ndarray:
-    if not _PROFILE:
-        dist = grid().r.astype(np.float64) * MAX_RANGE_M
-        prof = np.exp(-((dist / BACKSCATTER_M) ** 2))
-        prof.setflags(write=False)
-        _PROFILE.append(prof)
-    return _PROFILE[0]
+@functools.cache
+def _echo_profile() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    idx, r, dist = near_cells(4.0 * BACKSCATTER_M)
+    prof = np.exp(-((dist / BACKSCATTER_M) ** 2))
+    prof.setflags(write=False)
+    return idx, r, prof
 
 
 def _untouched(mask: np.ndarray, cells: _points.Cells) -> np.ndarray | None:
