@@ -32,7 +32,6 @@ import contextlib
 import hashlib
 import json
 import multiprocessing as mp
-import os
 import re
 import shutil
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait

@@ -12,7 +12,6 @@ import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
 
-import corruptkit as ck
 from corruptkit.cli.main import main
 from corruptkit.curriculum import clean_corruption
 from corruptkit.datasets.bev import encode_bev
