@@ -50,7 +50,7 @@ def bench_bev(repeat: int = 200) -> dict[str, Any]:
     rows, cols, valid = bev.cell_index(pts)
     h = np.maximum(pts[valid, 2] + np.float32(1.73), 0)
 
-    def naive() -> None:  # the textbook encoder: 2-D ufunc.at for max height, counts and sums
+    def naive() -> None:  # the textbook encoder: ufunc.at on 2-D (row, col) index tuples (numpy's slow path)
         out = np.zeros((2, 256, 256), np.float32)
         rv, cv = rows[valid], cols[valid]
         np.maximum.at(out[0], (rv, cv), h)
@@ -60,13 +60,30 @@ def bench_bev(repeat: int = 200) -> dict[str, Any]:
         np.add.at(s, (rv, cv), pts[valid, 3])
         out[1] = np.where(cnt > 0, s / np.maximum(cnt, 1), 0)
 
+    def textbook_flat() -> np.ndarray:  # the same three ufunc.at on flat cell indices (numpy >= 2 fast path)
+        flat = rows[valid].astype(np.int64) * 256 + cols[valid]
+        out = np.zeros((2, 256 * 256), np.float32)
+        np.maximum.at(out[0], flat, h)
+        cnt = np.zeros(256 * 256)
+        s = np.zeros(256 * 256)
+        np.add.at(cnt, flat, 1)
+        np.add.at(s, flat, pts[valid, 3])
+        out[1] = np.where(cnt > 0, s / np.maximum(cnt, 1), 0)
+        return out.reshape(2, 256, 256)
+
+    ours = bev.encode_bev(pts, ground_z=-1.73)[0]
+    flat_out = textbook_flat()
     return {
         "scan": what,
         "points": int(len(pts)),
+        "numpy": np.__version__,
         "encode_bev": _time(lambda: bev.encode_bev(pts, ground_z=-1.73), repeat),
         "encode_transfuser": _time(lambda: bev.encode_transfuser(pts, ground_z=-1.73), repeat),
         "estimate_ground_z": _time(lambda: bev.estimate_ground_z(pts), max(5, repeat // 10)),
         "naive_ufunc_at_encoder": _time(naive, max(5, repeat // 4)),
+        "textbook_flat_ufunc_at_encoder": _time(textbook_flat, max(5, repeat // 4)),
+        "textbook_flat_height_identical": bool(np.array_equal(flat_out[0], ours[0])),
+        "textbook_flat_intensity_max_abs_diff": float(np.abs(flat_out[1] - ours[1]).max()),
     }
 
 
@@ -103,6 +120,8 @@ def main() -> None:
         for k, v in vals.items():
             if isinstance(v, dict) and "median_ms" in v:
                 v = f"{v['median_ms']:.2f} ms median (min {v['min_ms']:.2f}, {v['runs']} runs)"
+            elif isinstance(v, bool) or isinstance(v, str) or isinstance(v, int):
+                pass
             elif isinstance(v, float):
                 v = f"{v:.2f} ms" if k.endswith("_ms") else f"{v:.3f}"
             print(f"| {group} | {k} | {v} |")
