@@ -6,6 +6,8 @@ import json
 
 import pytest
 from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from corruptkit.cli.main import main
 from corruptkit.metrics import ScoreTable, corruption_error, parse_scores, resilience_rate, robustness
@@ -85,3 +87,23 @@ def test_score_cli(tmp_path):
     assert bad.exit_code == 1 and "percent" in bad.output
     none = run(main, ["score", "--results", str(res_f)])
     assert none.exit_code == 2 and "--baseline" in none.output
+
+
+_score = st.floats(0.0, 0.99, allow_nan=False)
+_table = st.dictionaries(st.sampled_from(["camera/motion_blur", "lidar/range_dropout", "camera/ghosting"]),
+                         st.dictionaries(st.integers(1, 5), _score, min_size=1), min_size=1)
+
+
+@settings(max_examples=60, deadline=None)
+@given(_table, st.floats(0.05, 1.0))
+def test_properties(table, clean):
+    base = robustness(ScoreTable(table), ScoreTable(table))
+    assert all(abs(v - 1.0) < 1e-12 for v in base.CE.values())  # a model against itself: CE = 1
+    pct = {m: {lv: 100 * v for lv, v in s.items()} for m, s in table.items()}
+    a = robustness(ScoreTable(table, clean=clean), ScoreTable(table))
+    b = robustness(ScoreTable(pct, clean=100 * clean), ScoreTable(pct), full=100.0)
+    assert a.mCE == pytest.approx(b.mCE) and a.mRR == pytest.approx(b.mRR)  # scale-free
+    for m, s in table.items():
+        assert a.RR[m] == pytest.approx(sum(s.values()) / (len(s) * clean))
+        better = {lv: min(1.0, v + 0.005) for lv, v in s.items()}  # a uniformly better model
+        assert corruption_error(better, s) <= 1.0 + 1e-12
