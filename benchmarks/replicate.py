@@ -141,7 +141,8 @@ def plan(args: argparse.Namespace, out: Path) -> list[Task]:
                 continue
             tid = f"expert-lidar-{name}"
             tasks.append(Task(tid, "expert", {"modality": "lidar", "seed": 0, "run": str(runs / "side" / f"lidar_{name}"), "epochs": args.perception_epochs, **common, **loss}, priority=10 + j))
-            tasks.append(Task(f"table-{name}", "lidar_table", {"lidar_run": str(runs / "side" / f"lidar_{name}"), "fusion_run": str(s0 / "fusion_full"), **ev},
+            tasks.append(Task(f"table-{name}", "lidar_table", {"lidar_run": str(runs / "side" / f"lidar_{name}"), "fusion_run": str(s0 / "fusion_full"),
+                                                               "samples": args.samples, "val_samples": args.val_samples, **ev},
                               deps=(tid, "fusion-full-s0"), priority=12 + j))
         tasks.append(Task("camera-diag", "camera_diag", {"fusion_run": str(s0 / "fusion_full"), "routes": args.diag_routes, "frames": args.frames,
                                                          "batch_size": args.batch_size}, deps=("fusion-full-s0",), priority=14))
@@ -156,8 +157,17 @@ _CACHE: dict[tuple[Any, ...], Any] = {}
 
 
 def _init_worker(threads: int) -> None:
+    # import the whole stack once, at the start, so a long run uses one version of the code even
+    # if the tree changes while it runs
     import torch
 
+    import corruptkit as ck
+    import corruptkit.protocol  # noqa: F401
+    import corruptkit.torch.evaluate.suite  # noqa: F401
+    import corruptkit.torch.train  # noqa: F401
+    import replication_tasks  # noqa: F401
+
+    ck.modes()
     torch.set_num_threads(threads)
 
 

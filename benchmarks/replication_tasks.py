@@ -129,6 +129,52 @@ def lidar_quality(expert: Any, scenes: Any, batch_size: int = 8) -> dict[str, fl
     return {"focal_per_centre": focal / n, "centre_probability": prob / n, "centre_recall": hits / n, "bev_ce": ce / max(cells, 1.0)}
 
 
+def gradient_split(expert: Any, scenes: Any, *, supervision_variance: str, seed: int = 0, n: int = 8) -> dict[str, float]:
+    """Gradient norm of each LiDAR loss term in the expert's shared layers (backbone + pyramid) on one
+    Phase-4 dual batch of ``n`` training scenes (lambda_con = 0.5, lambda_cal = 1 as in Phase 4):
+    the heatmap logits' focal supervision (with or without 1 / sg(V_det)), the V_det attenuation
+    (mean over cells), the box Laplace NLL, the BEV L_het, and cal_det / cal_bev."""
+    import torch
+
+    import corruptkit as ck
+    from corruptkit.torch import losses as L
+    from corruptkit.torch.data import OnlineCorruption
+    from corruptkit.torch.model import split_batch
+    from corruptkit.torch.train.data import perception_batch
+
+    online = OnlineCorruption(scenes.view("lidar"), ck.Augmentor("lidar", phase=4, seed=seed))
+    b = perception_batch(online, list(range(min(n, len(online)))))
+    was = expert.training
+    expert.train()
+    shared = [p for m in (expert.backbone, expert.fpn) for p in m.parameters() if p.requires_grad]
+    out = expert(torch.cat([b["clean_bev"], b["bev"]]))
+    clean, noisy = split_batch(out, b["bev"].shape[0])
+    size = tuple(clean.bev_logits.shape[-2:])
+    Mh = L.resize_mask(b["mask"], size)
+    W = 1.0 - Mh
+    heat, seg, boxes = b["heatmap"], b["bev_seg"], b["boxes"]
+    centres = heat.eq(1).any(1).to(clean.boxes.dtype)
+    num_pos = heat.eq(1).sum().clamp(min=1).to(clean.boxes.dtype)
+    weighted = supervision_variance == "literal"
+    terms: dict[str, torch.Tensor] = {}
+    for name, o, w in (("clean", clean, None), ("noisy", noisy, W)):
+        ww = torch.ones_like(Mh) if w is None else w
+        focal = L.centernet_focal_map(o.heatmap, heat)
+        terms[f"heatmap_supervision_{name}"] = (ww * 0.5 * (focal / o.V_det.detach() if weighted else focal)).sum() / num_pos
+        terms[f"V_det_attenuation_{name}"] = (ww * L.het_map(focal.detach(), o.V_det)).mean()
+        terms[f"box_{name}"] = (ww * L.laplace_nll(o.boxes, boxes, o.V_box).sum(1) * centres).sum() / num_pos
+        terms[f"bev_het_{name}"] = (ww * L.het_map(torch.nn.functional.cross_entropy(o.bev_logits, seg, reduction="none"), o.V_bev)).mean()
+    terms["cal_det"] = L.calibration_loss(noisy.V_det, clean.V_det, Mh, L.ALPHA_FOCAL)
+    terms["cal_bev"] = L.calibration_loss(noisy.V_bev, clean.V_bev, Mh, L.ALPHA_CE)
+    norms = {}
+    for k, t in terms.items():
+        g = torch.autograd.grad(t, shared, retain_graph=True, allow_unused=True)
+        norms[k] = float(torch.sqrt(sum((x.double() ** 2).sum() for x in g if x is not None)))
+    expert.train(was)
+    norms["mean_V_det_clean"] = float(clean.V_det.detach().mean())
+    return norms
+
+
 def task_lidar_table(p: dict[str, Any], train_scenes: TrainScenes, eval_scenes: EvalScenesFn, progress: bool) -> dict[str, Any]:
     """Table II's LiDAR rows, head-level ratios and clean detection quality for a side LiDAR expert,
     beside the same for the seed's own LiDAR expert (same scenes, same draws)."""
@@ -137,13 +183,21 @@ def task_lidar_table(p: dict[str, Any], train_scenes: TrainScenes, eval_scenes: 
     from corruptkit.torch.evaluate.suite import head_ratios, mode_table
     from corruptkit.torch.train import load_model
 
+    from corruptkit.torch.train import load_expert
+
     scenes = eval_scenes(p["routes"], p["frames"])
+    train_set, _ = train_scenes(p["samples"], p["val_samples"])
     out: dict[str, Any] = {"lidar_run": p["lidar_run"]}
-    for name, model in (("side", _swap_lidar(p["fusion_run"], p["lidar_run"])), ("main", load_model(p["fusion_run"])[0])):
+    main_run = str(Path(p["fusion_run"]).parent / "lidar")
+    for name, model, run in (("side", _swap_lidar(p["fusion_run"], p["lidar_run"]), p["lidar_run"]), ("main", load_model(p["fusion_run"])[0], main_run)):
+        sv = load_expert(run)["settings"].get("supervision_variance", "literal")
         with torch.no_grad():
             rows = [r for r in mode_table(model, scenes, batch_size=p["batch_size"]) if r["modality"] == "lidar"]
             head = head_ratios(model, scenes, batch_size=p["batch_size"], modalities=("lidar",))
         out[name] = {
+            "supervision_variance": sv,
+            "gradient_split": {f"as_trained_{sv}": gradient_split(model.lidar, train_set, supervision_variance=sv),
+                               **({} if sv == "literal" else {"literal_supervision_on_these_weights": gradient_split(model.lidar, train_set, supervision_variance="literal")})},
             "v_ratio": {r["mode"]: r["v_ratio"] for r in rows},
             "head_in_vs_clean": {r["mode"]: r["V"]["in_vs_clean"] for r in head},
             "head_det_in_vs_clean": {r["mode"]: r["V_det"]["in_vs_clean"] for r in head},
