@@ -278,9 +278,11 @@ def export_frame(config: dict[str, Any], index: int, out: str) -> dict[str, Any]
             entries.append({"mode": mode, "missing": f"frame {fid} has no {modality} input"})
             continue
         seed = frame_seed(config["seed"], index, mode)
+        # the source's known ground height (KITTI -1.73 m, nuScenes -1.84 m) instead of an estimate
+        ground = {"ground_z": frame.ground_z} if modality == "lidar" and frame.ground_z is not None else {}
         for level in config["levels"]:
             try:
-                r = ck.corrupt(x, mode, level=level, seed=seed)
+                r = ck.corrupt(x, mode, level=level, seed=seed, **ground)
             except ck.SeverityError as exc:
                 err = exc.with_context(frame=fid)
                 entries.append({"mode": mode, "level": level, "seed": seed, "unreachable": str(err), "feasible": list(err.feasible)})

@@ -72,7 +72,9 @@ def test_round_trip_plain_numpy_opencv_and_replay(exported):
                 else:
                     pts = np.fromfile(folder / "velodyne" / f"{fid}.bin", np.float32).reshape(-1, 4)
                     assert np.array_equal(pts, r.data[:, :4])
-                again = ck.corrupt(x, mode, level=lv, seed=rec["seed"])
+                gz = ckexport._source("synthetic")[rec["frame_index"]].ground_z
+                ground = {"ground_z": gz} if modality == "lidar" and gz is not None else {}
+                again = ck.corrupt(x, mode, level=lv, seed=rec["seed"], **ground)
                 assert again.params == rec["params"]
 
 
