@@ -22,6 +22,7 @@ mireds (6504 K read as 5000-5800 K or 7400-10000 K), the gammas by up to 7 %.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -82,18 +83,27 @@ def white_rgb(T: float, duv: float = 0.0) -> np.ndarray:
     return _XYZ_TO_RGB @ np.array([x / y, 1.0, (1.0 - x - y) / y])
 
 
+@functools.cache
+def _reference_white() -> np.ndarray:
+    return white_rgb(T_REF)
+
+
+@functools.cache
+def _linear_codes() -> np.ndarray:
+    return srgb_eotf(np.arange(256, dtype=np.float64) / 255.0)[:, None]
+
+
 def wb_gains(s: float, mired: float, tint: float) -> np.ndarray:
     """(3,) diagonal linear-light gains of the white-balance error at drift s (luminance kept)."""
     m_ref = 1e6 / T_REF
     m = min(max(m_ref + s * mired, 1e6 / T_RANGE[1]), 1e6 / T_RANGE[0])
-    g = white_rgb(1e6 / m, s * tint) / white_rgb(T_REF)
+    g = white_rgb(1e6 / m, s * tint) / _reference_white()
     return g / float(_LUMA @ g)
 
 
 def shift_lut(s: float, p: dict[str, Any]) -> np.ndarray:
     """(1, 256, 3) uint8: the wrong pipeline for each code of each channel."""
-    lin = srgb_eotf(np.arange(256, dtype=np.float64) / 255.0)[:, None]
-    e = srgb_oetf(lin * wb_gains(s, p["mired"], p["tint"])[None, :])
+    e = srgb_oetf(_linear_codes() * wb_gains(s, p["mired"], p["tint"])[None, :])
     e = e ** np.exp(s * np.asarray(p["log_gamma"], np.float64))[None, :]
     c = math.exp(-s * p["log_contrast"])
     e = _PIVOT + (e - _PIVOT) * c
