@@ -38,6 +38,17 @@ def test_albumentations_mask_follows_geometric_transforms():
     assert np.array_equal(out["mask"], seg[:, ::-1][20:100, 10:170])
 
 
+def test_plain_compose_needs_the_declared_target():
+    # the README's warning: a plain A.Compose without additional_targets leaves the mask untransformed
+    A = pytest.importorskip("albumentations")
+    from corruptkit.adapters.albumentations import MASK_KEY, TARGETS, Corrupt
+
+    img = camera_frame(2, 64, 96)
+    plain = A.Compose([Corrupt("camera/local_occlusion", level=3), A.HorizontalFlip(p=1.0)], seed=1)(image=img)
+    declared = A.Compose([Corrupt("camera/local_occlusion", level=3), A.HorizontalFlip(p=1.0)], additional_targets=TARGETS, seed=1)(image=img)
+    assert np.array_equal(declared[MASK_KEY], plain[MASK_KEY][:, ::-1]) and not np.array_equal(declared[MASK_KEY], plain[MASK_KEY])
+
+
 def test_albumentations_K_range_p_and_errors():
     pytest.importorskip("albumentations")
     from corruptkit.adapters.albumentations import MASK_KEY, Compose, Corrupt
