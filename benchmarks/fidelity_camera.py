@@ -60,7 +60,10 @@ def frames(native: bool = True) -> dict[str, np.ndarray]:
         path = REAL / rel
         if not path.exists():
             continue
-        rgb = cv2.cvtColor(cv2.imread(str(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise SystemExit(f"cannot read {path}")
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         out[f"{name}-160x704"] = cv2.resize(rgb, (704, 160), interpolation=cv2.INTER_AREA)
         if native:
             out[f"{name}-native"] = rgb
@@ -112,8 +115,8 @@ def measure_mode(mode: str, named: dict[str, np.ndarray], n_seeds: int) -> dict[
                 row["leakage"] = F.leakage(x, r.data, r.mask)
                 bins = F.damage_by_mask(x, r.data, r.mask)
                 row["damage_by_M"] = bins
-                for b in bins:
-                    damage_pool.setdefault((b["lo"], b["hi"]), []).append(b["damage"])
+                for q in bins:
+                    damage_pool.setdefault((q["lo"], q["hi"]), []).append(q["damage"])
                 if spec.scope == "global":
                     row["tone_rmse"] = F.tone_inversion_rmse(x, r.data)
                 if mode in NOISE_MODES and K == spec.eval_K:
@@ -121,10 +124,11 @@ def measure_mode(mode: str, named: dict[str, np.ndarray], n_seeds: int) -> dict[
                     row["shadow_over_highlight"] = _shadow_highlight(F.noise_by_intensity(x, noise, r.mask))
                 runs.append(row)
             if lo in results and hi in results and lo < hi:
-                a, b = results[lo], results[hi]
-                pair: dict[str, Any] = {"frame": fname, "seed": seed, "K": [lo, hi], "mask_superset": F.mask_superset(a.mask, b.mask)}
+                r_lo, r_hi = results[lo], results[hi]
+                pair: dict[str, Any] = {"frame": fname, "seed": seed, "K": [lo, hi], "mask_superset": F.mask_superset(r_lo.mask, r_hi.mask)}
                 if mode in NOISE_MODES:
-                    pair["sign_agreement"] = F.sign_agreement(F.added_noise(x, a.data, a.mask), F.added_noise(x, b.data, b.mask))
+                    n_lo, n_hi = F.added_noise(x, r_lo.data, r_lo.mask), F.added_noise(x, r_hi.data, r_hi.mask)
+                    pair["sign_agreement"] = F.sign_agreement(n_lo, n_hi)
                 runs.append(pair)
     if mode == "camera/night_lowlight":  # the case: K = 60 on the 160 x 704 frames
         for fname, x in named.items():
