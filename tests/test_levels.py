@@ -139,3 +139,19 @@ def test_readme_levels_table_matches_the_catalog():
     for mode, line in rows.items():
         cells = [c.strip() for c in line.split("|")[2:7]]
         assert [float(c) for c in cells] == list(ck.get_mode(mode).spec.levels), mode
+
+
+def test_render_names_the_frame_of_an_unreachable_level(tmp_path, monkeypatch):
+    import cv2
+
+    from corruptkit.camera import local_noise
+
+    def ceiling(image, *, rng, K_target):
+        raise ck.SeverityError("camera/local_noise", K_target, (0.0, 12.0))
+
+    monkeypatch.setattr(local_noise.LocalNoise, "sample", staticmethod(ceiling))
+    png = tmp_path / "street_07.png"
+    cv2.imwrite(str(png), camera_frame(1, 48, 64))
+    res = CliRunner().invoke(main, ["render", "--mode", "camera/local_noise", "--level", "4", "--input", str(png), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 1
+    assert "level 4" in res.output and "frame street_07" in res.output and "0.00-12.00%" in res.output
