@@ -45,7 +45,7 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import _normal_lut8, new_noise_seed, random_bytes, scratch
-from corruptkit.datasets.bev import MAX_RANGE_M, PX_PER_M, cell_centres, encode_bev, normalised_range, occupancy_of
+from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, PX_PER_M, cell_centres, encode_bev, normalised_range, occupancy_of
 from corruptkit.errors import SeverityError
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points
@@ -153,38 +153,108 @@ def jitter(x: np.ndarray, y: np.ndarray, h: np.ndarray, intensity: np.ndarray, s
     return x2, y2, z2, rho
 
 
-#: BEV form: where in its cell each of a cell's n = 1, 2, 3 returns sits, metres (spread over it).
+#: BEV form: where in its cell the j-th of a cell's n = 1, 2, 3 returns sits, metres (spread over
+#: the cell), row n.
 _Q = 0.25 / PX_PER_M
-_SUB_OFFSETS = np.array(
-    [[(0, 0)] * 3, [(0, 0)] * 3, [(_Q, _Q), (-_Q, -_Q), (0, 0)], [(_Q, _Q), (-_Q, 0), (0, -_Q)]], np.float32
-)  # (n, j, xy)
+_SUB_X = np.array([[0, 0, 0], [0, 0, 0], [_Q, -_Q, 0], [_Q, -_Q, 0]], np.float32)
+_SUB_Y = np.array([[0, 0, 0], [0, 0, 0], [_Q, -_Q, 0], [_Q, 0, -_Q]], np.float32)
+_OUT = GRID_SIZE * GRID_SIZE  # the spare bin of slots a cell does not use and returns leaving the grid
 
 
 @functools.cache
-def _centres() -> tuple[np.ndarray, np.ndarray]:
+def _centres() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     cx, cy = cell_centres()
-    return cx.ravel().astype(np.float32), cy.ravel().astype(np.float32)
+    return cx.ravel().astype(np.float32), cy.ravel().astype(np.float32), np.hypot(cx, cy).ravel().astype(np.float32)
 
 
-def _bev_returns(x: np.ndarray, returns_10m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The pseudo-returns an occupied-cell BEV stands for: x, y, z (ground at z = -SENSOR_HEIGHT)
-    and intensity, float32 (sum n,) each, a cell's n = min(N_SUB_MAX, round(n(r))) returns side by side."""
+@functools.lru_cache(maxsize=4)
+def _returns_map(returns_10m: float) -> np.ndarray:
+    """n(r) = min(N_SUB_MAX, round(expected returns)) of every cell, intp (65536,)."""
+    n = np.rint(_points.expected_returns(grid().r_flat, returns_10m))
+    return np.minimum(n, N_SUB_MAX).astype(np.intp)  # expected_returns is >= 1
+
+
+def _bev_returns(x: np.ndarray, returns_10m: float) -> tuple[np.ndarray, ...]:
+    """The pseudo-returns an occupied-cell BEV stands for, in N_SUB_MAX slots per occupied cell of
+    which the first n = min(N_SUB_MAX, round(n(r))) are used: x, y, float32 (n_occ, 3) each, the
+    cell's z (ground at z = -SENSOR_HEIGHT), float32 (n_occ,), whether each slot is used, bool
+    (n_occ, 3), and the cells (flat indices, (n_occ,))."""
     occ = np.flatnonzero(occupancy_of(x))
-    n = np.rint(_points.expected_returns(grid().r_flat[occ], returns_10m))
-    n = np.minimum(n, np.float32(N_SUB_MAX)).astype(np.intp)  # expected_returns is >= 1
-    cell = np.repeat(occ, n)
-    nn = np.repeat(n, n)
-    j = np.arange(cell.size) - np.repeat(np.cumsum(n) - n, n)  # index of the return in its cell
-    cx, cy = _centres()
-    off = _SUB_OFFSETS[nn, j]
-    flat = x.reshape(2, -1)
-    px = np.take(cx, cell)
-    px += off[:, 0]
-    py = np.take(cy, cell)
-    py += off[:, 1]
-    pz = np.take(flat[0], cell)
+    # np.take, not fancy indexing: ~6x faster for these row gathers
+    n = np.take(_returns_map(float(returns_10m)), occ)
+    cx, cy, _ = _centres()
+    px = np.take(_SUB_X, n, axis=0)
+    px += np.take(cx, occ)[:, None]
+    py = np.take(_SUB_Y, n, axis=0)
+    py += np.take(cy, occ)[:, None]
+    pz = np.take(x.reshape(2, -1)[0], occ)
     pz -= np.float32(SENSOR_HEIGHT)
-    return px, py, pz, np.take(flat[1], cell)
+    used = np.arange(N_SUB_MAX)[None, :] < n[:, None]
+    return px, py, pz, used, occ
+
+
+def _bev_form(x: np.ndarray, s: float, noise_seed: int, returns_10m: float) -> np.ndarray:
+    """The BEV emulation: the pseudo-returns of :func:`_bev_returns` jittered with the noise model of
+    :func:`jitter` (range sigma and the tilt of the elevation jitter from their cell's centre range,
+    height and intensity, so they are computed once per cell) and re-encoded."""
+    px, py, pz, used, occ = _bev_returns(x, returns_10m)
+    flat = x.reshape(2, -1)
+    intensity = np.take(flat[1], occ)
+    z = pz
+    rho = np.take(_centres()[2], occ)
+    R = np.hypot(rho, z)
+    f = np.maximum(intensity, np.float32(I_FLOOR))
+    np.divide(np.float32(I_REF), f, out=f)
+    np.sqrt(f, out=f)
+    np.clip(f, F_MIN, F_MAX, out=f)
+    rel = np.divide(np.float32(s * S0), R)  # relative range sigma, per cell
+    rel += np.float32(s * S1)
+    rel *= f
+    slope = z / rho  # d_el * slope is the horizontal part of the elevation jitter
+    shape = px.shape
+    z_r, d_az, d_el = (v.reshape(shape) for v in _normals(px.size, noise_seed, (1.0, s * ANGLE, s * ANGLE)))
+    k = z_r * rel[:, None]
+    k += np.float32(1.0)
+    tilt = d_el * slope[:, None]
+    np.subtract(k, tilt, out=tilt)
+    mx = px * tilt
+    mx -= d_az * py
+    my = py * tilt
+    my += d_az * px
+    mz = k * z[:, None]
+    d_el *= rho[:, None]
+    mz += d_el
+    return _encode(mx, my, mz, np.repeat(intensity[:, None], N_SUB_MAX, 1), used)
+
+
+def _encode(x: np.ndarray, y: np.ndarray, z: np.ndarray, intensity: np.ndarray, used: np.ndarray) -> np.ndarray:
+    """The paper's BEV of the used returns given as arrays (ground at z = -SENSOR_HEIGHT): max height,
+    mean intensity per cell, with the encoder's binning (row = 255 - floor(8 x), col = floor(128 - 8 y))."""
+    v = np.multiply(x, np.float32(PX_PER_M))
+    np.floor(v, out=v)
+    row = v.astype(np.intp)
+    np.subtract(GRID_SIZE - 1, row, out=row)
+    u = np.multiply(y, np.float32(-PX_PER_M))
+    u += np.float32(GRID_SIZE // 2)
+    np.floor(u, out=u)
+    col = u.astype(np.intp)
+    # one unsigned comparison per axis tests 0 <= index < 256
+    inside = row.view(np.uintp) < GRID_SIZE
+    inside &= col.view(np.uintp) < GRID_SIZE
+    inside &= used
+    row <<= 8
+    row += col
+    cell = np.where(inside, row, _OUT).ravel()
+    h = z + np.float32(SENSOR_HEIGHT)
+    np.maximum(h, np.float32(0.0), out=h)
+    top = np.zeros(_OUT + 1, np.float32)
+    np.maximum.at(top, cell, h.ravel())
+    counts = np.bincount(cell, minlength=_OUT + 1)[:_OUT]
+    sums = np.bincount(cell, weights=intensity.ravel(), minlength=_OUT + 1)[:_OUT]
+    bev = np.empty((2, _OUT), np.float32)
+    bev[0] = top[:_OUT]
+    np.divide(sums, np.maximum(counts, 1), out=bev[1], casting="unsafe")
+    return bev.reshape(2, GRID_SIZE, GRID_SIZE)
 
 
 @register_mode("lidar/feature_noise")
@@ -241,10 +311,4 @@ class FeatureNoise:
             return data, mask, {"bev": bev, "occupancy": occupancy, "point_damage": damage, "kept": keep}
         if s == 0.0:
             return x.copy(), mask
-        sx, sy, sh, si = _bev_returns(x, float(params["returns_10m"]))
-        moved = np.empty((sx.size, 4), np.float32)
-        moved[:, 3] = si
-        for c, v in enumerate(jitter(sx, sy, sh, si, s, seed)[:3]):
-            moved[:, c] = v
-        out, _ = encode_bev(moved, ground_z=-SENSOR_HEIGHT, checked=True)
-        return out, mask
+        return _bev_form(x, s, seed, float(params["returns_10m"])), mask

@@ -139,13 +139,15 @@ def test_bev_cells_stand_for_their_expected_returns():
     cells = [(250, 128), (200, 128), (100, 128), (0, 0)]  # 0.7 m, 7 m, 20 m, 35 m ahead
     for r, c in cells:
         x[:, r, c] = (0.5, 0.3)
-    px, py, pz, pi = fn._bev_returns(x, 4.0)
+    px, py, pz, used, occ = fn._bev_returns(x, 4.0)
+    pz = np.repeat(pz, used.sum(1))
+    px, py = px[used], py[used]
     rows, cols, _ = cell_index(np.stack([px, py], 1))
     for r, c in cells:
         n = int(((rows == r) & (cols == c)).sum())
         expect = min(fn.N_SUB_MAX, round(float(_points.expected_returns(grid().r[r, c], 4.0))))
         assert n == expect, (r, c, n, expect)
-    assert np.allclose(pz, 0.5 - fn.SENSOR_HEIGHT) and np.allclose(pi, 0.3)
+    assert np.allclose(pz, 0.5 - fn.SENSOR_HEIGHT) and np.array_equal(np.repeat(occ, used.sum(1)), rows * 256 + cols)
     p = ck.corrupt(point_cloud(0, 5000), "lidar/feature_noise", K=30.0, seed=0, ground_z=-1.73).params
     b = ck.corrupt(x, "lidar/feature_noise", K=30.0, seed=0).params
     assert b["returns_10m"] == _points.RETURNS_10M and p["returns_10m"] != b["returns_10m"]
