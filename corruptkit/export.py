@@ -123,7 +123,7 @@ def resolve_modes(names: list[str] | tuple[str, ...] | None) -> tuple[tuple[str,
     for q in registered:
         if q not in wanted:
             continue
-        if q.startswith("lidar/") and not getattr(registered[q], "accepts_points", False):
+        if q.startswith("lidar/") and not _has_point_form(registered[q]):
             why = "no point form (it acts on BEV feature channels), so no velodyne .bin to write"
             if q in explicit:
                 raise ValueError(f"{q} cannot be exported: {why}")
@@ -133,6 +133,12 @@ def resolve_modes(names: list[str] | tuple[str, ...] | None) -> tuple[tuple[str,
     if not chosen:
         raise ValueError(f"no mode to export among {list(names or [])}")
     return tuple(chosen), left_out
+
+
+def _has_point_form(cls: type) -> bool:
+    """Whether a LiDAR mode corrupts point clouds (the catalog's ``inputs``)."""
+    inputs = getattr(getattr(cls, "spec", None), "inputs", ())
+    return "points" in inputs if inputs else bool(getattr(cls, "accepts_points", False))
 
 
 def _mode_code(qualified: str) -> int:

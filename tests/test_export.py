@@ -166,6 +166,13 @@ def test_unreachable_targets_are_counted_and_listed(tmp_path, monkeypatch):
     assert "2 unreachable targets" in res.stderr and "camera/local_occlusion level 5: 2 frames: seed0-f0000, seed0-f0001" in res.stderr
 
 
+def _without_point_form(monkeypatch, mode):
+    import dataclasses
+
+    cls = ck.get_mode(mode)
+    monkeypatch.setattr(cls, "spec", dataclasses.replace(cls.spec, inputs=("bev",)))
+
+
 def test_cli_export_and_errors(tmp_path, monkeypatch):
     run = CliRunner().invoke
     out = tmp_path / "cli"
@@ -176,7 +183,7 @@ def test_cli_export_and_errors(tmp_path, monkeypatch):
     assert run(main, ["export", "--verify", str(out)]).exit_code == 0
     bad = run(main, ["export", "--source", "synthetic", "--out", str(tmp_path / "x"), "--levels", "0-6"])
     assert bad.exit_code == 2 and "--levels" in bad.output
-    monkeypatch.setattr(ck.get_mode("lidar/feature_noise"), "accepts_points", False, raising=False)
+    _without_point_form(monkeypatch, "lidar/feature_noise")
     bad = run(main, ["export", "--source", "synthetic", "--out", str(tmp_path / "x"), "--n", "1", "--modes", "lidar/feature_noise"])
     assert bad.exit_code == 2 and "point form" in bad.output
     assert run(main, ["export", "--out", str(tmp_path / "x")]).exit_code == 2
@@ -184,7 +191,7 @@ def test_cli_export_and_errors(tmp_path, monkeypatch):
 
 def test_resolve_modes_and_seeds(monkeypatch):
     # a LiDAR mode without a point form is left out of a whole-modality request, and listed
-    monkeypatch.setattr(ck.get_mode("lidar/feature_noise"), "accepts_points", False, raising=False)
+    _without_point_form(monkeypatch, "lidar/feature_noise")
     chosen, left = resolve_modes(["lidar", "motion_blur"])
     assert chosen[0] == "camera/motion_blur" and "lidar/feature_noise" not in chosen
     assert left == [{"mode": "lidar/feature_noise", "why": left[0]["why"]}]

@@ -24,7 +24,7 @@ def _inputs(mode: str) -> list[tuple[str, np.ndarray]]:
     if mode.startswith("camera/"):
         return [("image", camera_frame(3, 96, 320))]
     xs = [("bev", lidar_bev(3))]
-    if getattr(ck.get_mode(mode), "accepts_points", False):
+    if "points" in ck.get_mode(mode).spec.inputs:
         xs.append(("points", point_cloud(3, 6000)))
     return xs
 
