@@ -18,7 +18,7 @@ from corruptkit.cli._common import echo_json, runtime_errors
 @click.command("export")
 @click.option("--source", default=None, help="synthetic | kitti:DIR | nuscenes:DIR (any corruptkit source spec).")
 @click.option("--out", "out", default=None, type=click.Path(file_okay=False), help="Output folder (new, or an unfinished export to resume).")
-@click.option("--levels", "levels", default="1-5", show_default=True, help="Benchmark levels: 1-5, 3 or 1,3,5.")
+@click.option("--levels", "--level", "levels", default="1-5", show_default=True, help="Benchmark levels: 1-5, 3 or 1,3,5 (--level 3 works too).")
 @click.option("--modes", "modes", multiple=True,
               help="Modes (comma-separated or repeated): camera/<name>, lidar/<name>, a unique bare name, or camera / lidar for all. Default: all.")
 @click.option("--n", "n", type=click.IntRange(min=1), default=None, help="Export the first N frames (default: all).")

@@ -176,7 +176,7 @@ def _without_point_form(monkeypatch, mode):
 def test_cli_export_and_errors(tmp_path, monkeypatch):
     run = CliRunner().invoke
     out = tmp_path / "cli"
-    res = run(main, ["export", "--source", "synthetic", "--out", str(out), "--n", "1", "--levels", "2",
+    res = run(main, ["export", "--source", "synthetic", "--out", str(out), "--n", "1", "--level", "2",
                      "--modes", "camera/color_shift", "--seed", "3", "--json", "--no-progress"])
     assert res.exit_code == 0, res.output
     assert json.loads(res.output[res.output.index("{"):])["files"] == 3
