@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -31,7 +32,7 @@ from corruptkit.severity import draw_target, solve_strength
 
 __all__ = [
     "LATTICE_POINTS", "Lattice", "BLOB_FIELDS", "blob_fields", "draw_blobs", "unit_rho2", "blob_geometry", "plateau", "bump",
-    "solve_scale", "solve_lattice", "check_blobs", "value_noise", "LUMA", "scene_luminance", "light_code", "light_table", "add_light",
+    "solve_scale", "solve_lattice", "check_blobs", "value_noise", "LUMA", "linear_luminance", "cell_mean", "frame_memo", "scene_luminance", "light_code", "upsample_code", "light_table", "add_light",
 ]
 
 #: About how many lattice points the coarse field has (fewer on frames with fewer pixels).
@@ -307,10 +308,11 @@ def value_noise(out_shape: tuple[int, int], H: int, W: int, cell: float, seed: i
     gh, gw = out_shape
     total = np.zeros((gh, gw), np.float32)
     norm = 0.0
+    rng = make_rng(int(seed))
     for k in range(octaves):
         c = cell / 2**k
         ny, nx = max(2, math.ceil(H / c) + 1), max(2, math.ceil(W / c) + 1)
-        grid = make_rng([int(seed), k]).uniform(-1.0, 1.0, (ny, nx)).astype(np.float32)
+        grid = rng.uniform(-1.0, 1.0, (ny, nx)).astype(np.float32)
         amp = 0.5**k
         total += np.float32(amp) * cv2.resize(grid, (gw, gh), interpolation=cv2.INTER_CUBIC)
         norm += amp
@@ -328,21 +330,81 @@ LIGHT_UNIT = 1.0
 FULL_WELL = 2.0
 
 
-def scene_luminance(image: np.ndarray, shape: tuple[int, int], slot: str = "blobs.scene") -> np.ndarray:
-    """float32 (gh, gw): the frame's linear-light luminance averaged over each lattice cell, then
-    smoothed over about one cell (a ratio of fields on the lattice is otherwise blocky once upsampled)."""
+def linear_luminance(image: np.ndarray, slot: str = "blobs.Y") -> np.ndarray:
+    """float32 (H, W) scratch array: the Rec. 709 luminance of the frame decoded to linear light."""
     from corruptkit.camera._ops import decode_lut
 
-    linear = cv2.LUT(image, decode_lut(), dst=_scratch(slot, image.shape, np.float32))
-    small = cv2.resize(linear, (shape[1], shape[0]), interpolation=cv2.INTER_AREA)
-    lum = np.ascontiguousarray(small @ LUMA, dtype=np.float32)
-    return cv2.GaussianBlur(lum, (0, 0), 1.0, borderType=cv2.BORDER_REPLICATE) if min(shape) > 2 else lum
+    linear = cv2.LUT(image, decode_lut(), dst=_scratch(slot + "3", image.shape, np.float32))
+    return cv2.transform(linear, LUMA[None, :], dst=_scratch(slot, image.shape[:2], np.float32))
 
 
-def light_code(added: np.ndarray) -> np.ndarray:
-    """Added linear light (>= 0, white = 1) -> the continuous row coordinate of the light table."""
+def cell_mean(field: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """float32 (gh, gw): a frame-sized (H, W) field averaged over the cells of a (gh, gw) lattice.
+
+    An integer reduction first (``cv2.INTER_AREA`` is ~5x faster at exact integer factors; the last
+    H mod f rows and W mod f columns are left out of it), then the fractional one."""
+    H, W = field.shape[:2]
+    gh, gw = shape
+    f = max(1, min(H // gh, W // gw) // 2)
+    if f > 1:
+        field = cv2.resize(field[: H // f * f, : W // f * f], (W // f, H // f), interpolation=cv2.INTER_AREA)
+    if field.shape[:2] == (gh, gw):
+        return np.array(field, np.float32)
+    return cv2.resize(field, (gw, gh), interpolation=cv2.INTER_AREA)
+
+
+_FRAME_MEMO = threading.local()
+
+
+def frame_memo(image: np.ndarray, key: tuple[Any, ...], compute: Callable[[], Any]) -> Any:
+    """``compute()``, remembered for the last frame seen on this thread under ``key``.
+
+    A mode's sampler and its kernel both need statistics of the same frame (``corrupt`` runs one
+    after the other); the memo is keyed by the frame's *content* (a copy compared with
+    ``cv2.norm``, 0.01 ms at 160 x 704, against ~0.2 ms to recompute), so the result is always what
+    ``compute()`` would return. Callers must not modify what it returns."""
+    memo = _FRAME_MEMO.__dict__
+    last = memo.get("image")
+    if last is None or last.shape != image.shape or cv2.norm(last, image, cv2.NORM_INF) != 0:
+        memo.clear()
+        memo["image"] = image.copy()
+    if key not in memo:
+        memo[key] = compute()
+    return memo[key]
+
+
+def scene_luminance(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """float32 (gh, gw), read-only: the frame's linear-light luminance averaged over each lattice
+    cell, then smoothed over about one cell (a ratio of fields on the lattice is otherwise blocky
+    once upsampled). Remembered for the last frame (:func:`frame_memo`)."""
+
+    def compute() -> np.ndarray:
+        lum = cell_mean(linear_luminance(image), shape)
+        if min(shape) > 2:
+            lum = cv2.GaussianBlur(lum, (0, 0), 1.0, borderType=cv2.BORDER_REPLICATE)
+        lum.setflags(write=False)
+        return lum
+
+    return frame_memo(image, ("scene", tuple(shape)), compute)
+
+
+def light_code(added: np.ndarray, zero: np.ndarray | None = None) -> np.ndarray:
+    """uint8: added linear light (>= 0, white = 1), e.g. (gh, gw, 3) on the lattice, as the row of
+    the light table nearest to it; 0 (no light) wherever ``zero`` is True."""
     a = np.maximum(added, 0.0).astype(np.float32)
-    return np.float32(255.0) * np.sqrt(a / (a + np.float32(LIGHT_UNIT)))
+    q = np.float32(255.0) * np.sqrt(a / (a + np.float32(LIGHT_UNIT)))
+    if zero is not None:
+        q[zero] = 0.0
+    return np.rint(q).astype(np.uint8)
+
+
+def upsample_code(code: np.ndarray, H: int, W: int, box: tuple[int, int, int, int]) -> np.ndarray:
+    """uint8 (r1 - r0, c1 - c0, 3): a lattice light code upsampled bilinearly (in 8 bits, rounded) to
+    the frame, cropped to ``box``; a pixel whose lattice neighbours are all 0 stays exactly 0."""
+    r0, r1, c0, c1 = box
+    if code.shape[:2] != (H, W):
+        code = cv2.resize(code, (W, H), interpolation=cv2.INTER_LINEAR)
+    return np.ascontiguousarray(code[r0:r1, c0:c1])
 
 
 @functools.cache
@@ -368,9 +430,8 @@ def light_table() -> np.ndarray:
 
 
 def add_light(sub: np.ndarray, code: np.ndarray) -> np.ndarray:
-    """uint8 (h, w, 3): the frame box ``sub`` with light added, ``code`` float32 (h, w, 3) from
-    :func:`light_code` (rounded to the table's rows; a code below 0.5 leaves the pixel untouched)."""
+    """uint8 (h, w, 3): the frame box ``sub`` with light added, ``code`` uint8 (h, w, 3) the rows of
+    the light table (:func:`light_code`, :func:`upsample_code`); code 0 leaves the pixel untouched."""
     h, w, _ = sub.shape
-    q = cv2.convertScaleAbs(code, dst=_scratch("light.q", code.shape, np.uint8))
-    pair = cv2.merge([np.ascontiguousarray(sub).reshape(h, 3 * w), q.reshape(h, 3 * w)], dst=_scratch("light.pair", (h, 3 * w, 2), np.uint8))
+    pair = cv2.merge([np.ascontiguousarray(sub).reshape(h, 3 * w), code.reshape(h, 3 * w)], dst=_scratch("light.pair", (h, 3 * w, 2), np.uint8))
     return np.take(light_table(), pair.view(np.uint16)).reshape(h, w, 3)

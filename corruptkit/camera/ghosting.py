@@ -26,6 +26,7 @@ K is continuous in s): ``M = 1 - (1 - c(x)) (1 - r(y)) (1 - A)``.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -33,7 +34,7 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import scratch
-from corruptkit.camera._blobs import _TINY, LUMA, Lattice, add_light, light_code, scene_luminance, solve_lattice
+from corruptkit.camera._blobs import _TINY, LUMA, Lattice, add_light, cell_mean, frame_memo, light_code, linear_luminance, scene_luminance, solve_lattice, upsample_code
 from corruptkit.camera._ops import decode_lut, encode_srgb
 from corruptkit.errors import SeverityError
 from corruptkit.params import Choice, Int, Num, Records, Seq
@@ -123,39 +124,53 @@ def _apply_copies(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray
         betas.append(alpha / (1.0 - later) if later < 1.0 else 0.0)
         later += alpha
     betas.reverse()
-    linear = cv2.LUT(image, decode_lut(), dst=scratch("ghost.lin", image.shape, np.float32))
-    moved = scratch("ghost.moved", image.shape, np.float32)
+    # linear light as 16-bit codes (half the memory traffic of float32, 1.5e-5 steps)
+    linear = cv2.LUT(image, _decode16(), dst=scratch("ghost.lin16", image.shape, np.uint16))
+    moved = scratch("ghost.moved16", image.shape, np.uint16)
     acc = scratch("ghost.acc", image.shape, np.float32)
     for i, ((dx, dy, _), beta) in enumerate(zip(ghosts, betas)):
-        # dst(p) = I(p - d) in linear light; outside the frame the border is replicated (and marked invalid)
-        shift = np.float32([[1, 0, dx], [0, 1, dy]])
-        cv2.warpAffine(linear, shift, (W, H), dst=moved, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        # dst(p) = I(p - d), interpolated in linear light; outside the frame the border is
+        # replicated (and marked invalid)
+        cv2.warpAffine(linear, np.float32([[1, 0, dx], [0, 1, dy]]), (W, H), dst=moved, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         if i == 0:
-            cv2.addWeighted(linear, 1.0 - beta, moved, beta, 0.0, dst=acc)
+            cv2.addWeighted(linear, 1.0 - beta, moved, beta, 0.0, dst=acc, dtype=cv2.CV_32F)
         else:
             cv2.accumulateWeighted(moved, acc, beta)
+    acc *= np.float32(1.0 / 65535.0)
     return encode_srgb(acc), mask
+
+
+@functools.cache
+def _decode16() -> np.ndarray:
+    """(1, 256, 1) uint16: linear light of each 8-bit sRGB code, in 1/65535 steps."""
+    return np.rint(65535.0 * decode_lut().astype(np.float64)).astype(np.uint16)
 
 
 # --- lens ghosts ---------------------------------------------------------------------------------
 
 
-@np.errstate(invalid="ignore")
-def _highlight_table() -> np.ndarray:
-    y = decode_lut().astype(np.float64).ravel()
-    t = np.clip((y - THRESHOLD) / (1.0 - THRESHOLD), 0.0, 1.0)
-    return (t * t * (3.0 - 2.0 * t)).astype(np.float32).reshape(1, 256, 1)
-
-
 def highlights(image: np.ndarray, lattice: Lattice) -> np.ndarray:
-    """float32 (gh, gw, 3): the clipped highlights' linear light (weighted by the smoothstep of
-    luminance above THRESHOLD), averaged over each lattice cell (so small highlights keep their energy)."""
-    weight = cv2.LUT(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), _highlight_table())
-    linear = cv2.LUT(image, decode_lut(), dst=scratch("ghost.hl", image.shape, np.float32))
-    linear *= cv2.cvtColor(weight, cv2.COLOR_GRAY2RGB)
-    return cv2.resize(linear, (lattice.shape[1], lattice.shape[0]), interpolation=cv2.INTER_AREA)
+    """float32 (gh, gw), read-only: the clipped highlights' linear luminance (weighted by the
+    smoothstep of luminance from THRESHOLD to 1), averaged over each lattice cell (so small
+    highlights keep their energy). Remembered for the last frame (:func:`frame_memo`)."""
+
+    def compute() -> np.ndarray:
+        Y = linear_luminance(image)
+        t = np.subtract(Y, np.float32(THRESHOLD))
+        t *= np.float32(1.0 / (1.0 - THRESHOLD))
+        np.clip(t, 0.0, 1.0, out=t)
+        w = np.float32(3.0) - np.float32(2.0) * t
+        w *= t
+        w *= t
+        w *= Y
+        h = cell_mean(w, lattice.shape)
+        h.setflags(write=False)
+        return h
+
+    return frame_memo(image, ("ghost.highlights", lattice.shape), compute)
 
 
+@functools.lru_cache(maxsize=64)
 def aperture(radius: float, blades: int, rotation: float) -> np.ndarray:
     """float32 (k, k) kernel summing to 1: a disc (blades 0) or regular polygon of ``radius`` lattice steps."""
     if radius < 0.5:
@@ -173,11 +188,14 @@ def aperture(radius: float, blades: int, rotation: float) -> np.ndarray:
         cv2.fillPoly(img, [np.round(pts * 16).astype(np.int32)], 255, cv2.LINE_AA, shift=4)
     k = cv2.resize(img.astype(np.float32), (2 * half + 1, 2 * half + 1), interpolation=cv2.INTER_AREA)
     total = float(k.sum())
-    return (k / total).astype(np.float32) if total > 0 else np.ones((1, 1), np.float32)
+    k = (k / total).astype(np.float32) if total > 0 else np.ones((1, 1), np.float32)
+    k.setflags(write=False)
+    return k
 
 
 def ghost_light(source: np.ndarray, lattice: Lattice, surfaces: list[dict[str, Any]]) -> np.ndarray:
-    """float32 (gh, gw, 3): the ghosts' linear light on the lattice for sources of unit strength."""
+    """float32 (gh, gw, 3): the ghosts' linear light on the lattice for sources of unit strength
+    (``source`` (gh, gw): the highlights' luminance; they are near white, the tint colours them)."""
     gh, gw = lattice.shape
     stride = math.sqrt((lattice.H / gh) * (lattice.W / gw))
     diag = math.hypot(lattice.H, lattice.W)
@@ -194,7 +212,7 @@ def ghost_light(source: np.ndarray, lattice: Lattice, surfaces: list[dict[str, A
         if k.size > 1:
             ghost = cv2.filter2D(ghost, -1, k, borderType=cv2.BORDER_CONSTANT)
         gain = np.asarray(f["tint"], np.float32) * np.float32(float(f["gain"]) / (m * m))
-        total += ghost * gain
+        total += ghost[..., None] * gain
     np.maximum(total, 0.0, out=total)
     return total
 
@@ -245,12 +263,9 @@ def _apply_lens(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, 
     box = lattice.support(field)
     if box is None:
         return out, mask
-    code = light_code(G * np.float32(lens_strength(u)))
-    code[field < _TINY] = 0.0
-    if code.shape[:2] != (H, W):
-        code = cv2.resize(code, (W, H), interpolation=cv2.INTER_LINEAR)
+    code = upsample_code(light_code(G * np.float32(lens_strength(u)), zero=field < _TINY), H, W, box)
     r0, r1, c0, c1 = box
-    out[r0:r1, c0:c1] = add_light(image[r0:r1, c0:c1], code[r0:r1, c0:c1])
+    out[r0:r1, c0:c1] = add_light(image[r0:r1, c0:c1], code)
     return out, mask
 
 

@@ -25,7 +25,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from corruptkit.camera._blobs import LUMA, Lattice, add_light, light_code, scene_luminance, solve_lattice, unit_rho2
+from corruptkit.camera._blobs import LUMA, Lattice, add_light, light_code, scene_luminance, solve_lattice, unit_rho2, upsample_code
 from corruptkit.params import Choice, Num, Records, Seq
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
@@ -49,6 +49,8 @@ OFFSET = (0.02, 0.2)
 FLOOR = 0.01
 #: Where M >= 1 - LOST_SHARE the mask calls the scene lost; pixels within MARGIN px of one are white.
 LOST_SHARE, MARGIN = 0.005, 3
+#: Mask lattice points: the glare is smooth, so half the default lattice (a 10.6 px step at 160 x 704).
+LATTICE = 1000
 #: Largest scale: every core radius then exceeds the frame diagonal.
 SCALE_MAX = 4.0
 
@@ -67,13 +69,19 @@ def glare(rho2: np.ndarray, scale: float, peaks: np.ndarray, tails: np.ndarray) 
     """(2n, gh, gw) squared radii at scale 1 -> (gh, gw) added flare luminance A on the lattice."""
     if scale <= 0:
         return np.zeros(rho2.shape[1:], np.float32)
-    r2 = rho2 * np.float32(1.0 / (scale * scale))
-    window = np.maximum(np.float32(1.0) - r2 * np.float32(1.0 / WINDOW**2), 0.0)
+    u = rho2 * np.float32(1.0 / (scale * scale))
+    window = u * np.float32(-1.0 / WINDOW**2)
+    window += np.float32(1.0)
+    np.maximum(window, 0.0, out=window)
     window *= window
-    psf = np.exp(-np.minimum(r2, 80.0))
-    psf += tails[:, None, None] / (np.float32(1.0) + r2)
+    window *= peaks[:, None, None]
+    psf = np.minimum(u, np.float32(30.0))  # exp(-30) ~ 1e-13: the core is gone there
+    np.negative(psf, out=psf)
+    np.exp(psf, out=psf)
+    u += np.float32(1.0)
+    np.divide(tails[:, None, None], u, out=u)
+    psf += u
     psf *= window
-    psf *= peaks[:, None, None]
     return psf.sum(axis=0)
 
 
@@ -88,7 +96,7 @@ def share(A: np.ndarray, scene: np.ndarray) -> np.ndarray:
 
 def find_sources(scene: np.ndarray, lattice: Lattice) -> tuple[np.ndarray, np.ndarray] | None:
     """Lattice points that are light sources, as (x, y) frame fractions (k, 2) and draw weights (k,)."""
-    lum = cv2.blur(scene, (3, 3), borderType=cv2.BORDER_REPLICATE)
+    lum = scene  # (already smoothed over about one cell)
     top = float(lum.max())
     if top < BRIGHT:
         return None
@@ -129,7 +137,7 @@ def draw_spots(rng: np.random.Generator, sources: tuple[np.ndarray, np.ndarray] 
 
 def _geometry(spots: list[dict[str, float]], H: int, W: int) -> tuple[Lattice, np.ndarray, np.ndarray, np.ndarray]:
     blobs, peaks = _blobs_of(spots)
-    lattice = Lattice.for_frame(H, W)
+    lattice = Lattice.for_frame(H, W, LATTICE)
     tails = np.repeat(np.array([s["tail"] for s in spots], np.float32), 2)
     return lattice, unit_rho2(blobs, lattice, H, W), peaks, tails
 
@@ -160,7 +168,7 @@ class LocalExposurePulse(Mode):
     @staticmethod
     def sample(image: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
         H, W = image.shape[:2]
-        lattice = Lattice.for_frame(H, W)
+        lattice = Lattice.for_frame(H, W, LATTICE)
         scene = scene_luminance(image, lattice.shape)
         sources = find_sources(scene, lattice)
         spots = draw_spots(rng, sources, H, W)
@@ -193,14 +201,12 @@ class LocalExposurePulse(Mode):
         # the lattice and upsampled: a smooth field, so bilinear interpolation of the code is exact enough
         t = np.asarray(tint, np.float32)
         t /= np.float32(t @ LUMA)
-        code = light_code(A[..., None] * t)
-        code[field < 1e-6] = 0.0
-        if code.shape[:2] != (H, W):
-            code = cv2.resize(code, (W, H), interpolation=cv2.INTER_LINEAR)
-        code = code[r0:r1, c0:c1]
+        code = upsample_code(light_code(A[..., None] * t, zero=field < 1e-6), H, W, box)
         # where the mask calls the scene lost the flare has saturated the pixel; so it has within
         # MARGIN px of it (the shoulder is within ~1 % of white there already)
-        near = cv2.dilate(mask[r0:r1, c0:c1], np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
-        code[(near >= np.float32(1.0 - LOST_SHARE)) & (mask[r0:r1, c0:c1] > 0)] = 255.0
+        if float(field.max()) >= 1.0 - LOST_SHARE:
+            m = mask[r0:r1, c0:c1]
+            near = cv2.dilate(m, np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
+            code[(near >= np.float32(1.0 - LOST_SHARE)) & (m > 0)] = 255
         out[r0:r1, c0:c1] = add_light(image[r0:r1, c0:c1], code)
         return out, mask

@@ -6,9 +6,9 @@ Poisson-Gaussian sensor noise of Foi et al. (2008) in the parametrisation of Bro
 "Unprocessing images for learned raw denoising", CVPR): in linear light x (the frame decoded through
 the inverse sRGB curve) the noise variance is ``a x + b``, with the shot coefficient a log-uniform
 and the read-out variance on their log-linear ISO relation ``log b = 2.18 log a + 1.20 + N(0, 0.26)``.
-The noise is spatially correlated over 2-3 px (a Gaussian of 0.5-1 px standard deviation,
-renormalised to unit variance), as demosaicing interpolates each colour from its neighbours; the
-result is re-encoded to sRGB. Encoded, the noise is strongest in the shadows, as real low-light
+The noise is spatially correlated over 2 px (white noise at half resolution, upsampled bilinearly
+and renormalised to unit variance), as demosaicing interpolates each colour from its Bayer
+neighbours; the result is re-encoded to sRGB. Encoded, the noise is strongest in the shadows, as real low-light
 noise is.
 
 One noise realisation per ``noise_seed``: a full-frame standard-normal field drawn independently of
@@ -31,7 +31,7 @@ import numpy as np
 from corruptkit._kernels import new_noise_seed, noise_field8, scratch
 from corruptkit.camera._blobs import BLOB_FIELDS, blob_geometry, check_blobs, draw_blobs, plateau, solve_scale
 from corruptkit.camera._ops import decode_lut, encode_srgb, gray3
-from corruptkit.params import Int, Num, Records
+from corruptkit.params import Flag, Int, Num, Records
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
 
@@ -48,8 +48,6 @@ SCALE_MAX = 6.0
 SHOT = (1e-3, 1.2e-2)
 #: Brooks et al.'s read-noise line: log b = SLOPE log a + INTERCEPT + N(0, SPREAD).
 READ_SLOPE, READ_INTERCEPT, READ_SPREAD = 2.18, 1.20, 0.26
-#: Demosaicing correlation: standard deviation (px) of the Gaussian that correlates the noise.
-DEMOSAIC_SIGMA = (0.5, 1.0)
 
 
 def noise_mask_field(rho2: np.ndarray, scale: float, peaks: np.ndarray) -> np.ndarray:
@@ -67,31 +65,34 @@ def sigma_lut(shot: float, read: float) -> np.ndarray:
     return np.sqrt(shot * x + read).astype(np.float32)
 
 
-def _kernel(sigma: float) -> tuple[np.ndarray, int]:
-    """The 1-D Gaussian taps of the demosaicing correlation and their half-width."""
-    half = max(1, math.ceil(2.5 * sigma))
-    k = cv2.getGaussianKernel(2 * half + 1, sigma, cv2.CV_32F)
-    return k, half
+#: cv2's 2x bilinear upsampling weighs every output by (3/4, 1/4) per axis, leaving (5/8)^2 of the
+#: source's variance: this gain restores unit variance.
+DEMOSAIC_GAIN = np.float32(1.0 / 0.625)
 
 
-def correlated_noise(shape: tuple[int, int], box: tuple[int, int, int, int], noise_seed: int, sigma: float) -> np.ndarray:
+def sensor_noise(shape: tuple[int, int], box: tuple[int, int, int, int], noise_seed: int, demosaic: bool) -> np.ndarray:
     """float32 (r1 - r0, c1 - c0, 3) unit-variance noise: the box of one full-frame field.
 
-    The white field covers the whole (H, W) frame, so the noise of a pixel never depends on the box
-    asked for; the demosaicing blur reads a margin around the box for the same reason.
+    The field covers the whole (H, W) frame, so the noise of a pixel never depends on the box asked
+    for. ``demosaic``: a white field at half resolution upsampled bilinearly, the 2-pixel
+    correlation (0.9 and 0.6 between neighbours, alternating, as the interpolation of a Bayer mosaic
+    leaves it) of a demosaiced sensor; one padding sample on every side keeps the borders at unit
+    variance. Else white per pixel.
     """
     H, W = shape
     r0, r1, c0, c1 = box
-    z = noise_field8((H, W, 3), noise_seed, slot="noise.z")
-    if sigma <= 0:
-        return z[r0:r1, c0:c1]
-    k, half = _kernel(sigma)
-    R0, R1, C0, C1 = max(0, r0 - half), min(H, r1 + half), max(0, c0 - half), min(W, c1 + half)
-    padded = z[R0:R1, C0:C1]
-    blurred = cv2.sepFilter2D(padded, -1, k, k, borderType=cv2.BORDER_REFLECT, dst=scratch("noise.zb", padded.shape, np.float32))
-    # the blur leaves variance sum(k^2)^2 (separable): rescale to unit variance
-    blurred *= np.float32(1.0 / float((k.astype(np.float64) ** 2).sum()))
-    return blurred[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]
+    if not demosaic:
+        return noise_field8((H, W, 3), noise_seed, slot="noise.z")[r0:r1, c0:c1]
+    h2, w2 = (H + 1) // 2 + 2, (W + 1) // 2 + 2
+    half = noise_field8((h2, w2, 3), noise_seed, slot="noise.z2")
+    # rows / columns 2 .. 2 + H of the 2x field are interior (never the replicated border)
+    R0, C0 = r0 // 2, c0 // 2
+    R1, C1 = min(h2, (r1 + 1) // 2 + 3), min(w2, (c1 + 1) // 2 + 3)
+    up = cv2.resize(half[R0:R1, C0:C1], (2 * (C1 - C0), 2 * (R1 - R0)), interpolation=cv2.INTER_LINEAR)
+    oy, ox = 2 + r0 - 2 * R0, 2 + c0 - 2 * C0
+    z = up[oy : oy + r1 - r0, ox : ox + c1 - c0]
+    z *= DEMOSAIC_GAIN
+    return z
 
 
 @register_mode("camera/local_noise")
@@ -101,7 +102,7 @@ class LocalNoise(Mode):
         "scale": Num(0.0, SCALE_MAX),
         "shot": Num(0.0, 1.0),
         "read": Num(0.0, 1.0),
-        "demosaic_sigma": Num(0.0, 2.0),
+        "demosaic": Flag(),
         "noise_seed": Int(0, 2**63 - 1),
     }
 
@@ -111,14 +112,13 @@ class LocalNoise(Mode):
         blobs = draw_blobs(rng, n, size=SIZE, aspect=ASPECT, peak=PEAK)
         log_shot = rng.uniform(math.log(SHOT[0]), math.log(SHOT[1]))
         log_read = READ_SLOPE * log_shot + READ_INTERCEPT + READ_SPREAD * rng.standard_normal()
-        demosaic = float(rng.uniform(*DEMOSAIC_SIGMA))
         scale = solve_scale(LocalNoise, blobs, image.shape, noise_mask_field, rng=rng, K_target=K_target, scale_max=SCALE_MAX)
         return {
             "blobs": blobs,
             "scale": scale,
             "shot": float(math.exp(log_shot)),
             "read": float(math.exp(log_read)),
-            "demosaic_sigma": demosaic,
+            "demosaic": True,
             "noise_seed": new_noise_seed(rng),
         }
 
@@ -140,12 +140,12 @@ class LocalNoise(Mode):
         r0, r1, c0, c1 = box
         sub = image[r0:r1, c0:c1]
         shape = sub.shape
-        z = correlated_noise((H, W), box, int(params["noise_seed"]), float(params["demosaic_sigma"]))
+        z = sensor_noise((H, W), box, int(params["noise_seed"]), bool(params["demosaic"]))
+        cv2.multiply(z, gray3(mask[r0:r1, c0:c1], slot="noise.m3"), dst=z)
         sigma = cv2.LUT(sub, sigma_lut(shot, read), dst=scratch("noise.sigma", shape, np.float32))
-        cv2.multiply(z, sigma, dst=sigma)
-        cv2.multiply(sigma, gray3(mask[r0:r1, c0:c1], slot="noise.m3"), dst=sigma)
         linear = cv2.LUT(sub, decode_lut(), dst=scratch("noise.lin", shape, np.float32))
-        # M == 0 adds an exact zero, and encode(decode(I)) == I for every code: those pixels stay
-        cv2.add(linear, sigma, dst=linear)
+        # linear += M z sigma(x); M == 0 adds an exact zero, and encode(decode(I)) == I for every
+        # code: those pixels stay
+        cv2.accumulateProduct(z, sigma, linear)
         out[r0:r1, c0:c1] = encode_srgb(linear)
         return out, mask

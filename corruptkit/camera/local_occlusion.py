@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import new_noise_seed, scratch
-from corruptkit.camera._blobs import _TINY, blob_fields, blob_geometry, check_blobs, draw_blobs, solve_scale, value_noise
+from corruptkit.camera._blobs import _TINY, blob_fields, blob_geometry, check_blobs, draw_blobs, frame_memo, solve_scale, value_noise
 from corruptkit.camera._ops import decode_lut, encode_srgb, gray3, srgb_eotf
 from corruptkit.params import Int, Num, Records, Seq
 from corruptkit.mode import Mode
@@ -70,7 +70,15 @@ def outline_noise(blobs: list[dict[str, Any]], shape: tuple[int, int], H: int, W
     for i, b in enumerate(blobs):
         out[i] = value_noise(shape, H, W, OUTLINE_CELL * b["a"] * diag, noise_seed + i + 1)
         out[i] *= np.float32(b["roughness"])
+    out.setflags(write=False)
     return out
+
+
+def _outline_noise(image: np.ndarray, blobs: list[dict[str, Any]], shape: tuple[int, int], noise_seed: int) -> np.ndarray:
+    """:func:`outline_noise`, shared by the sampler and the kernel of one frame (read-only)."""
+    H, W = image.shape[:2]
+    key = ("occ.outline", noise_seed, tuple(shape), tuple((b["a"], b["roughness"]) for b in blobs))
+    return frame_memo(image, key, lambda: outline_noise(blobs, shape, H, W, noise_seed))
 
 
 def transmittance(rho2: np.ndarray, scale: float, peaks: np.ndarray, noise: np.ndarray) -> np.ndarray:
@@ -98,11 +106,16 @@ def mask_field(T: np.ndarray, g: float) -> np.ndarray:
 def _scatter_blur(linear: np.ndarray, sigma: float) -> np.ndarray:
     """float32 (h, w, 3): the box blurred by a Gaussian of ``sigma`` px (computed at reduced size)."""
     h, w = linear.shape[:2]
-    f = max(1, int(sigma // 2))
-    small = cv2.resize(linear, (max(1, w // f), max(1, h // f)), interpolation=cv2.INTER_AREA) if f > 1 else linear
+    f = max(1, min(int(sigma // 2), h, w))
+    if f > 1:
+        # an exact integer reduction (the fast INTER_AREA path); the last h mod f rows and w mod f
+        # columns are left out of it and read from their neighbours on the way back up
+        small = cv2.resize(linear[: h // f * f, : w // f * f], (w // f, h // f), interpolation=cv2.INTER_AREA)
+    else:
+        small = linear
     small = cv2.GaussianBlur(small, (0, 0), sigma / f, borderType=cv2.BORDER_REFLECT)
     if f > 1:
-        small = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+        small = cv2.warpAffine(small, np.float32([[1.0 / f, 0, 0.5 / f - 0.5], [0, 1.0 / f, 0.5 / f - 0.5]]), (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
     return small
 
 
@@ -130,7 +143,7 @@ class LocalOcclusion(Mode):
         k = BRIGHTNESS[0] + value * (BRIGHTNESS[1] - BRIGHTNESS[0])
         scatter = float(SCATTER[0] + g * (SCATTER[1] - SCATTER[0]))
         noise_seed = new_noise_seed(rng)
-        noise = outline_noise(blobs, blob_geometry(blobs, H, W)[0].shape, H, W, noise_seed)
+        noise = _outline_noise(image, blobs, blob_geometry(blobs, H, W)[0].shape, noise_seed)
 
         def field(rho2: np.ndarray, scale: float, peaks: np.ndarray) -> np.ndarray:
             return mask_field(transmittance(rho2, scale, peaks, noise), scatter)
@@ -152,7 +165,7 @@ class LocalOcclusion(Mode):
         blobs, scale = check_blobs(params, 1.0)
         g, noise_seed = float(params["scatter"]), int(params["noise_seed"])
         lattice, rho2, peaks = blob_geometry(blobs, H, W)
-        T = transmittance(rho2, scale, peaks, outline_noise(blobs, lattice.shape, H, W, noise_seed))
+        T = transmittance(rho2, scale, peaks, _outline_noise(image, blobs, lattice.shape, noise_seed))
         field = mask_field(T, g)
         mask = lattice.upsample(field)
         out = image.copy()
@@ -163,34 +176,35 @@ class LocalOcclusion(Mode):
         # 1 - OPAQUE, so that where the mask calls the scene lost the film is opaque
         T[(1.0 - T < _TINY) | (field < _TINY)] = 1.0
         r0, r1, c0, c1 = box
-        Tpx = (T if T.shape == (H, W) else cv2.resize(T, (W, H), interpolation=cv2.INTER_LINEAR))[r0:r1, c0:c1]
-        # the largest M within MARGIN px: every pixel near one the mask calls lost is opaque too,
-        # so no neighbourhood of a lost pixel holds scene light
-        near = cv2.dilate(mask[r0:r1, c0:c1], np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
-        ramp = np.float32(1.0 - OPAQUE) - near
-        ramp *= np.float32(1.0 / RAMP)
-        np.clip(ramp, 0.0, 1.0, out=ramp)
-        ramp[mask[r0:r1, c0:c1] == 0] = 1.0  # (never where M == 0: those pixels stay untouched)
-        Tpx *= ramp
-        alpha = 1.0 - Tpx
-        # debris: one mud colour, darker at the rim (4 a (1 - a) peaks where the film is half opaque),
-        # a faint texture in the thin film only (a thick, defocused blot is flat)
-        diag = math.hypot(H, W)
-        mean_axis = float(np.mean([b["a"] for b in blobs])) * scale * diag
-        tex = value_noise((H, W), H, W, max(2.0, TEXTURE_CELL * mean_axis), noise_seed, octaves=3)[r0:r1, c0:c1]
-        shade = alpha * (1.0 - np.float32(4.0 * float(params["darkening"])) * alpha * Tpx) * (1.0 + np.float32(TEXTURE) * tex * Tpx)
-        color = srgb_eotf(np.asarray(params["color"], np.float64) / 255.0).astype(np.float32)
+        Tpx = np.ascontiguousarray((T if T.shape == (H, W) else cv2.resize(T, (W, H), interpolation=cv2.INTER_LINEAR))[r0:r1, c0:c1])
+        m = mask[r0:r1, c0:c1]
+        if float(field.max()) > 1.0 - OPAQUE - RAMP:
+            # the largest M within MARGIN px: every pixel near one the mask calls lost is opaque
+            # too, so no neighbourhood of a lost pixel holds scene light
+            near = cv2.dilate(m, np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
+            ramp = np.float32(1.0 - OPAQUE) - near
+            ramp *= np.float32(1.0 / RAMP)
+            np.clip(ramp, 0.0, 1.0, out=ramp)
+            ramp[m == 0] = 1.0  # (never where M == 0: those pixels stay untouched)
+            Tpx *= ramp
+        # per pixel: the sharp and the scattered scene weigh T (1 - beta) and T beta, beta = g (1 - T);
+        # the debris a (1 - 4 d a T), a = 1 - T: one mud colour, darker at the rim where the film
+        # is half opaque
+        alpha = np.float32(1.0) - Tpx
+        film = alpha * Tpx  # a T
+        w_blur = film * np.float32(g)
+        w_sharp = np.subtract(Tpx, w_blur, out=Tpx)
+        film *= alpha
+        film *= np.float32(-4.0 * float(params["darkening"]))
+        shade = np.add(alpha, film, out=alpha)  # a - 4 d a^2 T
+        color = srgb_eotf(np.asarray(params["color"], np.float64) / 255.0)
         sub = image[r0:r1, c0:c1]
         linear = cv2.LUT(sub, decode_lut(), dst=scratch("occ.lin", sub.shape, np.float32))
-        blurred = _scatter_blur(linear, float(params["scatter_sigma"]) * diag)
-        # weights of the sharp and the scattered scene: T (1 - beta) and T beta, beta = g (1 - T)
-        beta = np.float32(g) * alpha
-        w_blur = Tpx * beta
-        w_sharp = Tpx - w_blur
-        linear *= gray3(w_sharp, slot="occ.ws")
-        blurred *= gray3(w_blur, slot="occ.wb")
-        linear += blurred
-        linear += gray3(shade, slot="occ.sh") * color
+        blurred = _scatter_blur(linear, float(params["scatter_sigma"]) * math.hypot(H, W))
+        cv2.multiply(linear, gray3(w_sharp, slot="occ.ws"), dst=linear)
+        cv2.accumulateProduct(blurred, gray3(w_blur, slot="occ.wb"), linear)
+        debris = cv2.multiply(gray3(shade, slot="occ.sh"), (*color.tolist(), 0.0), dst=blurred)
+        cv2.add(linear, debris, dst=linear)
         # no debris: the weights are exactly (1, 0) and the shade 0, so encode(decode(I)) == I
         out[r0:r1, c0:c1] = encode_srgb(linear)
         return out, mask

@@ -50,12 +50,16 @@ def test_mask_is_the_flare_share_of_the_signal():
     # one round spot without streak on a flat frame: at its centre A = peak (1 + tail), so
     # M = A / (A + S + FLOOR) with S the frame's linear luminance
     x = np.full((200, 200, 3), 120, np.uint8)
-    r = ck.replay(x, _params([_spot(peak=0.05, tail=0.4)]))
+    r = ck.replay(x, _params([_spot(a=0.1, peak=0.05, tail=0.4)]))
     A = 0.05 * 1.4
-    assert r.mask[100, 100] == pytest.approx(A / (A + DEC[120] + FLOOR), rel=0.02)
-    # the light is added in linear light: dec(out) - dec(in) ~ A / (1 - exp(-FULL_WELL)) at the
-    # centre (the shoulder's slope at A = 0; A << the headroom)
-    assert DEC[r.data[100, 100, 1]] - DEC[120] == pytest.approx(A / (1 - math.exp(-FULL_WELL)), rel=0.08)
+    # (the mask is a lattice field: the nearest lattice point is up to half a step, ~3 px, off centre)
+    assert r.mask[100, 100] == pytest.approx(A / (A + DEC[120] + FLOOR), rel=0.03)
+    # the light is added in linear light and tone-mapped by the soft shoulder:
+    # out = 1 - (1 - S) (exp(-x) - exp(-X)) / (1 - exp(-X)), x = A / (1 - S), X = FULL_WELL
+    S, X = DEC[120], FULL_WELL
+    x_ = A / (1 - S)
+    expected = 1 - (1 - S) * (math.exp(-x_) - math.exp(-X)) / (1 - math.exp(-X))
+    assert DEC[r.data[100, 100, 1]] == pytest.approx(expected, rel=0.03)
 
 
 def test_flare_only_brightens_and_is_white_where_the_scene_is_lost():

@@ -15,10 +15,10 @@ MODE = "camera/local_noise"
 DEC = decode_lut().ravel().astype(np.float64)
 
 
-def _full_cover(shot, read, demosaic=0.0, seed=9, blob=None):
+def _full_cover(shot, read, demosaic=False, seed=9, blob=None):
     # one huge flat-topped patch with peak 1: M == 1 on the whole frame
     blob = blob or {"x": 0.5, "y": 0.5, "a": 1.0, "b": 1.0, "angle": 0.0, "peak": 1.0}
-    return {"mode": MODE, "blobs": [blob], "scale": 4.0, "shot": shot, "read": read, "demosaic_sigma": demosaic, "noise_seed": seed}
+    return {"mode": MODE, "blobs": [blob], "scale": 4.0, "shot": shot, "read": read, "demosaic": demosaic, "noise_seed": seed}
 
 
 def test_variance_is_a_x_plus_b_in_linear_light():
@@ -65,8 +65,8 @@ def test_noise_does_not_depend_on_where_the_patches_are():
     # two patch layouts that both cover the centre at full strength add the same noise there
     x = np.full((120, 200, 3), 120, np.uint8)
     small = {"x": 0.5, "y": 0.5, "a": 0.2, "b": 0.2, "angle": 0.0, "peak": 1.0}
-    a = ck.replay(x, _full_cover(0.01, 1e-4, demosaic=0.8, seed=3, blob=small))
-    b = ck.replay(x, _full_cover(0.01, 1e-4, demosaic=0.8, seed=3))
+    a = ck.replay(x, _full_cover(0.01, 1e-4, demosaic=True, seed=3, blob=small))
+    b = ck.replay(x, _full_cover(0.01, 1e-4, demosaic=True, seed=3))
     core = a.mask == 1.0
     assert core.sum() > 2000
     assert np.array_equal(a.data[core], b.data[core])
@@ -79,8 +79,12 @@ def test_demosaicing_correlates_neighbouring_noise():
         d = DEC[ck.replay(x, _full_cover(0.01, 1e-4, demosaic=demosaic)).data] - DEC[x]
         return np.corrcoef(d[:, :-1].ravel(), d[:, 1:].ravel())[0, 1]
 
-    assert abs(neighbour_corr(0.0)) < 0.05
-    assert neighbour_corr(0.8) > 0.4
+    assert abs(neighbour_corr(False)) < 0.05
+    # bilinear 2x interpolation: neighbours correlate 0.9 and 0.6 alternately (0.75 on average)
+    assert neighbour_corr(True) == pytest.approx(0.75, abs=0.06)
+    # and the interpolated field keeps unit variance: the same std as the white one
+    std = [(DEC[ck.replay(x, _full_cover(0.01, 1e-4, demosaic=d)).data] - DEC[x]).std() for d in (False, True)]
+    assert std[1] == pytest.approx(std[0], rel=0.05)
 
 
 def test_patches_have_soft_edges_and_bounded_support():
@@ -104,8 +108,8 @@ def test_zero_target_is_the_identity_and_tiny_frames_work():
 
 
 def test_bad_params_name_the_key():
-    p = dict(_full_cover(0.01, 1e-4), demosaic_sigma=-1.0)
-    with pytest.raises(ValueError, match=r"params\['demosaic_sigma'\]"):
+    p = dict(_full_cover(0.01, 1e-4), demosaic=1)
+    with pytest.raises(TypeError, match=r"params\['demosaic'\]"):
         ck.replay(camera_frame(0, 20, 20), p)
     p = dict(_full_cover(0.01, 1e-4), blobs=[_full_cover(0, 0)["blobs"][0]] * (N_PATCHES[1] + 1))
     with pytest.raises(ValueError, match=r"params\['blobs'\]"):
