@@ -153,18 +153,20 @@ def jitter(x: np.ndarray, y: np.ndarray, h: np.ndarray, intensity: np.ndarray, s
     return x2, y2, z2, rho
 
 
-#: BEV form: where in its cell the j-th of a cell's n = 1, 2, 3 returns sits, metres (spread over
-#: the cell), row n.
-_Q = 0.25 / PX_PER_M
-_SUB_X = np.array([[0, 0, 0], [0, 0, 0], [_Q, -_Q, 0], [_Q, -_Q, 0]], np.float32)
-_SUB_Y = np.array([[0, 0, 0], [0, 0, 0], [_Q, -_Q, 0], [_Q, 0, -_Q]], np.float32)
-_OUT = GRID_SIZE * GRID_SIZE  # the spare bin of slots a cell does not use and returns leaving the grid
+#: BEV form: where in its cell the j-th of a cell's n = 1, 2, 3 returns sits, in cells from its
+#: centre (forward, left; spread over the cell), row n; slots a cell does not use sit far behind the
+#: sensor, so they fall outside the grid.
+_Q, _FAR = 0.25, -1.0e4
+_SUB_X = np.array([[_FAR] * 3, [0, _FAR, _FAR], [_Q, -_Q, _FAR], [_Q, -_Q, 0]], np.float32)
+_SUB_Y = np.array([[0] * 3, [0, 0, 0], [_Q, -_Q, 0], [_Q, 0, -_Q]], np.float32)
+_PAD = GRID_SIZE + 2  # a one-cell border collects what leaves the grid
 
 
 @functools.cache
 def _centres() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cell centres in cells (8 x, 8 y: forward, left) and their planar range in metres, float32 (65536,)."""
     cx, cy = cell_centres()
-    return cx.ravel().astype(np.float32), cy.ravel().astype(np.float32), np.hypot(cx, cy).ravel().astype(np.float32)
+    return (PX_PER_M * cx).ravel().astype(np.float32), (PX_PER_M * cy).ravel().astype(np.float32), np.hypot(cx, cy).ravel().astype(np.float32)
 
 
 @functools.lru_cache(maxsize=4)
@@ -176,9 +178,9 @@ def _returns_map(returns_10m: float) -> np.ndarray:
 
 def _bev_returns(x: np.ndarray, returns_10m: float) -> tuple[np.ndarray, ...]:
     """The pseudo-returns an occupied-cell BEV stands for, in N_SUB_MAX slots per occupied cell of
-    which the first n = min(N_SUB_MAX, round(n(r))) are used: x, y, float32 (n_occ, 3) each, the
-    cell's z (ground at z = -SENSOR_HEIGHT), float32 (n_occ,), whether each slot is used, bool
-    (n_occ, 3), and the cells (flat indices, (n_occ,))."""
+    which the first n = min(N_SUB_MAX, round(n(r))) are used (the others lie far outside the grid):
+    x, y in cells (8 x, 8 y), float32 (n_occ, 3) each, the cell's z (ground at z = -SENSOR_HEIGHT),
+    float32 (n_occ,), and the cells (flat indices, (n_occ,))."""
     occ = np.flatnonzero(occupancy_of(x))
     # np.take, not fancy indexing: ~6x faster for these row gathers
     n = np.take(_returns_map(float(returns_10m)), occ)
@@ -189,18 +191,16 @@ def _bev_returns(x: np.ndarray, returns_10m: float) -> tuple[np.ndarray, ...]:
     py += np.take(cy, occ)[:, None]
     pz = np.take(x.reshape(2, -1)[0], occ)
     pz -= np.float32(SENSOR_HEIGHT)
-    used = np.arange(N_SUB_MAX)[None, :] < n[:, None]
-    return px, py, pz, used, occ
+    return px, py, pz, occ
 
 
 def _bev_form(x: np.ndarray, s: float, noise_seed: int, returns_10m: float) -> np.ndarray:
     """The BEV emulation: the pseudo-returns of :func:`_bev_returns` jittered with the noise model of
-    :func:`jitter` (range sigma and the tilt of the elevation jitter from their cell's centre range,
-    height and intensity, so they are computed once per cell) and re-encoded."""
-    px, py, pz, used, occ = _bev_returns(x, returns_10m)
-    flat = x.reshape(2, -1)
-    intensity = np.take(flat[1], occ)
-    z = pz
+    :func:`jitter`, with the range sigma from their cell's centre range, height and intensity (so it
+    is computed once per cell) and without the elevation jitter's horizontal part (under 1 cm), and
+    re-encoded."""
+    px, py, z, occ = _bev_returns(x, returns_10m)
+    intensity = np.take(x.reshape(2, -1)[1], occ)
     rho = np.take(_centres()[2], occ)
     R = np.hypot(rho, z)
     f = np.maximum(intensity, np.float32(I_FLOOR))
@@ -210,51 +210,48 @@ def _bev_form(x: np.ndarray, s: float, noise_seed: int, returns_10m: float) -> n
     rel = np.divide(np.float32(s * S0), R)  # relative range sigma, per cell
     rel += np.float32(s * S1)
     rel *= f
-    slope = z / rho  # d_el * slope is the horizontal part of the elevation jitter
     shape = px.shape
     z_r, d_az, d_el = (v.reshape(shape) for v in _normals(px.size, noise_seed, (1.0, s * ANGLE, s * ANGLE)))
     k = z_r * rel[:, None]
     k += np.float32(1.0)
-    tilt = d_el * slope[:, None]
-    np.subtract(k, tilt, out=tilt)
-    mx = px * tilt
+    mx = px * k
     mx -= d_az * py
-    my = py * tilt
+    my = py * k
     my += d_az * px
     mz = k * z[:, None]
     d_el *= rho[:, None]
     mz += d_el
-    return _encode(mx, my, mz, np.repeat(intensity[:, None], N_SUB_MAX, 1), used)
+    return _encode(mx, my, mz, intensity)
 
 
-def _encode(x: np.ndarray, y: np.ndarray, z: np.ndarray, intensity: np.ndarray, used: np.ndarray) -> np.ndarray:
-    """The paper's BEV of the used returns given as arrays (ground at z = -SENSOR_HEIGHT): max height,
+def _encode(x8: np.ndarray, y8: np.ndarray, z: np.ndarray, intensity: np.ndarray) -> np.ndarray:
+    """The paper's BEV of returns at (x8, y8) cells forward / left and height z (ground at z =
+    -SENSOR_HEIGHT), float32 (n_occ, 3), each row carrying ``intensity`` (n_occ,): max height and
     mean intensity per cell, with the encoder's binning (row = 255 - floor(8 x), col = floor(128 - 8 y))."""
-    v = np.multiply(x, np.float32(PX_PER_M))
-    np.floor(v, out=v)
-    row = v.astype(np.intp)
-    np.subtract(GRID_SIZE - 1, row, out=row)
-    u = np.multiply(y, np.float32(-PX_PER_M))
-    u += np.float32(GRID_SIZE // 2)
-    np.floor(u, out=u)
-    col = u.astype(np.intp)
-    # one unsigned comparison per axis tests 0 <= index < 256
-    inside = row.view(np.uintp) < GRID_SIZE
-    inside &= col.view(np.uintp) < GRID_SIZE
-    inside &= used
-    row <<= 8
+    np.floor(x8, out=x8)
+    row = x8.astype(np.intp)
+    np.subtract(GRID_SIZE, row, out=row)  # 1 + (255 - floor(8 x)) on the padded grid
+    np.negative(y8, out=y8)
+    y8 += np.float32(GRID_SIZE // 2)
+    np.floor(y8, out=y8)
+    col = y8.astype(np.intp)
+    np.clip(row, 0, _PAD - 1, out=row)  # whatever leaves the grid lands in the border
+    col += 1
+    np.clip(col, 0, _PAD - 1, out=col)
+    row *= _PAD
     row += col
-    cell = np.where(inside, row, _OUT).ravel()
-    h = z + np.float32(SENSOR_HEIGHT)
+    cell = row.ravel()
+    h = np.add(z, np.float32(SENSOR_HEIGHT), out=z)
     np.maximum(h, np.float32(0.0), out=h)
-    top = np.zeros(_OUT + 1, np.float32)
+    top = np.zeros(_PAD * _PAD, np.float32)
     np.maximum.at(top, cell, h.ravel())
-    counts = np.bincount(cell, minlength=_OUT + 1)[:_OUT]
-    sums = np.bincount(cell, weights=intensity.ravel(), minlength=_OUT + 1)[:_OUT]
-    bev = np.empty((2, _OUT), np.float32)
-    bev[0] = top[:_OUT]
-    np.divide(sums, np.maximum(counts, 1), out=bev[1], casting="unsafe")
-    return bev.reshape(2, GRID_SIZE, GRID_SIZE)
+    counts = np.bincount(cell, minlength=_PAD * _PAD)
+    sums = np.bincount(cell, weights=np.repeat(intensity, N_SUB_MAX), minlength=_PAD * _PAD)
+    bev = np.empty((2, GRID_SIZE, GRID_SIZE), np.float32)
+    bev[0] = top.reshape(_PAD, _PAD)[1:-1, 1:-1]
+    inner = (slice(1, -1), slice(1, -1))
+    np.divide(sums.reshape(_PAD, _PAD)[inner], np.maximum(counts.reshape(_PAD, _PAD)[inner], 1), out=bev[1], casting="unsafe")
+    return bev
 
 
 @register_mode("lidar/feature_noise")

@@ -139,9 +139,10 @@ def test_bev_cells_stand_for_their_expected_returns():
     cells = [(250, 128), (200, 128), (100, 128), (0, 0)]  # 0.7 m, 7 m, 20 m, 35 m ahead
     for r, c in cells:
         x[:, r, c] = (0.5, 0.3)
-    px, py, pz, used, occ = fn._bev_returns(x, 4.0)
+    px, py, pz, occ = fn._bev_returns(x, 4.0)
+    used = px > -1000  # unused slots lie far behind the sensor
     pz = np.repeat(pz, used.sum(1))
-    px, py = px[used], py[used]
+    px, py = px[used] / 8, py[used] / 8  # cells -> metres
     rows, cols, _ = cell_index(np.stack([px, py], 1))
     for r, c in cells:
         n = int(((rows == r) & (cols == c)).sum())
