@@ -10,8 +10,8 @@ range and on dark targets). Per return at range ``R`` (3-D, metres) with intensi
     dR ~ N(0, (s * (S0 + S1 * R) * f(I))^2),   f(I) = clip(sqrt(I_REF / max(I, I_FLOOR)), F_MIN, F_MAX)
     d_azimuth, d_elevation ~ N(0, (s * ANGLE)^2)
 
-with the fault severity ``s`` in [0, 1] (``S0`` = 10 cm, ``S1`` = 5 mm per metre, ``ANGLE`` = 0.2 deg
-at s = 1). The point is moved along its own ray and across it, so it can land in another BEV cell
+with the fault severity ``s`` in [0, 1] (``S0`` = 5 cm, ``S1`` = 2 mm per metre, ``ANGLE`` = 0.2 deg
+at s = 1; ``I_REF`` = 0.3, f in [0.5, 3]). The point is moved along its own ray and across it, so it can land in another BEV cell
 (0.125 m): the BEV sees returns migrate along the ray, blur across it, and heights shift by the
 vertical component of the move (centimetres), never the metre-scale height noise of a
 feature-channel model. Intensity is not perturbed; a cell's mean intensity changes only as returns
@@ -30,9 +30,12 @@ BEV (2, 256, 256): an emulation of the same process: each occupied cell stands f
 surface leaves in a cell at its range (``n(r) = returns_10m * 10 m / R``, at least 1, at most
 ``N_SUB_MAX`` = 3; ``returns_10m`` is the cloud's own when the params were drawn on points, else
 :data:`corruptkit.lidar._points.RETURNS_10M`), spread over the cell, at its height above a ground
-``SENSOR_HEIGHT`` below the sensor and with its intensity; they are jittered exactly as points are
-and re-encoded (max height, mean intensity), so readings move between neighbouring cells along and
-across the ray and a cell empties only when all its returns leave it.
+``SENSOR_HEIGHT`` below the sensor and with its intensity; they are jittered with the same noise
+model (the range sigma from the cell's centre range, height and intensity; the elevation jitter's
+horizontal part, under 1 cm, left out) and re-encoded (max height, mean intensity), so readings move
+between neighbouring cells along and across the ray and a cell empties only when all its returns
+leave it. What is random differs from the point form's draws, so the two forms agree in statistics
+(occupancy growth, lost cells), not cell by cell.
 """
 
 from __future__ import annotations
