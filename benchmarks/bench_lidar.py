@@ -94,7 +94,15 @@ def main() -> int:
         rows.append({"mode": mode, "input": "bev", **b})
         rows.append({"mode": mode, "input": "points", "ground_z": "given", **p, "ratio_to_bev": p["median_ms"] / b["median_ms"]})
         rows.append({"mode": mode, "input": "points", "ground_z": "fitted", **f, "ratio_to_bev": f["median_ms"] / b["median_ms"]})
-    print(f"LiDAR modes, one thread, {args.clock} time, {source}; ck.corrupt with a K target (mask and solve included)\n")
+    # a yardstick whose code no mode changes: how loaded this machine is
+    enc = []
+    for _ in range(args.repeat):
+        t = clock()
+        encode_bev(pts, ground_z=-1.73)
+        enc.append(clock() - t)
+    yardstick = {"encode_bev_120k_median_ms": 1e3 * statistics.median(enc)}
+    print(f"LiDAR modes, one thread, {args.clock} time, {source}; ck.corrupt with a K target (mask and solve included)")
+    print(f"yardstick: encode_bev of the 120k-point scan {yardstick['encode_bev_120k_median_ms']:.3f} ms\n")
     print("| mode | input | median ms | min ms | budget ms | within | points / BEV |")
     print("|---|---|---:|---:|---:|---|---:|")
     for r in rows:
@@ -105,7 +113,7 @@ def main() -> int:
         ratio = f"{r['ratio_to_bev']:.2f}" if "ratio_to_bev" in r else ""
         print(f"| {r['mode']} | {shape} | {r['median_ms']:.3f} | {r['min_ms']:.3f} | {budget:g} | {'yes' if r['within_budget'] else 'NO'} | {ratio} |")
     if args.json:
-        Path(args.json).write_text(json.dumps({"source": source, "clock": args.clock, "numpy": np.__version__, "results": rows}, indent=2))
+        Path(args.json).write_text(json.dumps({"source": source, "clock": args.clock, "numpy": np.__version__, **yardstick, "results": rows}, indent=2))
     return 0
 
 

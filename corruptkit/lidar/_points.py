@@ -200,20 +200,15 @@ def expected_returns(r: np.ndarray, returns_10m: float) -> np.ndarray:
 def estimate_returns_10m(points: np.ndarray) -> float:
     """The cloud's returns per occupied cell scaled to 10 m (what :func:`expected_returns` takes):
     mean of ``count * R / 10 m`` over the occupied cells of the box 6-14 m ahead, |y| < 6 m, from the
-    returns in that box only (four comparisons a point). :data:`RETURNS_10M` where the box is empty."""
-    n = points.shape[0]
-    # contiguous copies: each pass over a strided column reads the whole cloud
-    x = np.copyto(scratch("points.x", (n,), np.float32), points[:, 0]) or scratch("points.x", (n,), np.float32)
-    y = np.copyto(scratch("points.y", (n,), np.float32), points[:, 1]) or scratch("points.y", (n,), np.float32)
-    box = np.greater(x, np.float32(6.0), out=scratch("points.box", (n,), np.bool_))
-    test = scratch("points.test", (n,), np.bool_)
-    box &= np.less(x, np.float32(14.0), out=test)
-    box &= np.less(y, np.float32(6.0), out=test)
-    box &= np.greater(y, np.float32(-6.0), out=test)
-    sel = np.flatnonzero(box)
-    if sel.size == 0:
+    returns in that box only. :data:`RETURNS_10M` where the box is empty."""
+    # one pass over the cloud picks the returns 6 m ahead and beyond; the rest of the box test
+    # runs on those (each pass over a strided column reads the whole cloud)
+    cand = np.flatnonzero(np.greater(points[:, 0], np.float32(6.0), out=scratch("points.box", (points.shape[0],), np.bool_)))
+    sub = np.take(points, cand, axis=0)
+    sub = sub[(sub[:, 0] < np.float32(14.0)) & (np.abs(sub[:, 1]) < np.float32(6.0))]
+    if sub.shape[0] == 0:
         return RETURNS_10M
-    counts = np.bincount(cells_of(np.take(points, sel, axis=0)).flat, minlength=_N_CELLS)
+    counts = np.bincount(cells_of(sub).flat, minlength=_N_CELLS)
     occ = np.flatnonzero(counts > 0)
     est = float(np.mean(counts[occ] * grid().r_flat[occ].astype(np.float64) * (MAX_RANGE_M / 10.0)))
     return float(min(max(est, RETURNS_10M_RANGE[0]), RETURNS_10M_RANGE[1]))
