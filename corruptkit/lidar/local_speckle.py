@@ -282,13 +282,14 @@ def _solve(blobs: list[list[float]], beta: float, occupied: np.ndarray, K: float
 
     minor = min(float(blob[3]) for blob in blobs)
     top = min(SCALE_MAX, 1.05 * math.hypot(GRID_SIZE, GRID_SIZE) / (TRUNCATE * minor)) ** 2
-    # Secant steps on K(area), kept inside the bracket: the first from the area at which the blobs'
-    # footprints alone would cover K, the second through the origin (K ~ area while the blobs stay
-    # apart); K is smooth in the area, so they converge in 2-4 evaluations. Regula falsi otherwise.
+    # Secant steps on log K against log area (K ~ area^p over a wide range: p = 1 while the blobs stay
+    # apart, less as they merge and saturate), kept inside the bracket, from the area at which the
+    # blobs' footprints would cover K at the typical mean M of 0.55 inside them; they converge in 2-3
+    # evaluations. Regula falsi otherwise.
     footprint = math.pi * TRUNCATE**2 * sum(float(b[2]) * float(b[3]) for b in blobs)
     lo, k_lo, hi, k_hi = 0.0, 0.0, top, None
-    prev, k_prev = 0.0, 0.0
-    area = min(K / 100.0 * N_CELLS / footprint, top)
+    prev = None
+    area = min(K / 100.0 * N_CELLS / (0.55 * footprint), top)
     for _ in range(6):
         k = K_of(area)
         if abs(k - K) <= SOLVE_TOLERANCE:
@@ -297,8 +298,12 @@ def _solve(blobs: list[list[float]], beta: float, occupied: np.ndarray, K: float
             lo, k_lo = area, k
         else:
             hi, k_hi = area, k
-        step = area + (K - k) * (area - prev) / (k - k_prev) if k != k_prev else -1.0
-        prev, k_prev, area = area, k, step
+        if k <= 0.0:
+            step = 4.0 * area
+        else:
+            p = 1.0 if prev is None or prev[1] <= 0.0 or prev[1] == k else math.log(k / prev[1]) / math.log(area / prev[0])
+            step = area * (K / k) ** (1.0 / p) if p > 0.05 else -1.0
+        prev, area = (area, k), step
         if not lo < area < hi:
             break
     if k_hi is None:
