@@ -13,15 +13,17 @@ reaches the sensor a second time, out of place. Two variants, recorded in ``para
   clipping is the strength s (in units of white) that the severity solver varies. The ghost light is
   added to the scene in linear light and tone-mapped with the soft shoulder of the flare mode.
   Drawn when the frame has highlights enough to reach the mode's K range (else the copies).
-- ``"copies"`` (the paper's literal reading): 2-3 copies of the frame shifted by d_i (sub-pixel,
+- ``"copies"`` (the paper's reading): 2-3 copies of the frame shifted by d_i (sub-pixel,
   ``cv2.warpAffine``) at opacity alpha_i, composited in linear light:
   ``out = (1 - sum alpha_i) I + sum alpha_i I(p - d_i)``; shifts and opacities grow together with s.
 
 Mask: the share of the pixel's signal that is ghost light. Lens: ``M = G / (G + S + FLOOR)`` with G
 the ghost luminance and S the scene's, per mask-lattice cell (0 where no ghost lands, bit-identical
-there). Copies: the total ghost opacity sum alpha_i, uniform over the frame, and 1 where a ghost's
-source falls outside the frame (that content is undefined; fractional at the strip's inner edge, so
-K is continuous in s): ``M = 1 - (1 - c(x)) (1 - r(y)) (1 - A)``.
+there). Copies: the total ghost opacity ``A = sum alpha_i``, uniform over the frame (K = 100 A). Where
+a copy's source lies outside the frame its light comes from outside the field of view (the border
+is replicated for it); the paper marks those strips invalid (M = 1), but the pixel still holds
+1 - A of its own scene there, so the mask keeps A (measured: the strips were damaged no more than
+the rest, 2.9 against 3.1 levels).
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from corruptkit.errors import SeverityError
 from corruptkit.params import Choice, Int, Num, Records, Seq
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
-from corruptkit.severity import draw_target, solve_strength, unit_strength
+from corruptkit.severity import draw_target, unit_strength
 
 VARIANTS = ("lens", "copies")
 #: Chance of the lens variant where the frame can reach the mode's K range with it.
@@ -65,33 +67,15 @@ FLOOR = 0.01
 # --- copies --------------------------------------------------------------------------------------
 
 
-def ghost_geometry(shape: tuple[int, int], params: dict[str, Any], s: float) -> tuple[list[tuple[float, float, float]], np.ndarray, np.ndarray]:
-    """At strength s: the ghosts as (dx, dy, alpha), and the column / row invalidity c (W,), r (H,)."""
+def ghost_geometry(shape: tuple[int, int], params: dict[str, Any], s: float) -> list[tuple[float, float, float]]:
+    """At strength s: the copies as (dx, dy, alpha) in pixels and opacity."""
     H, W = shape
     diag = math.hypot(H, W)
     ghosts = []
     for g in params["ghosts"]:
         d = s * g["magnitude"] * SHIFT * diag
         ghosts.append((d * math.cos(g["angle"]), d * math.sin(g["angle"]), s * g["opacity"]))
-    return ghosts, _invalid(W, [g[0] for g in ghosts]), _invalid(H, [g[1] for g in ghosts])
-
-
-def _invalid(n: int, shifts: list[float]) -> np.ndarray:
-    """float64 (n,): how much of each pixel's ghost sources fall outside [0, n) along one axis.
-
-    Pixel x reads x - d; for d > 0 the first d pixels read outside (the one at floor(d) partly).
-    """
-    x = np.arange(n, dtype=np.float64)
-    lead = max([0.0, *shifts])
-    trail = max([0.0, *(-d for d in shifts)])
-    c = np.clip(lead - x, 0.0, 1.0) + np.clip(x + 1.0 - (n - trail), 0.0, 1.0)
-    return np.minimum(c, 1.0)
-
-
-def ghost_K(shape: tuple[int, int], params: dict[str, Any], s: float) -> float:
-    ghosts, c, r = ghost_geometry(shape, params, s)
-    A = min(1.0, sum(g[2] for g in ghosts))
-    return float(100.0 * (1.0 - (1.0 - A) * (1.0 - c.mean()) * (1.0 - r.mean())))
+    return ghosts
 
 
 def _draw_copies(rng: np.random.Generator) -> list[dict[str, float]]:
@@ -108,12 +92,11 @@ def _draw_copies(rng: np.random.Generator) -> list[dict[str, float]]:
 def _apply_copies(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     H, W, _ = image.shape
     s = unit_strength(params)
-    ghosts, c, r = ghost_geometry((H, W), params, s)
+    ghosts = ghost_geometry((H, W), params, s)
     A = sum(g[2] for g in ghosts)
     if not 0.0 <= A <= 1.0:
         raise ValueError(f"params['ghosts'] opacities must sum to at most 1; got {A}")
-    mask = np.multiply.outer((1.0 - r).astype(np.float32), ((1.0 - c) * (1.0 - A)).astype(np.float32))
-    np.subtract(np.float32(1.0), mask, out=mask)
+    mask = np.full((H, W), A, np.float32)
     if s == 0.0:
         return image.copy(), mask
     # running blends acc = (1 - b_i) acc + b_i ghost_i leave ghost i with weight alpha_i and the
@@ -305,11 +288,13 @@ class Ghosting(Mode):
                 u = solve_lattice(Ghosting, lattice, lambda v: lens_field(G, scene, v), rng=rng, K_target=K_target, scale_max=1.0, why="the frame's highlights at their brightest")
                 return {"variant": "lens", "ghosts": [], "surfaces": surfaces, "strength": u}
         params: dict[str, Any] = {"variant": "copies", "ghosts": ghosts, "surfaces": []}
-        K_max = ghost_K((H, W), params, 1.0)
+        # M = the copies' total opacity A = s * sum of their opacities, uniform: K = 100 A, solved in closed form
+        total = sum(g["opacity"] for g in ghosts)
+        K_max = float(np.float32(total) * 100.0)
         K = draw_target(spec.train_K, rng, K_target, feasible=(0.0, K_max))
         if K > K_max + 0.01:
-            raise SeverityError(Ghosting.qualified, K, (0.0, K_max), why="the ghosting ceiling: copies at their largest shift and opacity")
-        params["strength"] = solve_strength(lambda s: ghost_K((H, W), params, s), K, 0.0, 1.0, mode=Ghosting.qualified, tol=0.01, K_lo=0.0, K_hi=K_max)
+            raise SeverityError(Ghosting.qualified, K, (0.0, K_max), why="the ghosting ceiling: the copies' total opacity at full strength")
+        params["strength"] = min(1.0, K / (100.0 * total))
         return params
 
     @staticmethod

@@ -8,7 +8,7 @@ import pytest
 
 import corruptkit as ck
 from corruptkit.camera._ops import decode_lut
-from corruptkit.camera.ghosting import N_GHOSTS, SHIFT, ghost_K
+from corruptkit.camera.ghosting import N_GHOSTS, SHIFT
 
 from _frames import camera_frame
 
@@ -39,19 +39,18 @@ def _street_with_sun(h=160, w=320):
     return x
 
 
-def test_invalid_strips_where_the_ghost_source_leaves_the_frame():
+def test_copies_mask_is_the_ghost_share_uniform():
+    # M = the copies' total opacity everywhere, also where a copy's source leaves the frame (the
+    # pixel keeps 1 - A of its own scene there)
     H, W = 120, 200
     s = 0.8
     r = ck.replay(camera_frame(1, H, W), _copies(s))
-    d = s * SHIFT * math.hypot(H, W)
-    dx, dy = d, 0.5 * d
-    A = s * 0.45
-    m = r.mask
-    assert np.all(m[:, : int(dx)] == 1.0) and np.all(m[: int(dy), :] == 1.0)
-    assert np.allclose(m[int(dy) + 1 :, int(dx) + 1 :], A, atol=1e-6)
-    # the strips are fractional at their inner edge: their area is the shift exactly
-    assert (1.0 - (1.0 - m[H - 1]) / (1.0 - A)).sum() == pytest.approx(dx, abs=1e-4)
-    assert r.K == pytest.approx(ghost_K((H, W), _copies(s), s), abs=1e-4)
+    assert np.all(r.mask == np.float32(s * 0.45))
+    assert r.K == pytest.approx(100 * s * 0.45, abs=1e-4)
+    x = camera_frame(2)
+    for K in (15.0, 31.0, 35.0):
+        r = ck.replay(x, dict(_copies(K / 45.0)))
+        assert abs(r.K - K) <= 1e-3
 
 
 def test_copies_are_composited_in_linear_light():
@@ -118,6 +117,10 @@ def test_sampled_copies_and_the_ceiling():
     assert abs(r.K - 25.0) <= 0.05
     with pytest.raises(ck.SeverityError, match="ghosting ceiling"):
         ck.corrupt(np.full((90, 160, 3), 120, np.uint8), MODE, K=99.0, seed=1)
+    # the ceiling is the copies' total opacity at full strength (40-60 %)
+    with pytest.raises(ck.SeverityError) as e:
+        ck.corrupt(np.full((90, 160, 3), 120, np.uint8), MODE, K=70.0, seed=1)
+    assert 40.0 <= e.value.feasible[1] <= 60.0
 
 
 def test_bad_params_name_the_key():
