@@ -95,3 +95,16 @@ def test_kill_9_of_the_parent_ends_its_workers_within_seconds(tmp_path):
             os.kill(w, signal.SIGKILL)
         if proc.poll() is None:
             proc.kill()
+
+
+def test_a_failing_shard_stops_the_run_with_its_error(tmp_path, monkeypatch):
+    gen = sys.modules["corruptkit.shards.generate"]
+    cfg = GenerateConfig(source="synthetic", split="train", n=9, seed=2, phase=3, rows_per_shard=4)
+
+    def failing(config, j, out, on_row=None):  # the first shard, which this process claims before the worker starts
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(gen, "build_shard", failing)
+    with pytest.raises(OSError, match="No space"):
+        generate(cfg, tmp_path / "o", workers=2, progress=False)
+    assert not list((tmp_path / "o").glob(".*.tmp"))

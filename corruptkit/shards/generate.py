@@ -360,6 +360,10 @@ def _run_shards(config: GenerateConfig, todo: list[int], out: Path, workers: int
             for entry in f.result():
                 record(entry)
                 on_row(entry["rows"])
+    except BaseException:
+        with counter.get_lock():  # the workers stop after the shard they are on
+            counter.value = len(todo)
+        raise
     finally:
         ex.shutdown(wait=True, cancel_futures=True)
 
