@@ -157,16 +157,33 @@ def _adjoint_all() -> np.ndarray:
     return _adjoint(np.ones((GRID_SIZE, GRID_SIZE), np.float32))
 
 
-def _lattice_q(blobs: list[list[float]]) -> tuple[tuple[float, ...], ...]:
-    """Per blob: its centre on the grid (row, col, cells), the four coefficients of its
-    unit-scale Mahalanobis coordinates, its amplitude over the bump's normaliser, and its centre's
-    range (m), azimuth (rad) and major axis (cells per unit scale), which bound its support."""
+def _lattice_q(blobs: list[list[float]]) -> tuple[tuple[Any, ...], ...]:
+    """:func:`_blob_lattice` of the blobs (cached: the sampler and the kernel ask for the same ones)."""
+    return _blob_lattice(tuple(tuple(float(v) for v in blob) for blob in blobs))
+
+
+@functools.lru_cache(maxsize=8)
+def _blob_lattice(blobs: tuple[tuple[float, ...], ...]) -> tuple[tuple[Any, ...], ...]:
+    """Per blob: half its unit-scale squared Mahalanobis distance at every lattice node, float32
+    (N_RANGE, N_AZ) (read-only), the log of its amplitude over the bump's normaliser and that
+    amplitude times the cut level, and its centre's range (m), azimuth (rad) and major axis (cells per
+    unit scale), which bound its support at a scale."""
+    row, col = _nodes()
     out = []
     for blob in blobs:
-        r0, c0, a_major, a_minor, angle, amp = _blob_axes(blob)
+        r0, c0, a_major, a_minor, angle, amp = _blob_axes(list(blob))
         ca, sa = math.cos(angle), math.sin(angle)
+        dr, dc = row - np.float32(r0), col - np.float32(c0)
+        u = dr * np.float32(ca / a_major) + dc * np.float32(sa / a_major)
+        v = dc * np.float32(ca / a_minor) - dr * np.float32(sa / a_minor)
+        u *= u
+        v *= v
+        u += v
+        u *= np.float32(0.5)
+        u.setflags(write=False)
         x, y = (GRID_SIZE - 0.5 - r0) / PX_PER_M, (GRID_SIZE / 2 - 0.5 - c0) / PX_PER_M
-        out.append((r0, c0, ca / a_major, sa / a_major, ca / a_minor, sa / a_minor, amp / (1.0 - _E_T), math.hypot(x, y), math.atan2(y, x), a_major))
+        a = amp / (1.0 - _E_T)
+        out.append((u, math.log(a), a * _E_T, math.hypot(x, y), math.atan2(y, x), a_major))
     return tuple(out)
 
 
@@ -182,7 +199,7 @@ def _window(R: float, az: float, radius: float) -> tuple[slice, slice]:
     return slice(r0, r1), slice(a0, a1)
 
 
-def _density(lattice: tuple[tuple[float, ...], ...], scale: float) -> tuple[np.ndarray, slice]:
+def _density(lattice: tuple[tuple[Any, ...], ...], scale: float) -> tuple[np.ndarray, slice]:
     """Dust density min(1, sum_k amp_k * bump(q_k / scale^2)) on the lattice, float32 (N_RANGE, N_AZ),
     with ``q_k`` the squared Mahalanobis distance to blob k at unit scale, and the span of azimuth
     columns that hold any dust.
@@ -193,24 +210,16 @@ def _density(lattice: tuple[tuple[float, ...], ...], scale: float) -> tuple[np.n
     rho = np.zeros((N_RANGE, N_AZ), np.float32)
     if scale <= 0:
         return rho, slice(0, 0)
-    row, col = _nodes()
-    c = np.float32(-0.5 / scale**2)
+    c = np.float32(-1.0 / scale**2)
     c0, c1 = N_AZ, 0
-    for r0, cc0, ka, kb, kc, kd, amp, R, az, a_major in lattice:
+    for half_q, log_amp, amp_cut, R, az, a_major in lattice:
         rows, cols = _window(R, az, TRUNCATE * scale * a_major / PX_PER_M)
         c0, c1 = min(c0, cols.start), max(c1, cols.stop)
-        dr = row[rows, cols] - np.float32(r0)
-        dc = col[rows, cols] - np.float32(cc0)
-        u = dr * np.float32(ka) + dc * np.float32(kb)
-        t = dc * np.float32(kc) - dr * np.float32(kd)
-        u *= u
-        t *= t
-        t += u
-        t *= c
+        t = np.multiply(half_q[rows, cols], c)
+        t += np.float32(log_amp)  # amp * exp(-q / 2 s^2) as one exp
         np.exp(t, out=t)
-        t -= np.float32(_E_T)
+        t -= np.float32(amp_cut)
         np.maximum(t, 0.0, out=t)
-        t *= np.float32(amp)
         rho[rows, cols] += t
     return np.minimum(rho, 1.0, out=rho), slice(c0, max(c0, c1))
 
