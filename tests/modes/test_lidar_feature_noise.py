@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import corruptkit as ck
 from corruptkit.datasets.bev import MAX_RANGE_M, cell_index, encode_bev, normalised_range, occupancy_of
@@ -152,3 +154,18 @@ def test_bev_cells_stand_for_their_expected_returns():
     p = ck.corrupt(point_cloud(0, 5000), "lidar/feature_noise", K=30.0, seed=0, ground_z=-1.73).params
     b = ck.corrupt(x, "lidar/feature_noise", K=30.0, seed=0).params
     assert b["returns_10m"] == _points.RETURNS_10M and p["returns_10m"] != b["returns_10m"]
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1), cloud=st.integers(0, 1000), K=st.floats(0.0, 65.0))
+def test_point_form_properties(seed, cloud, K):
+    pts = point_cloud(cloud, 3000)
+    r = ck.corrupt(pts, "lidar/feature_noise", K=K, seed=seed)
+    assert abs(r.K - K) <= 0.25 and r.mask.min() > 0 or K == 0.0
+    assert r.data.shape == pts.shape and np.array_equal(r.data[:, 3], pts[:, 3])
+    s = r.params["strength"]
+    R = np.linalg.norm(pts[:, :3], axis=1)
+    bound = 6 * s * ((fn.S0 + fn.S1 * R) * fn.F_MAX + R * fn.ANGLE * 2) + 1e-4  # 6 sigma of the move
+    assert np.all(np.linalg.norm(r.data[:, :3] - pts[:, :3], axis=1) <= bound)
+    again = ck.replay(pts, r.params)
+    assert again.data.tobytes() == r.data.tobytes() and again.extras["bev"].tobytes() == r.extras["bev"].tobytes()

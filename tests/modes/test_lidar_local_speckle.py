@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import corruptkit as ck
 from corruptkit.datasets.bev import encode_bev, occupancy_of
@@ -138,3 +140,18 @@ def test_lattice_to_grid_map_and_its_adjoint_agree():
         direct = float(up[c].astype(np.float64)[w].sum())
         via = float(np.dot(ls._adjoint(w).astype(np.float64), lattice[..., c].ravel().astype(np.float64)))
         assert via == pytest.approx(direct, rel=1e-5)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1), cloud=st.integers(0, 1000), K=st.floats(1.0, 40.0))
+def test_point_form_properties(seed, cloud, K):
+    pts = point_cloud(cloud, 3000)
+    r = ck.corrupt(pts, "lidar/local_speckle", K=K, seed=seed)
+    assert abs(r.K - K) <= 0.25
+    clean = encode_bev(pts, ground_z=r.params["ground_z"])[0]
+    untouched = r.mask == 0
+    assert np.array_equal(clean[:, untouched], r.extras["bev"][:, untouched])
+    changed = (clean != r.extras["bev"]).any(axis=0)
+    assert changed.sum() <= (r.mask > 0).sum()
+    again = ck.replay(pts, r.params)
+    assert again.data.tobytes() == r.data.tobytes() and again.mask.tobytes() == r.mask.tobytes()
