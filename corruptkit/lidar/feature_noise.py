@@ -3,9 +3,10 @@
 Physical fault: the receiver's timing electronics get noisy (temperature, ageing, EMI, a weak laser),
 so every return's measured range scatters about the true one, and the encoder / beam steering
 jitters the measured direction. Range noise is radial and grows with range and as the echo weakens
-(timing jitter scales with 1 / SNR, and the SNR falls with distance and with a darker target), as in
-the range-noise models of Velodyne-class sensors (centimetres: a few cm at short range, more at
-range and on dark targets). Per return at range ``R`` (3-D, metres) with intensity ``I``:
+(timing jitter scales with 1 / SNR, and the SNR falls with distance and with a darker target), as
+measured on Velodyne-class sensors (Glennie & Lichti, Remote Sensing 2010, HDL-64E S2: range noise
+of ~2 cm that grows with range and on low-reflectivity targets; angular jitter of hundredths of a
+degree). The fault scales that up. Per return at range ``R`` (3-D, metres) with intensity ``I``:
 
     dR ~ N(0, (s * (S0 + S1 * R) * f(I))^2),   f(I) = clip(sqrt(I_REF / max(I, I_FLOOR)), F_MIN, F_MAX)
     d_azimuth, d_elevation ~ N(0, (s * ANGLE)^2)

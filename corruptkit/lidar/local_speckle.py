@@ -9,6 +9,8 @@ cross a cell meet the dust it holds, so an intercepted cell there shows a weak d
 clusters of faint returns where the cloud is optically thick); beyond the cloud an intercepted ray
 never reaches the surface, so an occupied cell behind the dust loses its return (the shadow).
 A single-return sensor reports the first echo: a dust echo replaces any true return of its cell.
+The extinction is Beer-Lambert's, as in the fog model of Hahner et al. (ICCV 2021, "Fog simulation
+on real LiDAR point clouds"); visibility 3 / beta follows Koschmieder's law (2.5-10 m here: dense dust).
 
 Mask: the probability that the ray to the cell is intercepted by dust, ``1 - exp(-tau)``, inside the
 clouds and on occupied cells of their shadows; 0 elsewhere (in front of the dust, and on empty
