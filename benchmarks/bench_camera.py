@@ -230,6 +230,7 @@ def main() -> int:
     parser.add_argument("--modes", nargs="*", default=None, help="only these camera modes (bare or qualified names)")
     parser.add_argument("--json", dest="json_path", default=None, help="write the numbers to this JSON file")
     args = parser.parse_args()
+    load_at_start = os.getloadavg()[0]
     cv2.setNumThreads(1)
     sizes = [tuple(int(v) for v in s.lower().split("x")) for s in args.sizes] if args.sizes else list(SIZES)
     modes = [m for m in ck.modes() if m.startswith("camera/")]
@@ -257,7 +258,8 @@ def main() -> int:
     print("\ntargets: " + ("met" if not missed else "missed: " + "; ".join(missed)))
     if args.json_path:
         meta: dict[str, Any] = {"threads": 1, "runs": args.runs, "budget_s": args.budget_s, "cv2": cv2.__version__,
-                                "numpy": np.__version__, "cpus": os.cpu_count(), "loadavg_1min_at_start": os.getloadavg()[0],
+                                "numpy": np.__version__, "cpus": os.cpu_count(), "loadavg_1min_at_start": load_at_start,
+                                "loadavg_1min_at_end": os.getloadavg()[0],
                                 "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE")}
         if A is not None:
             meta["albumentations"] = A.__version__

@@ -1,10 +1,11 @@
 """Print the README's benchmark tables from the JSON files the benchmark scripts wrote.
 
-    python benchmarks/readme_tables.py [--results benchmarks/results]
+    python benchmarks/readme_tables.py [--results benchmarks/results] [--write README.md]
 
 Reads bench_camera.json, bench_scaling.json, bench_scene.json and bench_generate.json (whichever
-exist) and prints the Markdown tables of the README's "Benchmarks" section, so a re-run on a quieter
-machine updates the README by pasting, with no number typed by hand.
+exist) and prints the Markdown tables of the README's "Benchmarks" section; with ``--write README.md``
+it replaces the blocks between ``<!-- bench_camera -->`` and ``<!-- /bench_camera -->`` (and so on)
+in place, so a re-run on a quieter machine updates the README with no number typed by hand.
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ def _s(d: dict[str, float], digits: int = 2) -> str:
 def camera(res: dict[str, Any]) -> list[str]:
     meta = res["meta"]
     out = [f"Camera modes against albumentations {meta.get('albumentations', '?')}, one thread, {meta['runs']} interleaved "
-           f"runs: median (min-max across runs); load average {meta.get('loadavg_1min_at_start', float('nan')):.1f} at start.", "",
+           f"runs: median (min-max across runs); load average {meta.get('loadavg_1min_at_start', float('nan')):.1f} at start, "
+           f"{meta.get('loadavg_1min_at_end', float('nan')):.1f} at end.", "",
            "| size | mode | case | ours (ms) | albumentations counterpart | theirs (ms) | ours / theirs | <= 0.5x |",
            "|---|---|---|---:|---|---:|---:|---|"]
     for r in res["rows"]:
@@ -106,11 +108,9 @@ def generate(res: dict[str, Any]) -> list[str]:
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--results", default=str(Path(__file__).parent / "results"))
-    args = ap.parse_args()
-    folder = Path(args.results)
+def tables(folder: Path) -> dict[str, str]:
+    """{script name: its Markdown block} for the JSON files present in ``folder``."""
+    out = {}
     for name, fn in (("bench_camera", camera), ("bench_scaling", scaling), ("bench_scene", scene), ("bench_generate", generate)):
         res = _load(folder, name)
         if res is None:
@@ -119,9 +119,36 @@ def main() -> None:
             lines = fn(res)
         except KeyError as exc:  # a JSON from an older version of the script
             lines = [f"({name}.json lacks {exc}; re-run benchmarks/{name}.py)"]
-        print(f"<!-- {name}.json -->")
-        print("\n".join(lines))
-        print()
+        out[name] = "\n".join(lines)
+    return out
+
+
+def write_into(readme: Path, blocks: dict[str, str]) -> list[str]:
+    """Replace the text between ``<!-- NAME -->`` and ``<!-- /NAME -->`` in ``readme`` by each block."""
+    text = readme.read_text()
+    done = []
+    for name, block in blocks.items():
+        start, end = f"<!-- {name} -->", f"<!-- /{name} -->"
+        i, j = text.find(start), text.find(end)
+        if i < 0 or j < i:
+            continue
+        text = text[: i + len(start)] + "\n" + block + "\n" + text[j:]
+        done.append(name)
+    readme.write_text(text)
+    return done
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--results", default=str(Path(__file__).parent / "results"))
+    ap.add_argument("--write", default=None, metavar="README", help="replace the marked blocks of this file instead of printing")
+    args = ap.parse_args()
+    blocks = tables(Path(args.results))
+    if args.write:
+        print("updated:", ", ".join(write_into(Path(args.write), blocks)) or "nothing (no markers found)")
+        return
+    for name, block in blocks.items():
+        print(f"<!-- {name} -->\n{block}\n<!-- /{name} -->\n")
 
 
 if __name__ == "__main__":
