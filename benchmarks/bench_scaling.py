@@ -118,7 +118,7 @@ def lidar(budget_s: float) -> list[dict[str, Any]]:
     clouds = {n: cloud(base, n) for n in POINT_COUNTS}
     rows = []
     ref: dict[str, Any] = {"mode": "encode_bev (reference)", "points": list(POINT_COUNTS), "ms": [], "copy_ms": []}
-    for n, pts in clouds.items():
+    for pts in clouds.values():
         a, b = side_by_side(lambda i, p=pts: bev.encode_bev(p, ground_z=GROUND_Z), lambda i, p=pts: p.copy(), budget_s)
         ref["ms"].append(1e3 * a)
         ref["copy_ms"].append(1e3 * (b or 0.0))
@@ -132,7 +132,7 @@ def lidar(budget_s: float) -> list[dict[str, Any]]:
         K = 0.5 * (lo + hi)
         kw = {"ground_z": GROUND_Z} if "ground_z" in inspect.signature(ck.corrupt).parameters else {}
         row: dict[str, Any] = {"mode": mode, "K": K, "points": list(POINT_COUNTS), "ms": []}
-        for n, pts in clouds.items():
+        for pts in clouds.values():
             a, _ = side_by_side(lambda i, p=pts: ck.corrupt(p, mode, K=K, seed=i, **kw), None, budget_s)
             row["ms"].append(1e3 * a)
         row["exponent"] = exponent(row["points"], row["ms"])
