@@ -151,9 +151,8 @@ def cells_of(points: np.ndarray) -> Cells:
     col = np.trunc(np.take(u, ins, out=scratch("points.uk", (m,), np.float32), mode="clip"), out=scratch("points.uk", (m,), np.float32))
     row *= np.float32(-GRID_SIZE)
     row += col
-    row += np.float32((GRID_SIZE - 1) * GRID_SIZE)
     flat = np.empty(m, np.intp)
-    np.copyto(flat, row, casting="unsafe")
+    np.add(row, np.float32((GRID_SIZE - 1) * GRID_SIZE), out=flat, casting="unsafe")  # exact in float32
     return Cells(inside, ins, flat)
 
 
@@ -344,7 +343,7 @@ def finish(
     *,
     cells: Cells | None = None,
     fake: np.ndarray | None = None,
-    scale: np.ndarray | None = None,
+    scale: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """Assemble a point-level result.
 
@@ -363,7 +362,9 @@ def finish(
         fake: the false returns as points (n, C), when the mode built them itself (e.g. on beams,
             :func:`beam_heights`); by default :func:`corruptkit.lidar._returns.false_points` of
             ``false_cells``.
-        scale: float32 (N,) factors on the kept points' intensity (e.g. the fog's attenuation).
+        scale: ``(table, index)``: the kept points' intensity is multiplied by ``table[index[j]]``
+            (float32 table, intp (N,) index; e.g. the fog's attenuation by range), read for the
+            kept points only.
 
     Raises:
         ValueError: ``ground_z`` not finite in float32.
@@ -381,7 +382,8 @@ def finish(
     np.take(points, kept_idx, axis=0, out=data[:k], mode="clip")
     data[k:] = fake
     if scale is not None:
-        data[:k, 3] *= np.take(scale, kept_idx, mode="clip")
+        table, index = scale
+        data[:k, 3] *= np.take(table, np.take(index, kept_idx, mode="clip"), mode="clip")
     dmg = np.empty(data.shape[0], np.float32)
     if callable(damage):
         damage(kept_idx, data[:k], dmg[:k])
@@ -393,21 +395,21 @@ def finish(
     # the encoding of data (kept rows in input order, then the false returns) from the known cells:
     # the same values in the same order as encode_bev(data) would bin them
     at = np.flatnonzero(np.take(keep, cells.ins, mode="clip"))  # kept among the in-grid points
+    pos = np.flatnonzero(np.take(cells.inside, kept_idx, mode="clip"))  # the same returns in data
     m = at.size
-    ins_k = np.take(cells.ins, at, out=scratch("points.ins_k", (m,), np.intp), mode="clip")
     fc = cells_of(fake)
     mf = fc.ins.size
     flat = scratch("points.flat_k", (m + mf,), np.intp)
     np.take(cells.flat, at, out=flat[:m], mode="clip")
     flat[m:] = fc.flat
+    # one gather of the in-grid kept rows of data (whole rows, their intensity already scaled)
+    sel = np.take(data, pos, axis=0, out=scratch("points.sel", (m, data.shape[1]), np.float32), mode="clip")
     h = scratch("points.h", (m + mf,), np.float32)
-    np.take(points[:, 2], ins_k, out=h[:m], mode="clip")
+    h[:m] = sel[:, 2]
     h[m:] = fake[fc.ins, 2]
     h -= np.float32(ground_z)
     i = scratch("points.i", (m + mf,), np.float32)
-    np.take(points[:, 3], ins_k, out=i[:m], mode="clip")
-    if scale is not None:
-        i[:m] *= np.take(scale, ins_k, mode="clip")
+    i[:m] = sel[:, 3]
     i[m:] = fake[fc.ins, 3]
     bev, occupancy = _encode(flat, h, i)
     return data, mask, {"bev": bev, "occupancy": occupancy, "point_damage": dmg, "kept": keep}

@@ -109,9 +109,9 @@ def _rank_bins(intensity: np.ndarray, slot: str) -> tuple[np.ndarray, np.ndarray
     by (1 - SPECKLE) / SPECKLE, float32 (:data:`_BINS`,). Ranks are uniform up to ties within a bin;
     the histogram is taken on a strided eighth of a large cloud (its shape, not its count, matters)."""
     n = intensity.shape[0]
-    f = np.multiply(intensity, np.float32(_BINS - 1e-3), out=scratch(slot + ".f", (n,), np.float32))
     b = scratch(slot, (n,), np.intp)
-    np.copyto(b, f, casting="unsafe")  # intensity in [0, 1]: truncation is the floor, <= _BINS - 1
+    # a float32 product cast on the way out; intensity in [0, 1]: truncation is the floor, <= _BINS - 1
+    np.multiply(intensity, np.float32(_BINS - 1e-3), out=b, casting="unsafe")
     hist = np.bincount(b[:: max(1, n // 16384)], minlength=_BINS).astype(np.float64)
     total = max(hist.sum(), 1.0)
     rank = (np.cumsum(hist) - 0.5 * hist) / total
@@ -144,9 +144,8 @@ def _point_index(pts: np.ndarray) -> np.ndarray:
     np.sqrt(d, out=d)
     d *= np.float32(1.0 / _TABLE_STEP_M)
     d += np.float32(0.5)
-    np.minimum(d, np.float32(_TABLE_SIZE - 1), out=d)
     index = scratch("range_dropout.index", (n,), np.intp)
-    np.copyto(index, d, casting="unsafe")
+    np.minimum(d, np.float32(_TABLE_SIZE - 1), out=index, casting="unsafe")
     return index
 
 
@@ -245,15 +244,14 @@ class RangeDropout(Mode):
             p = np.take(a_table, index, out=scratch("range_dropout.p", (pts.shape[0],), np.float32), mode="clip")
             p -= np.take(rank, b, out=scratch("range_dropout.q", (pts.shape[0],), np.float32), mode="clip")
             np.clip(p, 0.0, 1.0, out=p)
-            fade = np.take(fade_table, index, out=scratch("range_dropout.fade", (pts.shape[0],), np.float32), mode="clip")
             untouched = _untouched(mask, cells_pts)
             if untouched is not None:  # cells where M underflowed to 0 keep every return as it was
                 p[untouched] = 0.0
-                fade[untouched] = 1.0
+                index[untouched] = 0  # the fade at range 0 is exactly 1
             keep = _points.keep_points(p, cells_pts, [seed, _DROP], [seed, _POINT])
             fake = _returns.false_points(cells, look_seed, _returns.BACKSCATTER, ground_z, pts.shape[1])
             _points.beam_heights(fake, pts, ~keep)
-            return _points.finish(pts, keep, p, cells, look_seed, _returns.BACKSCATTER, ground_z, mask, cells=cells_pts, fake=fake, scale=fade)
+            return _points.finish(pts, keep, p, cells, look_seed, _returns.BACKSCATTER, ground_z, mask, cells=cells_pts, fake=fake, scale=(fade_table, index))
         if beta == 0.0:
             return x.copy(), mask
         a_table, fade_table = _range_tables(beta, gamma)
