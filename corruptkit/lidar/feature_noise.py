@@ -232,21 +232,19 @@ def _encode(x8: np.ndarray, y8: np.ndarray, z: np.ndarray, intensity: np.ndarray
     """The paper's BEV of returns at (x8, y8) cells forward / left and height z (ground at z =
     -SENSOR_HEIGHT), float32 (n_occ, 3), each row carrying ``intensity`` (n_occ,): max height and
     mean intensity per cell, with the encoder's binning (row = 255 - floor(8 x), col = floor(128 - 8 y))."""
-    np.floor(x8, out=x8)
+    # padded row 1 + (255 - floor(x8)) = floor(257 - x8) and column 1 + floor(128 - y8) = floor(129 - y8)
+    # (the two differ only where x8 or y8 is an integer exactly); truncation is floor on the grid and
+    # whatever truncates to outside it is clipped into the border anyway
+    np.subtract(np.float32(GRID_SIZE + 1), x8, out=x8)
     row = x8.astype(np.intp)
-    np.subtract(GRID_SIZE, row, out=row)  # 1 + (255 - floor(8 x)) on the padded grid
-    np.negative(y8, out=y8)
-    y8 += np.float32(GRID_SIZE // 2)
-    np.floor(y8, out=y8)
+    np.subtract(np.float32(GRID_SIZE // 2 + 1), y8, out=y8)
     col = y8.astype(np.intp)
     np.clip(row, 0, _PAD - 1, out=row)  # whatever leaves the grid lands in the border
-    col += 1
     np.clip(col, 0, _PAD - 1, out=col)
     row *= _PAD
     row += col
     cell = row.ravel()
-    h = np.add(z, np.float32(SENSOR_HEIGHT), out=z)
-    np.maximum(h, np.float32(0.0), out=h)
+    h = np.add(z, np.float32(SENSOR_HEIGHT), out=z)  # heights below the ground count as 0: top starts at 0
     top = np.zeros(_PAD * _PAD, np.float32)
     np.maximum.at(top, cell, h.ravel())
     counts = np.bincount(cell, minlength=_PAD * _PAD)

@@ -161,7 +161,8 @@ def test_bev_cells_stand_for_their_expected_returns():
 def test_point_form_properties(seed, cloud, K):
     pts = point_cloud(cloud, 3000)
     r = ck.corrupt(pts, "lidar/feature_noise", K=K, seed=seed)
-    assert abs(r.K - K) <= 0.25 and r.mask.min() > 0 or K == 0.0
+    assert abs(r.K - K) <= 0.25
+    assert r.mask.min() > 0 or K < 1e-3, "global: the mask spans the frame"
     assert r.data.shape == pts.shape and np.array_equal(r.data[:, 3], pts[:, 3])
     s = r.params["strength"]
     R = np.linalg.norm(pts[:, :3], axis=1)
