@@ -123,7 +123,7 @@ def first_sample(cfg: Any) -> dict[str, Any]:
             "heavy_modules_loaded": json.loads(mods.replace("'", '"')), "top_imports_s": imports[:5]}
 
 
-def bench_source(name: str, source: str, frames: int, repeat: int, phase: int) -> dict[str, Any]:
+def bench_source(name: str, source: str, frames: int, repeat: int, phase: int, per_frame: int = 0) -> dict[str, Any]:
     cfg = _config(source, frames, phase)
     _run(_config(source, 2, phase), 1)  # warm-up: imports, scene caches, page cache
     runs: dict[int, list[tuple[float, int, int, float]]] = {1: [], 2: []}
@@ -137,6 +137,11 @@ def bench_source(name: str, source: str, frames: int, repeat: int, phase: int) -
         out[f"cpu_ms_per_sample_{w}w"] = statistics.median(1e3 * dc / rows for _, rows, _, dc in rs)
     out["speedup_2w"] = out["samples_per_s_2w"] / out["samples_per_s_1w"]
     out["bytes_per_sample"] = runs[1][0][2] / runs[1][0][1]
+    if per_frame > 1:  # consecutive samples sharing one clean frame amortise its read or render
+        dt, rows, _, dc = _run(_config(source, frames, phase, per_frame), 1)
+        out["corruptions_per_frame"] = per_frame
+        out["samples_per_s_1w_per_frame"] = rows / dt
+        out["cpu_ms_per_sample_1w_per_frame"] = 1e3 * dc / rows
     out["stages_1core"] = _stages(source, min(frames, 24), phase)
     out["first_sample"] = first_sample(cfg)
     return out
@@ -148,6 +153,8 @@ def main() -> None:
     ap.add_argument("--synthetic-frames", type=int, default=160, help="synthetic frames (2 samples each; 0: skip)")
     ap.add_argument("--repeat", type=int, default=1, help="alternating 1- and 2-worker runs per source")
     ap.add_argument("--phase", type=int, default=3, help="curriculum phase (3: uniform mode mix)")
+    ap.add_argument("--per-frame", type=int, default=8,
+                    help="also time the synthetic source with --corruptions-per-frame K on one worker (0: skip)")
     ap.add_argument("--json", dest="json_path", default=None, help="also write the results to this JSON file")
     args = ap.parse_args()
 
@@ -161,7 +168,8 @@ def main() -> None:
             result["sources"].append(bench_source(f"KITTI layout, {args.kitti_frames} frames", spec, args.kitti_frames,
                                                   args.repeat, args.phase))
     if args.synthetic_frames:
-        result["sources"].append(bench_source("synthetic", "synthetic", args.synthetic_frames, args.repeat, args.phase))
+        result["sources"].append(bench_source("synthetic", "synthetic", args.synthetic_frames, args.repeat, args.phase,
+                                              args.per_frame))
     result["loadavg_1min_at_end"] = os.getloadavg()[0]
     if args.json_path:
         Path(args.json_path).parent.mkdir(parents=True, exist_ok=True)
@@ -178,6 +186,9 @@ def main() -> None:
               f"{s['cpu_ms_per_sample_1w']:.1f} / {s['cpu_ms_per_sample_2w']:.1f} | {s['bytes_per_sample'] / 1e3:.0f} | "
               f"{st['read_or_render_ms']:.1f} / {st['corrupt_ms']:.1f} / {st['encode_write_ms']:.1f} | {first} |")
     for s in result["sources"]:
+        if "corruptions_per_frame" in s:
+            print(f"\n{s['source']}, --corruptions-per-frame {s['corruptions_per_frame']}, 1 worker: "
+                  f"{s['samples_per_s_1w_per_frame']:.1f} samples/s ({1e3 / s['cpu_ms_per_sample_1w_per_frame']:.0f} per CPU-second)")
         fs = s["first_sample"]
         if "top_imports_s" in fs:
             tops = ", ".join(f"{m} {t:.2f} s" for t, m in fs["top_imports_s"])

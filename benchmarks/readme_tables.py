@@ -105,6 +105,10 @@ def generate(res: dict[str, Any]) -> list[str]:
         out.append(f"| {s['source']} | {s['samples']} | {s['samples_per_s_1w']:.1f} | {s['samples_per_s_2w']:.1f} | "
                    f"x{s['speedup_2w']:.2f} | {s['cpu_ms_per_sample_1w']:.1f} / {s['cpu_ms_per_sample_2w']:.1f} | "
                    f"{1e3 / s['cpu_ms_per_sample_1w']:.0f} | {s['bytes_per_sample'] / 1e3:.0f} | {first} |")
+    for s in res["sources"]:
+        if "corruptions_per_frame" in s:
+            out += ["", f"{s['source']} with `--corruptions-per-frame {s['corruptions_per_frame']}` (one worker): "
+                    f"{s['samples_per_s_1w_per_frame']:.1f} samples/s, {1e3 / s['cpu_ms_per_sample_1w_per_frame']:.0f} per CPU-second."]
     return out
 
 
