@@ -20,8 +20,8 @@ Resumable: every file is written atomically (:func:`corruptkit.fileio.atomic_wri
 record goes to ``OUT/.export-work/`` last, so a killed export re-does only unfinished frames; the
 ``params.jsonl`` files and the manifest are built from those records once every frame is done.
 
-LiDAR exports use each mode's point form (the corrupted cloud); a mode without one
-(``lidar/feature_noise``, which acts on BEV feature channels) is left out and listed in the manifest.
+LiDAR exports use each mode's point form (the corrupted cloud); a mode without one (none of the
+five LiDAR modes today; the catalog's ``inputs`` says) is left out and listed in the manifest.
 A level a frame cannot reach (e.g. a ceiling of the mode on that frame) writes no file for that
 (frame, mode, level); it is counted and listed in the manifest's ``unreachable`` and by the CLI.
 """
