@@ -12,7 +12,8 @@ process takes to reach its first sample (with the heaviest imports from ``python
 
 The KITTI-layout source is built at run time in a temporary folder from the one real KITTI frame in
 ../shared/data/real (copied under ``--kitti-frames`` names: velodyne/, image_2/, calib/, label_2/)
-and deleted afterwards. Shards are sized so both workers have work: rows / 4 per shard, 4 shards.
+and deleted afterwards. Shards are sized so both workers have work: rows / 8 per shard, 8 shards
+(the one to finish last leaves the other process idle for at most half a shard).
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ def _cpu() -> float:
 def _config(source: str, n: int, phase: int, per_frame: int = 1) -> Any:
     from corruptkit.shards import GenerateConfig
 
-    return GenerateConfig(source=source, split="train", n=n, seed=123, phase=phase, rows_per_shard=max(1, 2 * n // 4),
+    return GenerateConfig(source=source, split="train", n=n, seed=123, phase=phase, rows_per_shard=max(1, 2 * n // 8),
                           corruptions_per_frame=per_frame, size=SIZE)
 
 
