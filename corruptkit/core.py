@@ -115,7 +115,7 @@ def _run(cls: type, x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, 
     return data, mask, extras
 
 
-def _ground_kw(cls: type, x: np.ndarray, ground_z: float | None) -> dict[str, Any]:
+def _ground_kw(cls: Any, x: np.ndarray, ground_z: float | None) -> dict[str, Any]:
     """``{"ground_z": ...}`` for a point mode's sampler, ``{}`` when none was given."""
     if ground_z is None:
         return {}

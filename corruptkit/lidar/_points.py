@@ -29,7 +29,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from corruptkit._kernels import scratch
-from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, PX_PER_M, check_points, estimate_ground_z, occupancy_of
+from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, PX_PER_M, check_points, estimate_ground_z
 from corruptkit.lidar._grid import grid
 from corruptkit.lidar._returns import Appearance, false_points
 from corruptkit.rng import make_rng

@@ -33,7 +33,6 @@ from typing import Any
 import numpy as np
 
 from corruptkit._kernels import new_noise_seed, scratch
-from corruptkit.datasets.bev import MAX_RANGE_M
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
 from corruptkit.lidar._grid import N_CELLS, grid, near_cells
