@@ -155,3 +155,17 @@ def test_point_form_properties(seed, cloud, K):
     assert changed.sum() <= (r.mask > 0).sum()
     again = ck.replay(pts, r.params)
     assert again.data.tobytes() == r.data.tobytes() and again.mask.tobytes() == r.mask.tobytes()
+
+
+def test_bad_params_name_the_key():
+    x = lidar_bev(0)
+    p = ck.corrupt(x, "lidar/local_speckle", K=10.0, seed=0).params
+    bad = {**p, "blobs": [[100.0, 100.0, 0.0, 1.0, 0.0, 0.5], *p["blobs"][1:]]}
+    with pytest.raises(ValueError, match=r"params\['blobs'\]"):
+        ck.replay(x, bad)
+    with pytest.raises(ValueError, match=r"params\['beta'\]"):
+        ck.replay(x, {**p, "beta": 5.0})
+    with pytest.raises(ValueError, match=r"params\['blobs'\]"):
+        ck.replay(x, {**p, "blobs": p["blobs"] * 3})  # more than 5 clouds
+    with pytest.raises(ValueError, match="ground_z"):
+        ck.replay(point_cloud(0, 500), p)  # a BEV's params carry no ground for a cloud
