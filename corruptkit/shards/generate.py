@@ -266,6 +266,7 @@ def generate(
     try:
         return _generate_locked(config, out, workers, engine, progress)
     finally:
+        _MAKERS.clear()  # the source and its cached frame stay with the run, not with the caller
         lock.close()
 
 
