@@ -336,7 +336,19 @@ def _machine(args: argparse.Namespace) -> dict[str, Any]:
     except OSError:
         load = None
     return {"cpu_count": os.cpu_count(), "workers": args.workers, "threads_per_worker": args.threads, "device": args.device,
-            "torch": torch.__version__, "python": platform.python_version(), "loadavg_at_end": load}
+            "torch": torch.__version__, "python": platform.python_version(), "loadavg_at_end": load, "commit": _commit()}
+
+
+def _commit() -> str | None:
+    # the code the run used: REPLICATE_COMMIT when run from an exported snapshot, else the checkout's HEAD
+    if os.environ.get("REPLICATE_COMMIT"):
+        return os.environ["REPLICATE_COMMIT"]
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
 
 
 def _round(x: Any) -> Any:

@@ -7,6 +7,7 @@ and ``eval_scenes(routes, frames)`` return the worker's cached scene sets, and r
 
 from __future__ import annotations
 
+import copy
 import json
 from pathlib import Path
 from collections.abc import Callable
@@ -139,14 +140,15 @@ def gradient_split(expert: Any, scenes: Any, *, supervision_variance: str, seed:
     import corruptkit as ck
     from corruptkit.torch import losses as L
     from corruptkit.torch.data import OnlineCorruption
-    from corruptkit.torch.model import split_batch
+    from corruptkit.torch.model import freeze_batchnorm_stats, split_batch
     from corruptkit.torch.train.data import perception_batch
 
     online = OnlineCorruption(scenes.view("lidar"), ck.Augmentor("lidar", phase=4, seed=seed))
     b = perception_batch(online, list(range(min(n, len(online)))))
-    was = expert.training
+    expert = copy.deepcopy(expert).requires_grad_(True)  # a fusion model's experts are frozen
     expert.train()
-    shared = [p for m in (expert.backbone, expert.fpn) for p in m.parameters() if p.requires_grad]
+    freeze_batchnorm_stats(expert)  # as in Phase 4
+    shared = [p for m in (expert.backbone, expert.fpn) for p in m.parameters()]
     out = expert(torch.cat([b["clean_bev"], b["bev"]]))
     clean, noisy = split_batch(out, b["bev"].shape[0])
     size = tuple(clean.bev_logits.shape[-2:])
@@ -170,7 +172,6 @@ def gradient_split(expert: Any, scenes: Any, *, supervision_variance: str, seed:
     for k, t in terms.items():
         g = torch.autograd.grad(t, shared, retain_graph=True, allow_unused=True)
         norms[k] = float(torch.sqrt(sum((x.double() ** 2).sum() for x in g if x is not None)))
-    expert.train(was)
     norms["mean_V_det_clean"] = float(clean.V_det.detach().mean())
     return norms
 
