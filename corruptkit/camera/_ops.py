@@ -10,7 +10,7 @@ import numpy as np
 
 from corruptkit._kernels import scratch
 
-__all__ = ["gray3", "luminance", "srgb_eotf", "srgb_oetf", "decode_lut", "decode_srgb", "encode_srgb", "LINEAR_LEVELS"]
+__all__ = ["gray3", "luminance", "srgb_eotf", "srgb_oetf", "decode_lut", "decode_srgb", "encode_srgb", "LINEAR_LEVELS", "decode_lut16", "encode_code16"]
 
 
 def gray3(mask: np.ndarray, slot: str | None = None) -> np.ndarray:
@@ -78,4 +78,24 @@ def encode_srgb(linear: np.ndarray) -> np.ndarray:
     cv2.multiply(flat, float(LINEAR_LEVELS), dst=idx, dtype=cv2.CV_16U)  # rounds and saturates
     out = np.empty(linear.shape, np.uint8)
     np.take(_encode_table(), idx, out=out.reshape(flat.shape))
+    return out
+
+
+@functools.cache
+def decode_lut16() -> np.ndarray:
+    """(1, 256, 1) uint16: the 16-bit linear code of each 8-bit sRGB code, rounded exactly as
+    :func:`encode_srgb` rounds ``decode_lut()``, so ``encode_code16(LUT(x, decode_lut16())) == x``.
+
+    For kernels that add light or noise straight onto the 16-bit code (``cv2.add(code, float
+    term, dtype=cv2.CV_16U)`` rounds and clips in one pass) and skip the float frame."""
+    lut = cv2.multiply(decode_lut(), float(LINEAR_LEVELS), dtype=cv2.CV_16U).reshape(1, 256, 1)
+    lut.setflags(write=False)
+    return lut
+
+
+def encode_code16(code: np.ndarray) -> np.ndarray:
+    """uint16 linear codes (0-65535 = linear light 0-1), any shape -> uint8 sRGB, same shape (the
+    table gather of :func:`encode_srgb`)."""
+    out = np.empty(code.shape, np.uint8)
+    np.take(_encode_table(), code, out=out)
     return out

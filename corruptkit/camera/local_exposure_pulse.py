@@ -94,27 +94,31 @@ def share(A: np.ndarray, scene: np.ndarray) -> np.ndarray:
     return m
 
 
-def find_sources(scene: np.ndarray, lattice: Lattice) -> tuple[np.ndarray, np.ndarray] | None:
-    """Lattice points that are light sources, as (x, y) frame fractions (k, 2) and draw weights (k,)."""
+def find_sources(scene: np.ndarray, lattice: Lattice) -> tuple[np.ndarray, np.ndarray, tuple[float, float]] | None:
+    """Lattice cells that are light sources: their centres as (x, y) frame fractions (k, 2), the
+    cumulative draw weights (k,) and the cell size (frame fractions)."""
     lum = scene  # (already smoothed over about one cell)
     top = float(lum.max())
     if top < BRIGHT:
         return None
     iy, ix = np.nonzero(lum >= SOURCE_SHARE * top)
     w = (lum[iy, ix] / top).astype(np.float64) ** SOURCE_POWER
-    xy = np.stack([lattice.xs[ix] / lattice.W, lattice.ys[iy] / lattice.H], axis=1).astype(np.float64)
-    return xy, np.cumsum(w) / w.sum()
+    # a spot lands anywhere in its source's cell (never exactly on a lattice point, where K would
+    # jump as the scale leaves 0)
+    xy = np.stack([(ix + 0.5) / lattice.shape[1], (iy + 0.5) / lattice.shape[0]], axis=1).astype(np.float64)
+    return xy, np.cumsum(w) / w.sum(), (1.0 / lattice.shape[1], 1.0 / lattice.shape[0])
 
 
-def draw_spots(rng: np.random.Generator, sources: tuple[np.ndarray, np.ndarray] | None, H: int, W: int) -> list[dict[str, float]]:
-    """Spots on the light sources (or just outside the frame when there are none): 10 draws each."""
+def draw_spots(rng: np.random.Generator, sources: tuple[np.ndarray, np.ndarray, tuple[float, float]] | None, H: int, W: int) -> list[dict[str, float]]:
+    """Spots on the light sources (or just outside the frame when there are none): 12 draws each."""
     n = int(rng.integers(N_SPOTS[0], N_SPOTS[1] + 1))
     spots = []
     for _ in range(n):
-        pick, along, off, size, peak, tail, angle, length, width, speak = rng.uniform(size=10)
+        pick, along, off, size, peak, tail, angle, length, width, speak, jx, jy = rng.uniform(size=12)
         if sources is not None:
-            xy, cdf = sources
+            xy, cdf, (cw, ch) = sources
             x, y = xy[min(int(np.searchsorted(cdf, pick)), len(cdf) - 1)]
+            x, y = x + (jx - 0.5) * cw, y + (jy - 0.5) * ch
         else:
             d = OFFSET[0] + off * (OFFSET[1] - OFFSET[0])
             side = int(3 * pick)  # above the frame, or beyond its left or right edge (upper half)

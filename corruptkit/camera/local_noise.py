@@ -30,7 +30,7 @@ import numpy as np
 
 from corruptkit._kernels import new_noise_seed, noise_field8, scratch
 from corruptkit.camera._blobs import BLOB_FIELDS, blob_geometry, check_blobs, draw_blobs, plateau, solve_scale
-from corruptkit.camera._ops import decode_lut, encode_srgb, gray3
+from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_lut16, encode_code16, gray3
 from corruptkit.params import Flag, Int, Num, Records
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
@@ -142,10 +142,9 @@ class LocalNoise(Mode):
         shape = sub.shape
         z = sensor_noise((H, W), box, int(params["noise_seed"]), bool(params["demosaic"]))
         cv2.multiply(z, gray3(mask[r0:r1, c0:c1], slot="noise.m3"), dst=z)
-        sigma = cv2.LUT(sub, sigma_lut(shot, read), dst=scratch("noise.sigma", shape, np.float32))
-        linear = cv2.LUT(sub, decode_lut(), dst=scratch("noise.lin", shape, np.float32))
-        # linear += M z sigma(x); M == 0 adds an exact zero, and encode(decode(I)) == I for every
-        # code: those pixels stay
-        cv2.accumulateProduct(z, sigma, linear)
-        out[r0:r1, c0:c1] = encode_srgb(linear)
+        # in 16-bit linear codes: code(x) + M z sigma(x), rounded and clipped to [0, 1] in one add;
+        # M == 0 adds an exact zero and the code of x encodes back to I: those pixels stay
+        cv2.multiply(z, cv2.LUT(sub, sigma_lut(shot, read) * np.float32(LINEAR_LEVELS), dst=scratch("noise.sigma", shape, np.float32)), dst=z)
+        code = cv2.add(cv2.LUT(sub, decode_lut16(), dst=scratch("noise.x16", shape, np.uint16)), z, dtype=cv2.CV_16U, dst=scratch("noise.code", shape, np.uint16))
+        out[r0:r1, c0:c1] = encode_code16(code)
         return out, mask
