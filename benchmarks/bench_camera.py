@@ -46,6 +46,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 import corruptkit as ck  # noqa: E402
+from corruptkit.rng import make_rng  # noqa: E402
 
 REAL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real"
 SIZES = ((160, 704), (375, 1242), (900, 1600))
@@ -197,13 +198,16 @@ def fixed_cost(runs: int, budget_s: float) -> list[dict[str, Any]]:
         lo, hi = cls.spec.train_K
         K = 0.5 * (lo + hi)
         params = ck.corrupt(x, mode, K=K, seed=3).params
-        diffs, totals = [], []
+        diffs, totals, samples = [], [], []
         for _ in range(runs):
             a, b = side_by_side(lambda i: ck.corrupt(x, mode, K=K, seed=3), lambda i: cls.apply(x, params), budget_s)
+            c, _ = side_by_side(lambda i: cls.sample(x, rng=make_rng(3), K_target=K), None, budget_s / 2)
             assert b is not None
             diffs.append(1e3 * (a - b))
             totals.append(1e3 * a)
-        row = {"mode": mode, "K": K, "corrupt_ms": _summary(totals), "fixed_ms": _summary(diffs)}
+            samples.append(1e3 * c)
+        row = {"mode": mode, "K": K, "corrupt_ms": _summary(totals), "fixed_ms": _summary(diffs),
+               "mode_sample_ms": _summary(samples), "core_ms": _summary([d - m for d, m in zip(diffs, samples)])}
         row["target_met"] = row["fixed_ms"]["median"] <= FIXED_COST_TARGET_MS
         out.append(row)
     return out
@@ -248,9 +252,11 @@ def main() -> int:
     fixed = fixed_cost(args.runs, args.budget_s) if set(UNIFORM_MODES) <= set(modes) else []
     if fixed:
         print("\nFixed cost of ck.corrupt around the kernel (160 x 704; ck.corrupt minus the mode's apply on the same params):\n")
-        print("| mode | ck.corrupt, ms | fixed cost, ms | <= 0.05 ms? |\n|---|---:|---:|---|")
+        print("| mode | ck.corrupt, ms | fixed cost, ms | <= 0.05 ms? | of which the mode's own sample, ms | the rest (core), ms |")
+        print("|---|---:|---:|---|---:|---:|")
         for f in fixed:
-            print(f"| {f['mode'].split('/')[1]} | {_fmt(f['corrupt_ms'])} | {_fmt(f['fixed_ms'])} | {'yes' if f['target_met'] else '**no**'} |")
+            print(f"| {f['mode'].split('/')[1]} | {_fmt(f['corrupt_ms'])} | {_fmt(f['fixed_ms'])} | {'yes' if f['target_met'] else '**no**'} "
+                  f"| {_fmt(f['mode_sample_ms'])} | {_fmt(f['core_ms'])} |")
     missed = [f"{r['mode']} {r['case']} at {r['size'][0]}x{r['size'][1]} vs {r['counterpart']}" for r in rows if r.get("target_met") is False]
     missed += [f"fixed cost of {f['mode']}" for f in fixed if not f["target_met"]]
     if A is None:

@@ -44,10 +44,12 @@ def camera(res: dict[str, Any]) -> list[str]:
     if res.get("fixed_cost"):
         out += ["", "Fixed cost of `ck.corrupt` around the kernel at 160 x 704 (`ck.corrupt` minus the mode's own `apply` on "
                 "the same params, interleaved; it includes the mode's own parameter draw and severity solve):", "",
-                "| mode | ck.corrupt (ms) | fixed cost (ms) | <= 0.05 ms |", "|---|---:|---:|---|"]
+                "| mode | ck.corrupt (ms) | fixed cost (ms) | <= 0.05 ms | of which the mode's own draw and solve (ms) | the rest: checks, params, K (ms) |",
+                "|---|---:|---:|---|---:|---:|"]
         for f in res["fixed_cost"]:
+            extra = (f" {_s(f['mode_sample_ms'], 3)} | {_s(f['core_ms'], 3)} |" if "core_ms" in f else " - | - |")
             out.append(f"| {f['mode'].split('/')[1]} | {_s(f['corrupt_ms'], 3)} | {_s(f['fixed_ms'], 3)} | "
-                       f"{'yes' if f['target_met'] else '**no**'} |")
+                       f"{'yes' if f['target_met'] else '**no**'} |" + extra)
     return out
 
 
