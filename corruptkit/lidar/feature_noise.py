@@ -99,7 +99,9 @@ def _normals(n: int, noise_seed: int, scales: tuple[float, float, float]) -> lis
     256-level inverse-CDF table (tails cut at 2.9 sigma, exact unit variance; ``cv2.LUT``)."""
     bits = random_bytes(3 * n, noise_seed).reshape(3, 1, n)
     lut = _normal_lut()
-    return [cv2.LUT(bits[k], (lut * np.float32(sc)).reshape(1, 256)).reshape(n) for k, sc in enumerate(scales)]
+    # per-thread work arrays: fresh cloud-sized temporaries cost more in page faults than the lookup
+    out = scratch("feature_noise.normals", (3, 1, n), np.float32)
+    return [cv2.LUT(bits[k], (lut * np.float32(sc)).reshape(1, 256), dst=out[k]).reshape(n) for k, sc in enumerate(scales)]
 
 
 def _contiguous(v: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -245,14 +247,22 @@ def _encode(x8: np.ndarray, y8: np.ndarray, z: np.ndarray, intensity: np.ndarray
     row += col
     cell = row.ravel()
     h = np.add(z, np.float32(SENSOR_HEIGHT), out=z)  # heights below the ground count as 0: top starts at 0
-    top = np.zeros(_PAD * _PAD, np.float32)
+    # accumulate into reused work arrays (np.add.at sums in input order, as np.bincount does): fresh
+    # grid-sized arrays every call cost more in page faults than the sums
+    top = scratch("feature_noise.top", (_PAD * _PAD,), np.float32)
+    top[:] = 0.0
     np.maximum.at(top, cell, h.ravel())
-    counts = np.bincount(cell, minlength=_PAD * _PAD)
-    sums = np.bincount(cell, weights=np.repeat(intensity, N_SUB_MAX), minlength=_PAD * _PAD)
+    counts = scratch("feature_noise.counts", (_PAD * _PAD,), np.float32)
+    counts[:] = 0.0
+    np.add.at(counts, cell, np.float32(1.0))
+    sums = scratch("feature_noise.sums", (_PAD * _PAD,), np.float32)
+    sums[:] = 0.0
+    np.add.at(sums, cell, np.repeat(intensity, N_SUB_MAX))
     bev = np.empty((2, GRID_SIZE, GRID_SIZE), np.float32)
     bev[0] = top.reshape(_PAD, _PAD)[1:-1, 1:-1]
     inner = (slice(1, -1), slice(1, -1))
-    np.divide(sums.reshape(_PAD, _PAD)[inner], np.maximum(counts.reshape(_PAD, _PAD)[inner], 1), out=bev[1], casting="unsafe")
+    np.maximum(counts, np.float32(1.0), out=counts)
+    np.divide(sums.reshape(_PAD, _PAD)[inner], counts.reshape(_PAD, _PAD)[inner], out=bev[1])
     return bev
 
 
