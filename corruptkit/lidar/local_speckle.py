@@ -41,7 +41,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from corruptkit._kernels import new_noise_seed
+from corruptkit._kernels import new_noise_seed, scratch
 from corruptkit.datasets.bev import MAX_RANGE_M, PX_PER_M, occupancy_of
 from corruptkit.errors import SeverityError
 from corruptkit.inputs import is_points
@@ -328,8 +328,8 @@ def _decide(mask: np.ndarray, echo: np.ndarray, seed: int) -> tuple[np.ndarray, 
     """Flat indices of the echo cells and of the hidden cells, from one 16-bit uniform per cell:
     ``u < echo`` gives a dust echo, ``echo <= u < M`` hides the cell's return (M exceeds the echo
     part only on occupied cells)."""
-    u = _points.uniform16(N_CELLS, [seed, _CELLS]).reshape(GRID_SIZE, GRID_SIZE).astype(np.float32)
-    u *= np.float32(1.0 / 65536.0)
+    u = scratch("local_speckle.u", (GRID_SIZE, GRID_SIZE), np.float32)  # reused: no page faults a call
+    np.multiply(_points.uniform16(N_CELLS, [seed, _CELLS]).reshape(GRID_SIZE, GRID_SIZE), np.float32(1.0 / 65536.0), out=u)
     is_echo = u < echo
     hit = u < mask
     hit ^= is_echo  # is_echo implies hit: echo <= M
