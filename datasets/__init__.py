@@ -54,7 +54,8 @@ def open_source(spec: str | Path, **options: Any) -> Source:
             ``"transfuser:DIR"``, ``"generic:PATH"`` or a bare path (layout detected by :func:`detect`).
         **options: passed to the source class (``SyntheticSource(seed, routes, frames_per_route, ...)``,
             ``NuScenesSource(camera=...)``, ``TransfuserSource(lidar_yaw_deg=..., lidar_height_m=...)``,
-            ``GenericSource(columns=...)``).
+            ``GenericSource(columns=...)``); every real reader takes ``image_size=(H, W)`` (camera frames
+            decoded reduced where the target allows, then resized), the synthetic source ``camera_size``.
 
     Returns:
         A :class:`Source`: ``len()``, ``src[i] -> Frame``, deterministic order.
