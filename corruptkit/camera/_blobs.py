@@ -211,7 +211,17 @@ def blob_geometry(blobs: list[dict[str, float]], H: int, W: int) -> tuple[Lattic
     scale 1 on it (n, gh, gw), and their peaks as (n, 1, 1) float32."""
     lattice = Lattice.for_frame(H, W)
     peaks = np.array([b["peak"] for b in blobs], np.float32)[:, None, None]
-    return lattice, unit_rho2(blobs, lattice, H, W), peaks
+    key = (H, W, tuple((b["x"], b["y"], b["a"], b["b"], b["angle"]) for b in blobs))
+    return lattice, _unit_rho2_cached(key), peaks
+
+
+@functools.lru_cache(maxsize=16)
+def _unit_rho2_cached(key: tuple[Any, ...]) -> np.ndarray:
+    # the sampler and the kernel of one corruption evaluate the same blobs: computed once (read-only)
+    H, W, geo = key
+    rho2 = unit_rho2([{"x": x, "y": y, "a": a, "b": b, "angle": t} for x, y, a, b, t in geo], Lattice.for_frame(H, W), H, W)
+    rho2.setflags(write=False)
+    return rho2
 
 
 def plateau(rho2: np.ndarray, scale: float, edge: float) -> np.ndarray:

@@ -88,11 +88,11 @@ def sensor_noise(shape: tuple[int, int], box: tuple[int, int, int, int], noise_s
     # rows / columns 2 .. 2 + H of the 2x field are interior (never the replicated border)
     R0, C0 = r0 // 2, c0 // 2
     R1, C1 = min(h2, (r1 + 1) // 2 + 3), min(w2, (c1 + 1) // 2 + 3)
-    up = cv2.resize(half[R0:R1, C0:C1], (2 * (C1 - C0), 2 * (R1 - R0)), interpolation=cv2.INTER_LINEAR)
+    block = half[R0:R1, C0:C1]
+    block *= DEMOSAIC_GAIN  # (before the upsampling, which is linear: a quarter of the work)
+    up = cv2.resize(block, (2 * (C1 - C0), 2 * (R1 - R0)), interpolation=cv2.INTER_LINEAR)
     oy, ox = 2 + r0 - 2 * R0, 2 + c0 - 2 * C0
-    z = up[oy : oy + r1 - r0, ox : ox + c1 - c0]
-    z *= DEMOSAIC_GAIN
-    return z
+    return up[oy : oy + r1 - r0, ox : ox + c1 - c0]
 
 
 @register_mode("camera/local_noise")
