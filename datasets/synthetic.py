@@ -81,9 +81,11 @@ def _rot(d: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Rows of ``d`` (N, 3) rotated by R, as float32 (explicit: BLAS matmul of (N, 3) x (3, 3) is slow
     and spawns threads)."""
     d = d.astype(np.float32, copy=False)
-    out = d[:, :1] * R[:, 0].astype(np.float32)
-    out += d[:, 1:2] * R[:, 1].astype(np.float32)
-    out += d[:, 2:3] * R[:, 2].astype(np.float32)
+    R = R.astype(np.float32)
+    out = d[:, :1] * R[:, 0]
+    tmp = np.empty_like(out)  # one temporary for both products (the same float32 operations)
+    out += np.multiply(d[:, 1:2], R[:, 1], out=tmp)
+    out += np.multiply(d[:, 2:3], R[:, 2], out=tmp)
     return out
 
 
@@ -272,8 +274,11 @@ def render(seed: int, *, frame: int = 0, step_m: float = 2.0, camera_size: tuple
     rgb *= np.float32(1023.0)
     np.clip(rgb, 0, 1023, out=rgb)
     img = _GAMMA.take(rgb.astype(np.int16)).reshape(h, w, 3)
-    img += 2.0 * normal_field8((h, w, 3), int(rng.integers(2**62)))
-    image = np.clip(img + 0.5, 0, 255).astype(np.uint8)
+    noise = normal_field8((h, w, 3), int(rng.integers(2**62)))
+    noise *= np.float32(2.0)
+    img += noise
+    img += np.float32(0.5)
+    image = np.clip(img, 0, 255, out=img).astype(np.uint8)
     sem = np.full(h * w, 6, np.uint8)
     sem[hit] = mesh.cam_class[prim_h]
     depth_map = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32).reshape(h, w)
@@ -285,7 +290,7 @@ def render(seed: int, *, frame: int = 0, step_m: float = 2.0, camera_size: tuple
     ok = np.isfinite(rng_l) & (rng_l <= max_range_m) & (rng.random(rng_l.shape[0], np.float32) >= 0.01)
     ok = np.flatnonzero(ok)
     r = rng_l[ok] + rng.normal(0.0, 0.015, ok.shape[0]).astype(np.float32)
-    cos_inc = np.abs(np.einsum("ij,ij->i", lnrm[ok], wl[ok]))
+    cos_inc = np.abs(np.einsum("ij,ij->i", lnrm, wl)[ok])  # row by row: the same sums as on the kept rows
     refl = mesh.reflectivity[lprim[ok].astype(np.int64)]
     inten = refl * (0.3 + 0.7 * cos_inc) * np.exp(-r / np.float32(200.0))
     inten += rng.normal(0.0, 0.01, r.shape[0]).astype(np.float32)
