@@ -117,7 +117,9 @@ def _shade(lay: Layout, mesh: Mesh, prim: np.ndarray, hit: np.ndarray, n: np.nda
     cos_sun = np.clip(n[:, 0] * sun[0] + n[:, 1] * sun[1] + n[:, 2] * sun[2], 0.0, None) * lit
     light = 0.35 + 0.25 * np.clip(n[:, 2], 0, 1) + 0.9 * cos_sun
     rgb = albedo * (light * tex)[:, None]
-    rgb += mesh.emissive[prim][:, None] * albedo
+    glow = mesh.emissive[prim]
+    lamps = np.flatnonzero(glow)  # only lit lamps emit (adding 0 elsewhere changes no value)
+    rgb[lamps] += glow[lamps, None] * albedo[lamps]
     return rgb.astype(np.float32, copy=False)
 
 
