@@ -125,6 +125,28 @@ def camera_diag_rows(rep: dict[str, Any]) -> list[str]:
     return rows
 
 
+def gradient_rows(rep: dict[str, Any]) -> list[str]:
+    """Gradient norm of each LiDAR loss term in the shared layers, per expert (seed 0)."""
+    cols: list[tuple[str, dict[str, float]]] = []
+    for key in ("table-literal-supervision", "table-literal-all"):
+        t = rep["side_runs"].get(key)
+        if not t:
+            continue
+        if not cols:
+            for name, g in t["main"].get("gradient_split", {}).items():
+                cols.append((f"ours ({name.replace('_', ' ')})", g))
+        for name, g in t["side"].get("gradient_split", {}).items():
+            cols.append((f"{key.removeprefix('table-')} ({name.replace('_', ' ')})", g))
+    if not cols:
+        return ["(not run)"]
+    terms = [k for k in cols[0][1] if k != "mean_V_det_clean"]
+    rows = ["| term | " + " | ".join(c for c, _ in cols) + " |", "|---|" + "---:|" * len(cols)]
+    for k in terms:
+        rows.append(f"| {k} | " + " | ".join(f"{g[k]:.3g}" for _, g in cols) + " |")
+    rows.append("| clean mean V_det | " + " | ".join(f"{g['mean_V_det_clean']:.3g}" for _, g in cols) + " |")
+    return rows
+
+
 def l1_rows(rep: dict[str, Any]) -> list[str]:
     c = rep["l1_curves"]
     K = c["full"]["K"]
@@ -176,6 +198,14 @@ def write(out: Path, rep: dict[str, Any]) -> None:
         "## Departures from the paper's letter",
         "",
         *departure_rows(rep),
+        "",
+        "## Why the LiDAR variance barely responds: the gradient of each loss term in the shared layers",
+        "",
+        "One Phase-4 dual batch of 8 training scenes, seed 0, each trained LiDAR expert (`replication_tasks.gradient_split`): the norm of each term's "
+        "gradient in the backbone and pyramid. Global gradient clipping rescales all of them by one factor and AdamW is invariant to such a rescale, "
+        "so only their ratios matter.",
+        "",
+        *gradient_rows(rep),
         "",
         "## (c) Median waypoint L1 (m) vs K, both corrupted",
         "",
