@@ -389,7 +389,14 @@ def scene_luminance(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     once upsampled). Remembered for the last frame (:func:`frame_memo`)."""
 
     def compute() -> np.ndarray:
-        lum = cell_mean(linear_luminance(image), shape)
+        H, W = image.shape[:2]
+        if min(H // shape[0], W // shape[1]) >= 4:
+            # cells of 4+ px: decode after a 2 x 2 average (a quarter of the work; the gamma-domain
+            # average of 2 x 2 neighbours differs from the linear one only across sharp edges)
+            half = cv2.resize(image[: H // 2 * 2, : W // 2 * 2], (W // 2, H // 2), interpolation=cv2.INTER_AREA)
+            lum = cell_mean(linear_luminance(half, slot="blobs.Yhalf"), shape)
+        else:
+            lum = cell_mean(linear_luminance(image), shape)
         if min(shape) > 2:
             lum = cv2.GaussianBlur(lum, (0, 0), 1.0, borderType=cv2.BORDER_REPLICATE)
         lum.setflags(write=False)

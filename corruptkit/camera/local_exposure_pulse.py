@@ -19,6 +19,7 @@ pixels); M = 1 where the flare swamps the scene, M == 0 outside every spot (bit-
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -69,29 +70,26 @@ def glare(rho2: np.ndarray, scale: float, peaks: np.ndarray, tails: np.ndarray) 
     """(2n, gh, gw) squared radii at scale 1 -> (gh, gw) added flare luminance A on the lattice."""
     if scale <= 0:
         return np.zeros(rho2.shape[1:], np.float32)
+    # (few, fused ufunc calls: the severity solver evaluates this ~9 times per draw)
     u = rho2 * np.float32(1.0 / (scale * scale))
-    window = u * np.float32(-1.0 / WINDOW**2)
-    window += np.float32(1.0)
+    window = np.subtract(np.float32(1.0), u * np.float32(1.0 / WINDOW**2))
     np.maximum(window, 0.0, out=window)
     window *= window
-    window *= peaks[:, None, None]
-    psf = np.minimum(u, np.float32(30.0))  # exp(-30) ~ 1e-13: the core is gone there
+    psf = np.minimum(u, np.float32(80.0))  # exp(-80) ~ 2e-35, still a normal float: no underflow
     np.negative(psf, out=psf)
     np.exp(psf, out=psf)
     u += np.float32(1.0)
     np.divide(tails[:, None, None], u, out=u)
     psf += u
     psf *= window
-    return psf.sum(axis=0)
+    return np.tensordot(peaks, psf, axes=1)
 
 
 def share(A: np.ndarray, scene: np.ndarray) -> np.ndarray:
-    """(gh, gw) M = A / (A + S): the share of the signal that is flare light (0 where A == 0)."""
+    """(gh, gw) M = A / (A + S + FLOOR): the share of the signal that is flare light (0 where A == 0)."""
     total = A + scene
     total += np.float32(FLOOR)
-    m = np.zeros_like(A)
-    np.divide(A, total, out=m, where=A > 0)
-    return m
+    return np.divide(A, total, out=total)
 
 
 def find_sources(scene: np.ndarray, lattice: Lattice) -> tuple[np.ndarray, np.ndarray, tuple[float, float]] | None:
@@ -143,7 +141,17 @@ def _geometry(spots: list[dict[str, float]], H: int, W: int) -> tuple[Lattice, n
     blobs, peaks = _blobs_of(spots)
     lattice = Lattice.for_frame(H, W, LATTICE)
     tails = np.repeat(np.array([s["tail"] for s in spots], np.float32), 2)
-    return lattice, unit_rho2(blobs, lattice, H, W), peaks, tails
+    key = (H, W, tuple((b["x"], b["y"], b["a"], b["b"], b["angle"]) for b in blobs))
+    return lattice, _rho2(key), peaks, tails
+
+
+@functools.lru_cache(maxsize=16)
+def _rho2(key: tuple[Any, ...]) -> np.ndarray:
+    # the sampler and the kernel of one corruption evaluate the same spots: computed once (read-only)
+    H, W, geo = key
+    rho2 = unit_rho2([{"x": x, "y": y, "a": a, "b": b, "angle": t} for x, y, a, b, t in geo], Lattice.for_frame(H, W, LATTICE), H, W)
+    rho2.setflags(write=False)
+    return rho2
 
 
 @register_mode("camera/local_exposure_pulse")
