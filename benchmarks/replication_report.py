@@ -117,9 +117,10 @@ def camera_diag_rows(rep: dict[str, Any]) -> list[str]:
     def f(x: float | None) -> str:
         return "n/a" if x is None else f"{x:.2f}"
 
-    rows = ["| source | fill / variant | K (%) | pooled Vbar / clean | head V / clean: inside M | boundary | outside |", "|---|---|---:|---:|---:|---:|---:|"]
+    rows = ["| source | fill / variant | K (%) | worst-case pooled Vbar / clean (the paper's) | mean V / clean (no pooling) | head V / clean: inside M | boundary | outside |",
+            "|---|---|---:|---:|---:|---:|---:|---:|"]
     for r in d["rows"]:
-        rows.append(f"| {r['source']} | {r['fill']} | {r['K']:.0f} | {f(r['pooled_ratio'])} | {f(r['inside'])} | {f(r['boundary'])} | {f(r['outside'])} |")
+        rows.append(f"| {r['source']} | {r['fill']} | {r['K']:.0f} | {f(r['pooled_ratio'])} | {f(r['mean_ratio'])} | {f(r['inside'])} | {f(r['boundary'])} | {f(r['outside'])} |")
     rows += ["", "Constant frames (the expert's output on a flat image, relative to the clean frames): "
              + ", ".join(f"level {k}: mean V {v['mean_ratio']:.2f}x, pooled {v['pooled_ratio']:.2f}x" for k, v in d["constant_frames"].items())]
     return rows
