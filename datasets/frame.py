@@ -117,7 +117,8 @@ class Source(Sequence[Frame]):
     name: str = "source"
 
     def __init__(self, ids: Sequence[str]) -> None:
-        self.ids: list[str] = list(ids)
+        # a list, or a Sequence that computes its ids (the synthetic source's may be long)
+        self.ids: Sequence[str] = list(ids) if isinstance(ids, (list, tuple)) or not isinstance(ids, Sequence) else ids
 
     def __len__(self) -> int:
         return len(self.ids)

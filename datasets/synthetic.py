@@ -341,6 +341,25 @@ def default_frame() -> Frame:
     return render(0)
 
 
+class _RouteIds(Sequence[str]):
+    """The frame ids ``"seed{scene seed}-f{frame:04d}"`` of a :class:`SyntheticSource`, computed per index."""
+
+    def __init__(self, src: SyntheticSource) -> None:
+        self.src = src
+
+    def __len__(self) -> int:
+        return self.src.routes * self.src.frames_per_route
+
+    def __getitem__(self, i: Any) -> Any:
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(len(self)))]
+        n = len(self)
+        if not -n <= int(i) < n:
+            raise IndexError(f"frame index {i} out of range for {n} frames")
+        r, k = divmod(int(i) % n, self.src.frames_per_route)
+        return f"seed{self.src.scene_seed(r)}-f{k:04d}"
+
+
 class SyntheticSource(Source):
     """``routes`` streets x ``frames_per_route`` consecutive frames, in route-major order.
 
@@ -359,7 +378,7 @@ class SyntheticSource(Source):
             raise ValueError(f"frames_per_route * step_m must be <= {ROAD_S[1] - 170:g} m; got {frames_per_route} x {step_m}")
         self.seed, self.routes, self.frames_per_route, self.step_m = int(seed), int(routes), int(frames_per_route), float(step_m)
         self.render_kwargs = render_kwargs
-        super().__init__([f"seed{self.scene_seed(r)}-f{k:04d}" for r in range(self.routes) for k in range(self.frames_per_route)])
+        super().__init__(_RouteIds(self))  # computed per index: a dataset plan may name 800,000 frames
 
     def scene_seed(self, r: int) -> int:
         return self.seed * 100_000 + r

@@ -26,6 +26,11 @@ __all__ = ["GenerateConfig", "shard_name", "frame_input", "open_frames", "RowMak
 
 #: Rows per Parquet row group: the unit a torch DataLoader worker reads at once.
 ROW_GROUP_ROWS = 32
+#: Largest ``n`` (samples per modality) a config may ask for: 10^8, beyond any dataset this tool
+#: writes in sensible time; a manifest claiming more is refused, never planned.
+MAX_SAMPLES = 10**8
+#: Most shards a dataset can have: the five digits of ``{split}-{index:05d}-of-{count:05d}.parquet``.
+MAX_SHARDS = 99_999
 #: Synthetic streets per route (frames of one street; an eval route shares one corruption).
 FRAMES_PER_ROUTE = 8
 #: What a LiDAR row corrupts and stores (see :class:`GenerateConfig`).
@@ -108,6 +113,11 @@ class GenerateConfig:
         bad = [m for m in self.modalities if m not in MODALITIES] or (not self.modalities and ["(none)"])
         if bad or len(set(self.modalities)) != len(self.modalities):
             raise ValueError(f"modalities must be distinct values of {list(MODALITIES)}; got {list(self.modalities)}")
+        if self.n > MAX_SAMPLES:
+            raise ValueError(f"n must be at most {MAX_SAMPLES:,} samples per modality; got {self.n:,}")
+        if self.shard_count > MAX_SHARDS:
+            raise ValueError(f"n={self.n:,} x {len(self.modalities)} modalities at rows_per_shard={self.rows_per_shard:,} makes "
+                             f"{self.shard_count:,} shards; the shard names allow at most {MAX_SHARDS:,}: raise rows_per_shard")
 
     # --- the plan ---
 
