@@ -104,7 +104,8 @@ def mask_field(T: np.ndarray, g: float) -> np.ndarray:
 
 
 def _scatter_blur(linear: np.ndarray, sigma: float) -> np.ndarray:
-    """float32 (h, w, 3): the box blurred by a Gaussian of ``sigma`` px (computed at reduced size)."""
+    """(h, w, 3), the dtype of ``linear``: the box blurred by a Gaussian of ``sigma`` px (computed at
+    reduced size)."""
     h, w = linear.shape[:2]
     f = max(1, min(int(sigma // 2), h, w))
     if f > 1:
