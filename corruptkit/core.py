@@ -12,6 +12,7 @@ import numpy as np
 from corruptkit.errors import SeverityError
 from corruptkit.inputs import is_points
 from corruptkit.levels import level_K
+from corruptkit.mode import Mode
 from corruptkit.params import check_params
 from corruptkit.registry import get_mode, validator
 from corruptkit.rng import fresh_seed, make_rng
@@ -108,7 +109,7 @@ def _plain_copy(v: Any) -> Any:
     raise _NotPlain
 
 
-def _run(cls: type, x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+def _run(cls: type[Mode], x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     out = cls.apply(x, params)
     data, mask = out[0], out[1]
     extras = out[2] if len(out) > 2 else {}
@@ -146,7 +147,8 @@ def corrupt(
             draws K uniformly from the mode's training range.
         seed: seed of the parameter draw; a fresh one is drawn (and recorded) when both ``seed`` and
             ``rng`` are None.
-        rng: a ``numpy.random.Generator`` to draw from instead of ``seed``.
+        rng: a ``numpy.random.Generator`` to draw from instead of ``seed`` (never both: the record
+            then has ``seed`` None).
         level: a benchmark level 1-5 instead of ``K``: the target is the catalog's ``levels[level - 1]``
             (:mod:`corruptkit.levels`); with one seed, rising levels grow the same damage.
         ground_z: for a point cloud whose source knows it (KITTI -1.73, nuScenes -1.84; a Frame's
@@ -169,6 +171,8 @@ def corrupt(
             raise ValueError(f"give K or level, not both; got K={K!r} and level={level!r}")
         K = level_K(cls.qualified, level)
     K_target = None if K is None else check_K(K)
+    if seed is not None and rng is not None:  # the record would name a seed that drew nothing
+        raise TypeError(f"give seed= or rng=, not both (the params are drawn from one of them); got seed={seed!r} and rng")
     if rng is None:
         if seed is None:
             seed = fresh_seed()

@@ -400,6 +400,23 @@ class Augmentor:
     def __repr__(self) -> str:
         return f"Augmentor({self.modality!r}, phase={self.phase}, seed={self.seed}, p_aug={self.p_aug}, dual={self.dual})"
 
+    def _epoch_or(self, epoch: float | None) -> float:
+        if epoch is not None:
+            return epoch
+        if self.epoch is None:
+            raise ValueError(f"this Augmentor was built with phase={self.phase}, not an epoch; pass the epoch: lambda_con(epoch)")
+        return self.epoch
+
+    def lambda_con(self, epoch: float | None = None) -> float:
+        """The consistency weight lambda_con(e) of this augmentor's schedule (S6), at ``epoch`` or,
+        by default, at the epoch the augmentor was built for; see :meth:`PerceptionSchedule.lambda_con`."""
+        return self.schedule.lambda_con(self._epoch_or(epoch))
+
+    def lambda_cal(self, epoch: float | None = None) -> float:
+        """The calibration weight lambda_cal(e) of this augmentor's schedule (S6), at ``epoch`` or,
+        by default, at the epoch the augmentor was built for; see :meth:`PerceptionSchedule.lambda_cal`."""
+        return self.schedule.lambda_cal(self._epoch_or(epoch))
+
     def choose(self, index: int) -> tuple[str, int]:
         """The mode (or ``"clean"``) and the mode seed of sample ``index``, without touching a frame."""
         if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or index < 0:

@@ -37,7 +37,7 @@ from corruptkit.shards.manifest import (
 from corruptkit.shards.plan import GenerateConfig, RowMaker, open_frames
 from corruptkit.shards.progress import Progress
 from corruptkit.shards.schema import LAYOUT, arrow_schema
-from corruptkit.shards.writer import remove_stale_temporaries, rows_to_table, sha256_of, write_shard, write_tables
+from corruptkit.shards.writer import TMP_SUFFIX, remove_stale_temporaries, rows_to_table, sha256_of, write_shard, write_tables
 
 __all__ = ["ENGINES", "build_shard", "build_rows", "generate", "shard_schema"]
 
@@ -172,6 +172,18 @@ def _exit_with_parent(parent_pid: int) -> None:
 LOCK = "_generate.lock"
 
 
+def _refuse_foreign(out: Path) -> None:
+    """Refuse a folder that holds files but no corruptkit manifest: only our lock file may be there,
+    and beside it the temporaries of a run killed before its first manifest."""
+    if (out / MANIFEST).exists():
+        return
+    ours = (out / LOCK).exists()
+    foreign = sorted(p.name for p in out.iterdir()
+                     if p.name != LOCK and not (ours and p.name.startswith(".") and p.name.endswith(TMP_SUFFIX)))
+    if foreign:
+        raise ValueError(f"{out} is not empty ({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''}) and holds no corruptkit manifest; use an empty --out folder")
+
+
 def _lock(out: Path) -> Any:
     """An exclusive lock on ``out``, so two generations never write one folder at once."""
     f = open(out / LOCK, "a")
@@ -262,6 +274,7 @@ def generate(
     out.mkdir(parents=True, exist_ok=True)
     if not os.access(out, os.W_OK):
         raise PermissionError(13, f"output folder {out} is not writable")
+    _refuse_foreign(out)  # before the lock file exists: a refused run leaves the folder as it was
     lock = _lock(out)  # held until this call returns; the OS drops it if the process dies
     try:
         return _generate_locked(config, out, workers, engine, progress)
@@ -278,9 +291,7 @@ def _generate_locked(config: GenerateConfig, out: Path, workers: int, engine: st
         if diff:
             raise ValueError(f"{out} holds a different dataset ({'; '.join(diff)}); use an empty --out folder or the original command")
     else:
-        foreign = sorted(p.name for p in out.iterdir() if p.name != LOCK)
-        if foreign:
-            raise ValueError(f"{out} is not empty ({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''}) and holds no corruptkit manifest; use an empty --out folder")
+        _refuse_foreign(out)
         manifest = new_manifest(config.to_dict(), config.shard_names(), config.rows, list(shard_schema(config, 0).names))
         write_manifest(out, manifest)
     done = _adopt(out, config, manifest)
