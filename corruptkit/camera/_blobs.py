@@ -351,13 +351,13 @@ def linear_luminance(image: np.ndarray, slot: str = "blobs.Y") -> np.ndarray:
 def cell_mean(field: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """float32 (gh, gw): a frame-sized (H, W) field averaged over the cells of a (gh, gw) lattice.
 
-    An integer reduction first (``cv2.INTER_AREA`` is ~5x faster at exact integer factors; the last
-    H mod f rows and W mod f columns are left out of it), then the fractional one."""
-    H, W = field.shape[:2]
+    Exact halvings first (``cv2.INTER_AREA`` is several times faster at a factor of 2), then the
+    fractional reduction."""
     gh, gw = shape
-    f = max(1, min(H // gh, W // gw) // 2)
-    if f > 1:
-        field = cv2.resize(field[: H // f * f, : W // f * f], (W // f, H // f), interpolation=cv2.INTER_AREA)
+    # exact 2x halvings while at least two cells' worth remain (the last odd row / column is left out)
+    while field.shape[0] >= 4 * gh and field.shape[1] >= 4 * gw:
+        h, w = field.shape[:2]
+        field = cv2.resize(field[: h // 2 * 2, : w // 2 * 2], (w // 2, h // 2), interpolation=cv2.INTER_AREA)
     if field.shape[:2] == (gh, gw):
         return np.array(field, np.float32)
     return cv2.resize(field, (gw, gh), interpolation=cv2.INTER_AREA)
@@ -390,11 +390,18 @@ def scene_luminance(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 
     def compute() -> np.ndarray:
         H, W = image.shape[:2]
-        if min(H // shape[0], W // shape[1]) >= 4:
-            # cells of 4+ px: decode after a 2 x 2 average (a quarter of the work; the gamma-domain
-            # average of 2 x 2 neighbours differs from the linear one only across sharp edges)
-            half = cv2.resize(image[: H // 2 * 2, : W // 2 * 2], (W // 2, H // 2), interpolation=cv2.INTER_AREA)
-            lum = cell_mean(linear_luminance(half, slot="blobs.Yhalf"), shape)
+        cell = min(H // shape[0], W // shape[1])
+        f = 1 << max(0, int(math.log2(cell / 2))) if cell >= 4 else 1
+        if f > 1:
+            # decode after an f x f average, f the largest power of 2 up to half a cell (1/f^2 of the
+            # work; the gamma-domain average of f x f neighbours differs from the linear one only
+            # across sharp edges, and the cell mean and smoothing below average over more anyway)
+            small = image
+            while f > 1:  # halvings: OpenCV's 2x INTER_AREA path is 4x faster than its 4x one
+                h, w = small.shape[:2]
+                small = cv2.resize(small[: h // 2 * 2, : w // 2 * 2], (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+                f //= 2
+            lum = cell_mean(linear_luminance(small, slot="blobs.Ysmall"), shape)
         else:
             lum = cell_mean(linear_luminance(image), shape)
         if min(shape) > 2:

@@ -8,14 +8,18 @@ reaches the sensor a second time, out of place. Two variants, recorded in ``para
   images the bright sources again, point-reflected through the optical centre (the frame centre)
   with a magnification m (negative: inverted), defocused into the shape of the aperture (a disc or
   an n-bladed polygon), tinted by the coatings and attenuated to a few per cent. The sources are
-  the frame's clipped highlights (pixels near white, weighted by a smoothstep above THRESHOLD in
-  linear luminance): an 8-bit frame hides how bright they really are, so their radiance above
-  clipping is the strength s (in units of white) that the severity solver varies. The ghost light is
+  the frame's clipped highlights (their linear luminance, weighted by a smoothstep above THRESHOLD;
+  near white, so the coatings' tint alone colours the ghosts): an 8-bit frame hides how bright
+  they really are, so their radiance above clipping is the strength s (in units of white) that the
+  severity solver varies. The ghost light is
   added to the scene in linear light and tone-mapped with the soft shoulder of the flare mode.
   Drawn when the frame has highlights enough to reach the mode's K range (else the copies).
 - ``"copies"`` (the paper's reading): 2-3 copies of the frame shifted by d_i (sub-pixel,
   ``cv2.warpAffine``) at opacity alpha_i, composited in linear light:
   ``out = (1 - sum alpha_i) I + sum alpha_i I(p - d_i)``; shifts and opacities grow together with s.
+
+Domain: linear light (inverse sRGB in, sRGB out). One unit of M is the whole of the pixel's signal
+coming from ghost light.
 
 Mask: the share of the pixel's signal that is ghost light. Lens: ``M = G / (G + S + FLOOR)`` with G
 the ghost luminance and S the scene's, per mask-lattice cell (0 where no ghost lands, bit-identical

@@ -8,13 +8,16 @@ with a glare point-spread function, a saturating core plus the ~1/r^2 veiling ta
 Vos 1984, Spencer et al. 1995 "Physically-based glare effects"), and bleeds along one direction in a
 bloom streak (charge spilling along the readout direction, lens streaks). The flare light, tinted
 warm, is added to the scene in linear light (inverse sRGB), then the sum is tone-mapped with a soft
-shoulder ``1 - (1 - S) exp(-A / (1 - S))`` (identity at A = 0, white only where the flare swamps
-the pixel) and re-encoded. The profile is cut smoothly to zero at WINDOW core radii, so the spots
-are bounded.
+shoulder (:func:`corruptkit.camera._blobs.light_table`: slope ~1 at A = 0, white once the flare is
+twice the pixel's headroom) and re-encoded. The profile is cut smoothly to zero at WINDOW core
+radii, so the spots are bounded. The severity solver grows the spots' size (one scale on every
+radius); their positions, peaks and shapes are drawn first, so a higher K is the same flare, larger.
 
-Mask: M is the share of the pixel's signal that the flare replaces, ``M = A / (A + S)``, with A the
-added flare luminance and S the scene's linear luminance averaged over the mask lattice cell (a few
-pixels); M = 1 where the flare swamps the scene, M == 0 outside every spot (bit-identical there).
+Mask: M is the share of the pixel's signal that the flare replaces, ``M = A / (A + S + FLOOR)``,
+with A the added flare luminance, S the scene's linear luminance averaged over the mask lattice
+cell (~10 px) and FLOOR the black level and stray light every pixel carries; M = 1 where the flare
+swamps the scene (M >= 0.995 is saturated white, as is every pixel within MARGIN px of one), M == 0
+outside every spot (bit-identical there).
 """
 
 from __future__ import annotations

@@ -8,8 +8,8 @@ the inverse sRGB curve) the noise variance is ``a x + b``, with the shot coeffic
 and the read-out variance on their log-linear ISO relation ``log b = 2.18 log a + 1.20 + N(0, 0.26)``.
 The noise is spatially correlated over 2 px (white noise at half resolution, upsampled bilinearly
 and renormalised to unit variance), as demosaicing interpolates each colour from its Bayer
-neighbours; the result is re-encoded to sRGB. Encoded, the noise is strongest in the shadows, as real low-light
-noise is.
+neighbours; the result is re-encoded to sRGB (the sum is rounded and clipped to [0, 1] as a 16-bit
+linear code). Encoded, the noise is strongest in the shadows, as real low-light noise is.
 
 One noise realisation per ``noise_seed``: a full-frame standard-normal field drawn independently of
 where the patches lie, so the same seed at a higher K adds the same noise, scaled up and spread wider.

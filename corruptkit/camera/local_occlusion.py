@@ -10,11 +10,15 @@ grows with K). Where the film is thin it is semi-transparent and *scatters*: of 
 transmits, a share beta = g * alpha is forward-scattered, i.e. gathered from around the pixel (the
 scene blurred over a drawn fraction of the frame diagonal), which both blurs and veils the scene
 behind it (the soiled-lens model of e.g. Uricar et al. 2021, "Let's get dirty", WoodScape soiling).
-A film whose mask is within 2.5 % of 1 is rendered opaque. The
-thin film shows a faint blotchy texture (same grain rule); thick mud is flat, as a defocused blot is.
-All compositing is in linear light (inverse sRGB, then re-encoded)::
+The same noise makes the thin film blotchy (its thickness, so its opacity, varies at that grain);
+thick mud is flat, as a defocused blot is. All compositing is in linear light (inverse sRGB, then
+re-encoded)::
 
-    out = T ((1 - beta) I + beta blur(I)) + (1 - T) C,   T = prod(1 - alpha_i), beta = g (1 - T)
+    out = T ((1 - beta) I + beta blur(I)) + a (1 - 4 d a T) C,   a = 1 - T,  beta = g a
+
+with T = prod(1 - alpha_i) the debris transmittance, C the mud colour and d the rim darkening. Where
+M comes within RAMP of 1 - OPAQUE the rendered transmittance ramps to 0, and it is 0 within MARGIN
+px of any pixel at M >= 1 - OPAQUE.
 
 Mask: M is the share of the pixel's signal that is no longer the sharp scene point behind it,
 ``M = 1 - T (1 - beta)``: the debris plus the scattered light. M = 1 hides the scene (nothing of it is
