@@ -306,19 +306,20 @@ def solve_lattice(
     return solve_strength(K_at, K, 0.0, scale_max, mode=mode.qualified, tol=LATTICE_TOL, K_lo=0.0, K_hi=K_max)
 
 
-def value_noise(out_shape: tuple[int, int], H: int, W: int, cell: float, seed: int, octaves: int = 2) -> np.ndarray:
+def value_noise(out_shape: tuple[int, int], H: int, W: int, cell: float, seed: int | np.random.Generator, octaves: int = 2) -> np.ndarray:
     """float32 ``out_shape`` fractal value noise, about [-1, 1], over an (H, W) frame.
 
     A grid of uniform random values every ``cell`` px of the frame, interpolated bicubically, plus
     ``octaves - 1`` finer grids (half the spacing and half the amplitude each). ``cv2.resize`` maps
     output pixel centres to the same frame fractions whatever ``out_shape`` is, so the blob lattice
     and the full-resolution frame read the same continuous pattern; with ``cell`` a fraction of the
-    frame (or of a blob's axis), the pattern is the same at every resolution.
+    frame (or of a blob's axis), the pattern is the same at every resolution. ``seed``: an int, or
+    a Generator to draw the grids from (several fields from one stream).
     """
     gh, gw = out_shape
     total = np.zeros((gh, gw), np.float32)
     norm = 0.0
-    rng = make_rng(int(seed))
+    rng = seed if isinstance(seed, np.random.Generator) else make_rng(int(seed))
     for k in range(octaves):
         c = cell / 2**k
         ny, nx = max(2, math.ceil(H / c) + 1), max(2, math.ceil(W / c) + 1)

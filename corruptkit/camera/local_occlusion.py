@@ -40,6 +40,7 @@ from corruptkit.camera._ops import decode_lut, encode_srgb, gray3, srgb_eotf
 from corruptkit.params import Int, Num, Records, Seq
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
+from corruptkit.rng import make_rng
 
 #: Number of occluders (inclusive), sizes (fraction of the diagonal at scale 1), aspect, peak alpha
 #: (clipped at 1: about 40 % of the splashes are opaque mud, the rest thinner films).
@@ -71,8 +72,9 @@ def outline_noise(blobs: list[dict[str, Any]], shape: tuple[int, int], H: int, W
     """float32 (n, gh, gw): each splash's roughness times its value noise on the lattice."""
     diag = math.hypot(H, W)
     out = np.empty((len(blobs), *shape), np.float32)
+    rng = make_rng([noise_seed, 1])  # one stream for every splash's grids (a SeedSequence costs ~20 us)
     for i, b in enumerate(blobs):
-        out[i] = value_noise(shape, H, W, OUTLINE_CELL * b["a"] * diag, noise_seed + i + 1)
+        out[i] = value_noise(shape, H, W, OUTLINE_CELL * b["a"] * diag, rng)
         out[i] *= np.float32(b["roughness"])
     out.setflags(write=False)
     return out
