@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import json
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -63,13 +64,19 @@ class Corruption:
         }
 
 
-def normalise_params(params: dict[str, Any]) -> dict[str, Any]:
+def normalise_params(params: dict[str, Any], *, source: str | None = None) -> dict[str, Any]:
     """Params as JSON will store them, so what is applied is exactly what a replay will read.
 
     Params made only of dicts with str keys, lists, str, int, bool, None and finite floats (of
     exactly those types, as modes emit them) come back as a copy of themselves: the JSON round
     trip is the identity on them (floats print as their shortest repr, which reads back to the
     same double). Anything else (tuples, numpy scalars, int keys) takes the round trip itself.
+
+    Args:
+        params: the params.
+        source: ``"params"`` when the caller gave them (replay): a value JSON cannot hold (NaN, inf,
+            an object) is then a ``ValueError`` naming ``params['key']``; None when a mode's sampler
+            made them, where it is a bug of the mode (``RuntimeError``).
     """
     try:
         return _plain_copy(params)
@@ -77,8 +84,46 @@ def normalise_params(params: dict[str, Any]) -> dict[str, Any]:
         pass
     try:
         return json.loads(json.dumps(params, allow_nan=False))
-    except (TypeError, ValueError) as exc:  # a mode bug, not a user error
-        raise RuntimeError(f"mode parameters are not plain JSON data: {exc}") from exc
+    except (TypeError, ValueError, RecursionError) as exc:
+        where = _not_json_at(params, "params") or "params"
+        if source is not None:
+            raise ValueError(f"{where} must be plain JSON data (finite numbers, strings, booleans, null, lists, dicts "
+                             f"with string keys); {exc}") from None
+        raise RuntimeError(f"mode parameters are not plain JSON data at {where}: {exc}") from exc
+
+
+def _not_json_at(v: Any, where: str, depth: int = 0) -> str | None:
+    """The path of the first value JSON cannot hold, e.g. ``params['blobs'][2]['x']`` (None: none found)."""
+    if depth > 64:
+        return where
+    if isinstance(v, float):
+        return None if math.isfinite(v) else where
+    if v is None or isinstance(v, (str, int, bool)):
+        return None
+    if isinstance(v, (list, tuple)):
+        for i, x in enumerate(v):
+            found = _not_json_at(x, f"{where}[{i}]", depth + 1)
+            if found:
+                return found
+        return None
+    if isinstance(v, dict):
+        for k, x in v.items():
+            if not isinstance(k, str):
+                return f"{where}[{k!r}]"
+            found = _not_json_at(x, f"{where}[{k!r}]", depth + 1)
+            if found:
+                return found
+        return None
+    return where
+
+
+def _params_from_json(text: str | bytes) -> Any:
+    try:
+        return json.loads(text)
+    except RecursionError:
+        raise ValueError("params JSON is nested too deeply to be Corruption.params") from None
+    except ValueError as exc:  # json.JSONDecodeError, bad UTF-8
+        raise ValueError(f"params is not valid JSON ({exc})") from None
 
 
 class _NotPlain(Exception):
@@ -221,16 +266,18 @@ def replay(x: np.ndarray, params: dict[str, Any]) -> Corruption:
         TypeError / ValueError: ``params`` is not a dict with a ``"mode"`` entry or lacks a parameter
             of that mode, or bad input.
     """
-    if isinstance(params, str):
-        params = json.loads(params)
+    if isinstance(params, (str, bytes)):
+        params = _params_from_json(params)
     if not isinstance(params, dict) or "mode" not in params:
         raise TypeError(f"params must be a dict from Corruption.params (with a 'mode' key); got {type(params).__name__}")
-    cls = get_mode(params["mode"])
+    try:
+        cls = get_mode(params["mode"])
+    except (TypeError, ValueError) as exc:
+        raise type(exc)(f"params['mode']: {exc}") from None
     x = validator(cls.spec.modality)(x)
-    schema = getattr(cls, "params_schema", None)
-    if schema is not None:  # the mode's declared params table (corruptkit.params), checked once
-        check_params(params, schema)
-    params = normalise_params(params)
+    if cls.params_schema is not None:  # the mode's declared params table (corruptkit.params), checked once
+        check_params(params, cls.params_schema)
+    params = normalise_params(params, source="params")
     try:
         data, mask, extras = _run(cls, x, params)
     except KeyError as exc:

@@ -36,11 +36,23 @@ class Field:
         raise NotImplementedError
 
 
+def _short(value: Any) -> str:
+    """A bounded repr: containers by length, huge ints by size, long strings cut (never O(size))."""
+    if isinstance(value, (list, tuple, dict, set)):
+        return f"a {type(value).__name__} of {len(value)} items"
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 64:
+        return f"an int of {value.bit_length()} bits"
+    if isinstance(value, (str, bytes)) and len(value) > 60:
+        return repr(value[:57]) + "..."
+    try:
+        text = repr(value)
+    except Exception:  # noqa: BLE001 - a value whose repr fails is still named by its type
+        text = "?"
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def _got(value: Any) -> str:
-    text = repr(value)
-    if len(text) > 60:
-        text = text[:57] + "..."
-    return f"{type(value).__name__} {text}"
+    return f"{type(value).__name__} {_short(value)}"
 
 
 @dataclass(frozen=True)
@@ -56,9 +68,12 @@ class Num(Field):
     def check(self, value: Any, where: str) -> None:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise TypeError(f"{where} must be {self.describe()}; got {_got(value)}")
-        v = float(value)
+        try:
+            v = float(value)
+        except OverflowError:  # an int beyond any double
+            v = math.inf
         if not math.isfinite(v) or not self.lo <= v <= self.hi:
-            raise ValueError(f"{where} must be {self.describe()}; got {value!r}")
+            raise ValueError(f"{where} must be {self.describe()}; got {_short(value)}")
 
 
 @dataclass(frozen=True)
@@ -75,7 +90,7 @@ class Int(Field):
         if isinstance(value, bool) or not isinstance(value, int):
             raise TypeError(f"{where} must be {self.describe()}; got {_got(value)}")
         if not self.lo <= value <= self.hi:
-            raise ValueError(f"{where} must be {self.describe()}; got {value!r}")
+            raise ValueError(f"{where} must be {self.describe()}; got {_short(value)}")
 
 
 @dataclass(frozen=True)
@@ -94,7 +109,7 @@ class Choice(Field):
         if not isinstance(value, str):
             raise TypeError(f"{where} must be {self.describe()}; got {_got(value)}")
         if value not in self.options:
-            raise ValueError(f"{where} must be {self.describe()}; got {value!r}")
+            raise ValueError(f"{where} must be {self.describe()}; got {_short(value)}")
 
 
 @dataclass(frozen=True)
@@ -170,9 +185,10 @@ def _check_mapping(value: Any, schema: Mapping[str, Field], where: str) -> None:
         if key not in value:
             raise ValueError(f"{where}[{key!r}] is missing: expected {spec.describe()} (pass Corruption.params as returned)")
         spec.check(value[key], f"{where}[{key!r}]")
-    extra = sorted(str(k) for k in value if k not in schema)
+    extra = [k for k in value if k not in schema]
     if extra:
-        raise ValueError(f"{where} has unknown keys {extra}; expected only {sorted(schema)}")
+        names = sorted(_short(k) for k in extra[:8]) + (["..."] if len(extra) > 8 else [])
+        raise ValueError(f"{where} has unknown keys [{', '.join(names)}]; expected only {sorted(schema)}")
 
 
 def check_params(params: Mapping[str, Any], schema: Mapping[str, Field]) -> None:
@@ -182,4 +198,6 @@ def check_params(params: Mapping[str, Any], schema: Mapping[str, Field]) -> None
         TypeError: a value has the wrong type (the message names ``params['key']``).
         ValueError: a value is out of range, NaN/inf, a list is too long, a key is missing or unknown.
     """
+    if not isinstance(params, Mapping):
+        raise TypeError(f"params must be a dict (Corruption.params); got {_got(params)}")
     _check_mapping({k: v for k, v in params.items() if k != "mode"}, schema, "params")
