@@ -16,11 +16,13 @@ range r is lost with probability
 
 ``beta`` the medium's optical depth over the grid (the strength solved for K), ``gamma`` in [1, 2]
 its shape. Which returns hold the small margins is set by their reflectivity: a return's margin rank
-is its intensity rank in the cloud (a randomised probability-integral transform, so ranks are
-uniform), blurred by :data:`SPECKLE` of pulse-to-pulse fading. A return of intensity rank q is lost
+is its intensity rank in the cloud (the probability-integral transform against the cloud's own
+intensity histogram, mid-bin, so ranks are uniform up to ties), blurred by :data:`SPECKLE` of
+pulse-to-pulse fading. A return of intensity rank q is lost
 with ``p_j = clip((T^-1(p(r)) - (1 - SPECKLE) q) / SPECKLE, 0, 1)`` (T the CDF of the blurred rank),
 which averages to exactly p(r) over the ranks. Survivors' intensity is multiplied by
-``exp(-2 alpha R) = exp(-MARGIN_NEPERS * beta * r)``.
+``exp(-2 alpha R) = exp(-MARGIN_NEPERS * beta * r)``. Both are read from tables over range every
+1 cm (:func:`_range_tables`), the same for both forms.
 
 Mask: ``M = p(r)`` on every cell of the grid, occupied or not (a global fault: the medium degrades
 any reading at that range): the probability that a return at the cell's range is lost, so K = 100 *
@@ -34,7 +36,8 @@ lost return at that azimuth. ``point_damage`` is p_j for survivors and 1 for bac
 BEV (2, 256, 256): the emulation of that per-point process. A cell at range r holding ``n(r)``
 returns (:func:`corruptkit.lidar._points.expected_returns`, ``params['returns_10m']``: estimated from
 the cloud in the point form, the HDL-64E's value for a bare BEV) of the cell's mean intensity rank is
-emptied when the same per-cell uniform falls below ``p_cell ** n(r)``; survivors' intensity is
+emptied when the same per-cell uniform falls below ``E[p_cell ** N]``, N geometric with mean n(r)
+(:func:`corruptkit.lidar._points.lose_cells`); survivors' intensity is
 attenuated at the cell centre's range; backscatter cells are the same as in the point form, with a
 drawn weak, low false return.
 """

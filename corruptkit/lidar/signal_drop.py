@@ -4,8 +4,9 @@ Physical fault: an interfering emitter (another LiDAR, a jammer) swamps the rece
 echo is lost with probability ``s`` (the jamming strength) anywhere in the frame, and the receiver
 reports the interferer's pulses instead. Those spurious returns lie on the victim's own rays: a
 foreign pulse train drifts slowly against the victim's, so over a run of consecutive azimuth steps
-the pulses arrive at the same delay and read as one false range, an arc about the sensor (Kim et al.
-2015, "An experimental study on the mutual interference of LiDARs"; Diehm et al. 2018). Each ray
+the pulses arrive at the same delay and read as one false range, an arc about the sensor (Kim,
+Eom & Park, ITNG 2015, "An experiment of mutual interference between automotive LIDAR scanners";
+Diehm et al., SPIE 2018, crosstalk in multi-LiDAR setups). Each ray
 (:data:`RAYS_AZIMUTH` azimuth steps over the BEV's half-plane x :data:`BEAMS` beams) carries a
 spurious return with the range-modulated Bernoulli probability ``peak * (1 - r_arc) * s``
 (:mod:`corruptkit.lidar.bernoulli`, peak 1-3 %), ``r_arc`` the normalised false range of its run,
