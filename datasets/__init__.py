@@ -13,12 +13,33 @@ Submodules load lazily: open3d (synthetic scene, .pcd/.ply) is imported only whe
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
-from corruptkit.datasets.frame import DataError, Frame, Source
+from corruptkit.datasets.frame import DataError, Frame, Source, check_index
 
-__all__ = ["Frame", "Source", "DataError", "load", "load_frame", "open_source", "detect", "KINDS"]
+__all__ = ["Frame", "Source", "DataError", "load", "load_frame", "open_source", "detect", "KINDS", "MAX_PIXELS"]
+
+
+def _max_pixels_from_env(default: int) -> int:
+    text = os.environ.get("CORRUPTKIT_MAX_PIXELS")
+    if text is None:
+        return default
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise ValueError(f"CORRUPTKIT_MAX_PIXELS must be a positive integer (pixels); got {text!r}")
+    return value
+
+
+#: Largest image (height x width, in pixels) a reader decodes: checked from the PNG IHDR / JPEG SOF
+#: header before decoding, so a small file that claims a huge frame (a decompression bomb: 379 kB of
+#: PNG that decodes to 1.2 GB) is a DataError instead. 50 Mpx holds an 8K frame (33 Mpx); set
+#: ``corruptkit.datasets.MAX_PIXELS`` or the environment variable ``CORRUPTKIT_MAX_PIXELS`` to change it.
+MAX_PIXELS: int = _max_pixels_from_env(50_000_000)
 
 #: Source kinds a spec may name.
 KINDS = ("synthetic", "kitti", "nuscenes", "transfuser", "generic")
@@ -109,5 +130,10 @@ def load(path_or_spec: str | Path, **options: Any) -> Source:
 
 
 def load_frame(path_or_spec: str | Path, index: int = 0, **options: Any) -> Frame:
-    """One frame of a source: ``open_source(path_or_spec, **options)[index]`` (the CLI's ``--input``)."""
+    """One frame of a source: ``open_source(path_or_spec, **options)[index]`` (the CLI's ``--input``).
+
+    Raises:
+        TypeError: ``index`` is not an int.
+    """
+    index = check_index(index)
     return open_source(path_or_spec, **options)[index]

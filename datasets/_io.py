@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import cv2
@@ -10,7 +11,8 @@ import numpy as np
 
 from corruptkit.datasets.frame import DataError
 
-__all__ = ["read_image", "image_dims", "reduced_flag", "check_image_size", "read_bin", "read_npy_points", "require_dir", "require_file", "finite_points", "stems"]
+__all__ = ["read_image", "image_dims", "reduced_flag", "check_image_size", "read_bin", "read_npy_points", "require_dir", "require_file",
+           "read_bytes", "read_text", "finite_points", "stems", "max_pixels"]
 
 
 def require_dir(path: str | Path, what: str = "folder") -> Path:
@@ -23,10 +25,35 @@ def require_dir(path: str | Path, what: str = "folder") -> Path:
 
 
 def require_file(path: str | Path, what: str = "file") -> Path:
+    """``path`` as a Path when it is a regular file (a FIFO would block a read, a device never end)."""
     p = Path(path)
     if not p.is_file():
-        raise DataError(p, f"{what} does not exist" if not p.exists() else f"{what} is not a regular file")
+        raise DataError(p, f"{what} does not exist" if not p.exists() else f"{what} is not a regular file (a FIFO, device or folder)")
     return p
+
+
+def read_bytes(path: str | Path, what: str = "file", count: int = -1) -> np.ndarray:
+    """The bytes of a regular file as uint8 (at most ``count`` when >= 0); DataError when unreadable."""
+    p = require_file(path, what)
+    try:
+        return np.fromfile(p, np.uint8, count=count)
+    except OSError as exc:
+        raise DataError(p, f"{what} cannot be read ({exc.strerror or type(exc).__name__})") from None
+
+
+def read_text(path: str | Path, what: str = "file") -> str:
+    """The text of a regular file; DataError when it cannot be read or is not text."""
+    p = require_file(path, what)
+    try:
+        return p.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else type(exc).__name__
+        raise DataError(p, f"unreadable {what} ({why})") from None
+
+
+def max_pixels() -> int:
+    """The pixel cap in force: :data:`corruptkit.datasets.MAX_PIXELS` (set it, or CORRUPTKIT_MAX_PIXELS)."""
+    return int(sys.modules[__package__].MAX_PIXELS)  # the parent package is imported before this module
 
 
 def read_image(path: str | Path, size: tuple[int, int] | None = None) -> np.ndarray:
@@ -39,14 +66,17 @@ def read_image(path: str | Path, size: tuple[int, int] | None = None) -> np.ndar
             (``cv2.IMREAD_REDUCED_COLOR_2/4/8``: a JPEG decodes its DCT at that scale, several times
             faster), then resized: cv2.INTER_AREA when shrinking both axes, else cv2.INTER_LINEAR.
     """
-    p = require_file(path, "image")
-    data = np.fromfile(p, np.uint8)
-    flag = cv2.IMREAD_COLOR
-    if size is not None and data.size:
-        dims = image_dims(data)
-        if dims is not None:
-            flag = reduced_flag(dims, size)
-    bgr = cv2.imdecode(data, flag) if data.size else None
+    p = Path(path)
+    data = read_bytes(p, "image")
+    dims = image_dims(data) if data.size else None
+    if dims is None:
+        raise DataError(p, f"unreadable image ({data.size} bytes; not a valid PNG/JPEG: no PNG IHDR or JPEG frame header)")
+    cap = max_pixels()
+    if dims[0] * dims[1] > cap:
+        raise DataError(p, f"image header claims {dims[0]:,} x {dims[1]:,} = {dims[0] * dims[1]:,} pixels, over the cap of "
+                           f"{cap:,} (corruptkit.datasets.MAX_PIXELS / CORRUPTKIT_MAX_PIXELS); not decoded")
+    flag = cv2.IMREAD_COLOR if size is None else reduced_flag(dims, size)
+    bgr = cv2.imdecode(data, flag)
     if bgr is None:
         raise DataError(p, f"unreadable image ({data.size} bytes; not a valid PNG/JPEG)")
     if size is not None and bgr.shape[:2] != tuple(size):
@@ -81,8 +111,11 @@ def image_dims(data: np.ndarray | bytes) -> tuple[int, int] | None:
     """(H, W) from a PNG or JPEG header without decoding it, or None when the header is not one."""
     b = bytes(data[:8]) if isinstance(data, np.ndarray) else data[:8]
     if b == b"\x89PNG\r\n\x1a\n":
+        if bytes(data[12:16]) != b"IHDR":  # the first chunk of every PNG
+            return None
         head = bytes(data[16:24])
-        return (int.from_bytes(head[4:8], "big"), int.from_bytes(head[0:4], "big")) if len(head) == 8 else None
+        h, w = int.from_bytes(head[4:8], "big"), int.from_bytes(head[0:4], "big")
+        return (h, w) if len(head) == 8 and 0 < h < 2**31 and 0 < w < 2**31 else None
     if b[:2] != b"\xff\xd8":
         return None
     buf = memoryview(data if isinstance(data, bytes) else data.tobytes())
@@ -96,7 +129,8 @@ def image_dims(data: np.ndarray | bytes) -> tuple[int, int] | None:
             continue
         length = int.from_bytes(buf[i + 2 : i + 4], "big")
         if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):  # a start-of-frame segment
-            return int.from_bytes(buf[i + 5 : i + 7], "big"), int.from_bytes(buf[i + 7 : i + 9], "big")
+            h, w = int.from_bytes(buf[i + 5 : i + 7], "big"), int.from_bytes(buf[i + 7 : i + 9], "big")
+            return (h, w) if h and w else None
         i += 2 + length
     return None
 
@@ -114,7 +148,10 @@ def read_bin(path: str | Path, width: int) -> np.ndarray:
             f"size {size} bytes is not a multiple of {row} ({width} float32 per point): truncated file or wrong "
             f"column count (pass columns= to say how many values each point has)",
         )
-    return np.fromfile(p, "<f4").reshape(-1, width)
+    try:
+        return np.fromfile(p, "<f4").reshape(-1, width)
+    except (OSError, ValueError) as exc:  # unreadable, or changed size while being read
+        raise DataError(p, f"point cloud cannot be read ({getattr(exc, 'strerror', None) or str(exc).splitlines()[0]})") from None
 
 
 def read_npy_points(path: str | Path, min_columns: int = 4) -> np.ndarray:

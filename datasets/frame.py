@@ -26,7 +26,7 @@ import numpy as np
 
 from corruptkit.datasets import bev as _bev
 
-__all__ = ["Frame", "Source", "DataError"]
+__all__ = ["Frame", "Source", "DataError", "check_index"]
 
 
 class DataError(ValueError):
@@ -107,6 +107,13 @@ class Frame:
         return f"{self.source}:{self.frame_id} {img}, {pts}, labels [{', '.join(sorted(self.labels))}]"
 
 
+def check_index(index: Any, name: str = "index") -> int:
+    """A frame index as an int: Python and NumPy integers only (no floats, strings, bools, slices)."""
+    if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
+        raise TypeError(f"{name} must be an int; got {type(index).__name__} {index!r}")
+    return int(index)
+
+
 class Source(Sequence[Frame]):
     """Random access to the frames of one recording, in a fixed order: ``len(s)``, ``s[i]``, iteration.
 
@@ -124,9 +131,7 @@ class Source(Sequence[Frame]):
         return len(self.ids)
 
     def __getitem__(self, index: int) -> Frame:  # type: ignore[override]
-        if isinstance(index, slice):
-            raise TypeError(f"{type(self).__name__} indices must be integers; got a slice")
-        i = int(index)
+        i = check_index(index, f"{type(self).__name__} index")
         n = len(self.ids)
         if not -n <= i < n:
             raise IndexError(f"frame index {index} out of range for {self.name} with {n} frames")

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit.datasets._io import check_image_size, finite_points, image_dims, read_bin, read_image, require_dir, stems
+from corruptkit.datasets._io import check_image_size, finite_points, image_dims, read_bin, read_bytes, read_image, read_text, require_dir, stems
 from corruptkit.datasets.frame import DataError, Frame, Source
 
 __all__ = ["KittiSource", "read_calib", "read_labels", "labels_to_boxes", "LIDAR_HEIGHT_M"]
@@ -38,10 +38,7 @@ _CALIB_SHAPES = {"P0": (3, 4), "P1": (3, 4), "P2": (3, 4), "P3": (3, 4), "R0_rec
 def read_calib(path: str | Path) -> dict[str, np.ndarray]:
     """KITTI calib.txt -> {"P2": (3, 4), "R0_rect": (3, 3), "Tr_velo_to_cam": (3, 4), ...} float64."""
     p = Path(path)
-    try:
-        text = p.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(p, f"unreadable calibration file ({exc.__class__.__name__})") from None
+    text = read_text(p, "calibration file")
     out: dict[str, np.ndarray] = {}
     for n, line in enumerate(text.splitlines(), 1):
         if not line.strip():
@@ -59,10 +56,15 @@ def read_calib(path: str | Path) -> dict[str, np.ndarray]:
             if vals.size != shape[0] * shape[1]:
                 raise DataError(p, f"{key} has {vals.size} values, expected {shape[0] * shape[1]}")
             vals = vals.reshape(shape)
+        if not np.isfinite(vals).all():
+            raise DataError(p, f"{key} has NaN/Inf values (line {n})")
         out[key] = vals
     for key in ("P2", "R0_rect", "Tr_velo_to_cam"):
         if key not in out:
             raise DataError(p, f"calibration lacks {key}")
+    for key in ("R0_rect", "Tr_velo_to_cam"):  # the velodyne <-> camera transform must be invertible
+        if not np.isfinite(np.linalg.cond(out[key][:, :3])) or np.linalg.cond(out[key][:, :3]) > 1e12:
+            raise DataError(p, f"{key} is singular (its rotation part cannot be inverted); labels cannot reach the velodyne frame")
     return out
 
 
@@ -70,10 +72,7 @@ def read_labels(path: str | Path) -> list[dict[str, Any]]:
     """KITTI label_2 lines -> dicts with type, truncated, occluded, alpha, bbox, dimensions (h, w, l),
     location (x, y, z camera frame, bottom centre), rotation_y."""
     p = Path(path)
-    try:
-        lines = p.read_text().splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(p, f"unreadable label file ({exc.__class__.__name__})") from None
+    lines = read_text(p, "label file").splitlines()
     objs = []
     for n, line in enumerate(lines, 1):
         f = line.split()
@@ -160,7 +159,7 @@ class KittiSource(Source):
         if cal.exists():
             calib.update(read_calib(cal))
         if image is not None and self.image_size is not None:
-            _rescale_projections(calib, image_dims(np.fromfile(img, np.uint8, count=64 * 1024)), self.image_size)
+            _rescale_projections(calib, image_dims(read_bytes(img, "image", count=64 * 1024)), self.image_size)
         labels: dict[str, Any] = {}
         if lab.exists():
             if not cal.exists():

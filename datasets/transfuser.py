@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit.datasets._io import check_image_size, finite_points, read_image, read_npy_points, require_dir, stems
+from corruptkit.datasets._io import check_image_size, finite_points, read_image, read_npy_points, read_text, require_dir, stems
 from corruptkit.datasets.frame import DataError, Frame, Source
 
 __all__ = ["TransfuserSource", "LIDAR_HEIGHT_M", "LIDAR_YAW_DEG", "N_WAYPOINTS", "to_ego"]
@@ -117,8 +117,8 @@ class TransfuserSource(Source):
 
 def _measurement(path: Path) -> dict[str, Any]:
     try:
-        m = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        m = json.loads(read_text(path, "measurements JSON"))
+    except json.JSONDecodeError as exc:
         raise DataError(path, f"unreadable measurements JSON ({str(exc).splitlines()[0]})") from None
     if not isinstance(m, dict):
         raise DataError(path, f"measurements must be a JSON object; got {type(m).__name__}")

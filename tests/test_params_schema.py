@@ -75,7 +75,7 @@ def _targets(mode: str) -> list[float | None]:
 def test_drawn_params_pass_their_schema(mode):
     schema = _schema(mode)
     checked = 0
-    for form, x in _inputs(mode):
+    for _form, x in _inputs(mode):
         for K in _targets(mode):
             for seed in (0, 1, 2):
                 try:
@@ -217,7 +217,7 @@ def test_tampered_params_fail_naming_the_param(mode):
         params = ck.corrupt(x, mode, seed=0).params
         n = 0
         for what, path, tampered in _tamperings(params, schema):
-            _fails_well(lambda t=tampered: ck.replay(x, t), path, f"{mode} on {form}: {what}")
+            _fails_well(lambda t=tampered, x=x: ck.replay(x, t), path, f"{mode} on {form}: {what}")
             n += 1
         assert n >= 10
 
