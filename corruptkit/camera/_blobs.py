@@ -112,13 +112,13 @@ class Lattice:
 def blob_fields(peak_max: float = 1.0, **extra: Field) -> dict[str, Field]:
     """The params schema of one blob record (see :func:`draw_blobs`), plus mode-specific ``extra`` keys.
 
-    Centres may lie up to one frame outside it (off-frame light sources); semi-axes are at most two
+    Centres may lie up to one frame outside it (off-frame light sources); semi-axes are 0.1 % to two
     frame diagonals at scale 1."""
     return {
         "x": Num(-1.0, 2.0),
         "y": Num(-1.0, 2.0),
-        "a": Num(1e-6, 2.0),
-        "b": Num(1e-6, 2.0),
+        "a": Num(1e-3, 2.0),
+        "b": Num(1e-3, 2.0),
         "angle": Num(-2.0 * math.pi, 2.0 * math.pi),
         "peak": Num(0.0, peak_max),
         **extra,
@@ -321,7 +321,7 @@ def value_noise(out_shape: tuple[int, int], H: int, W: int, cell: float, seed: i
     norm = 0.0
     rng = seed if isinstance(seed, np.random.Generator) else make_rng(int(seed))
     for k in range(octaves):
-        c = cell / 2**k
+        c = max(2.0, cell / 2**k)  # (a grid finer than 2 px adds nothing a frame can show, and bounds the memory)
         ny, nx = max(2, math.ceil(H / c) + 1), max(2, math.ceil(W / c) + 1)
         grid = rng.uniform(-1.0, 1.0, (ny, nx)).astype(np.float32)
         amp = 0.5**k

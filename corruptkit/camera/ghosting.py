@@ -263,7 +263,7 @@ class Ghosting(Mode):
         "ghosts": Records({"angle": Num(-2.0 * math.pi, 2.0 * math.pi), "magnitude": Num(0.0, 1.0), "opacity": Num(0.0, 1.0)}, max_len=N_GHOSTS[1]),
         "surfaces": Records(
             {
-                "magnification": Num(-4.0, 4.0),
+                "magnification": Num(-4.0, -0.05),  # an inverted image of the sources (never 0)
                 "defocus": Num(0.0, 0.1),
                 "blades": Int(0, 12),
                 "rotation": Num(-2.0 * math.pi, 2.0 * math.pi),

@@ -164,19 +164,19 @@ class LocalExposurePulse(Mode):
             {
                 "x": Num(-1.0, 2.0),
                 "y": Num(-1.0, 2.0),
-                "a": Num(1e-6, 2.0),
+                "a": Num(1e-3, 2.0),
                 "peak": Num(0.0, 100.0),
                 "tail": Num(0.0, 10.0),
                 "streak_angle": Num(-2.0 * math.pi, 2.0 * math.pi),
-                "streak_length": Num(0.0, 20.0),
-                "streak_width": Num(1e-6, 20.0),
+                "streak_length": Num(0.01, 20.0),
+                "streak_width": Num(0.01, 20.0),
                 "streak_peak": Num(0.0, 10.0),
             },
             min_len=1,
             max_len=N_SPOTS[1],
         ),
         "scale": Num(0.0, SCALE_MAX),
-        "tint": Seq(Num(0.0, 1.0), 3, 3),
+        "tint": Seq(Num(0.01, 1.0), 3, 3),
         "source": Choice("highlight", "off-frame"),
     }
 

@@ -113,6 +113,8 @@ def _scatter_blur(linear: np.ndarray, sigma: float) -> np.ndarray:
     """(h, w, 3), the dtype of ``linear``: the box blurred by a Gaussian of ``sigma`` px (computed at
     reduced size)."""
     h, w = linear.shape[:2]
+    if sigma <= 0:
+        return linear.copy()
     f = max(1, min(int(sigma // 2), h, w))
     if f > 1:
         # an exact integer reduction (the fast INTER_AREA path); the last h mod f rows and w mod f
