@@ -70,7 +70,11 @@ SENSOR_HEIGHT = 1.73
 #: range (:func:`corruptkit.lidar._points.expected_returns`, from the sensor's ``returns_10m``),
 #: capped here: beyond 3 a cell hardly ever empties. On the ray-cast synthetic scene this cap matches
 #: the jittered points' occupancy growth (1.20 / 1.20, 1.39 / 1.37 at K = 20, 40) and lost cells
-#: (0.098 / 0.097 at K = 40) best (2 under-spreads, 4 over-spreads).
+#: (0.098 / 0.097 at K = 40) best (2 under-spreads, 4 over-spreads). A geometric N with mean n(r)
+#: (range_dropout's law) matches the real scans' lost cells better (KITTI 0.060 against the points'
+#: 0.077; round(n(r)): 0.029) but under-spreads on every frame (occupancy growth at K = 60: KITTI
+#: 1.21, nuScenes 1.32, synthetic 1.27 against the points' 1.27, 1.45, 1.51; round(n(r)): 1.33,
+#: 1.44, 1.43), so the rounded mean stays.
 N_SUB_MAX = 3
 def noise_level(r: np.ndarray) -> np.ndarray:
     """g(r) = min(1, (S0 + S1 R) / (S0 + S1 R_MAX)) of a normalised planar range ``r``, float32."""

@@ -143,14 +143,15 @@ def test_bev_cells_stand_for_their_expected_returns():
         x[:, r, c] = (0.5, 0.3)
     px, py, pz, occ = fn._bev_returns(x, 4.0)
     used = px > -1000  # unused slots lie far behind the sensor
-    pz = np.repeat(pz, used.sum(1))
-    px, py = px[used] / 8, py[used] / 8  # cells -> metres
-    rows, cols, _ = cell_index(np.stack([px, py], 1))
+    n = used.sum(1)
+    assert np.array_equal(used, np.arange(3)[None, :] < n[:, None]), "the first n slots are used"
+    pz = np.repeat(pz, n)
+    rows, cols, _ = cell_index(np.stack([px[used] / 8, py[used] / 8], 1))  # cells -> metres
     for r, c in cells:
-        n = int(((rows == r) & (cols == c)).sum())
+        k = int(((rows == r) & (cols == c)).sum())
         expect = min(fn.N_SUB_MAX, round(float(_points.expected_returns(grid().r[r, c], 4.0))))
-        assert n == expect, (r, c, n, expect)
-    assert np.allclose(pz, 0.5 - fn.SENSOR_HEIGHT) and np.array_equal(np.repeat(occ, used.sum(1)), rows * 256 + cols)
+        assert k == expect, (r, c, k, expect)
+    assert np.allclose(pz, 0.5 - fn.SENSOR_HEIGHT) and np.array_equal(np.repeat(occ, n), rows * 256 + cols)
     p = ck.corrupt(point_cloud(0, 5000), "lidar/feature_noise", K=30.0, seed=0, ground_z=-1.73).params
     b = ck.corrupt(x, "lidar/feature_noise", K=30.0, seed=0).params
     assert b["returns_10m"] == _points.RETURNS_10M and p["returns_10m"] != b["returns_10m"]
