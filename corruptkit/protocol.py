@@ -38,7 +38,7 @@ from corruptkit.core import replay as mode_replay
 from corruptkit.curriculum import CLEAN, clean_corruption
 from corruptkit.errors import SeverityError
 from corruptkit.registry import get_mode, validator
-from corruptkit.rng import make_rng, sample_rng
+from corruptkit.rng import HELDOUT_K_CODE, POOL_ROOT, SPLIT_CODES, make_rng, sample_rng
 from corruptkit.severity import check_K, severity_of
 
 __all__ = [
@@ -57,9 +57,7 @@ __all__ = [
 ]
 
 SPLITS: tuple[str, ...] = ("train", "eval")
-_SPLIT_CODES = {"train": 0, "eval": 1}
-#: First SeedSequence entropy word of every pool ("ckpool" in ASCII), so pools never alias other streams.
-POOL_ROOT = 0x636B706F6F6C
+_SPLIT_CODES = SPLIT_CODES  # stream keys: corruptkit.rng (POOL_ROOT is the first word of every pool)
 _SPLIT_BIT = 62
 _LOW_BITS = (1 << _SPLIT_BIT) - 1
 
@@ -420,7 +418,7 @@ class HeldoutProtocol:
             lo, hi = self.generic_K
             K = lo + u * (hi - lo)
         elif self.K_policy == "beyond":
-            K = heldout_K(mode, policy="beyond", rng=make_rng([seed, index, 7]))
+            K = heldout_K(mode, policy="beyond", rng=make_rng([seed, index, HELDOUT_K_CODE]))
         else:
             K = heldout_K(mode)
         return mode, K, mode_seed

@@ -13,7 +13,7 @@ import functools
 import numpy as np
 
 from corruptkit.datasets._mesh import Material, Mesh, MeshBuilder
-from corruptkit.rng import sample_rng
+from corruptkit.rng import SCENE_LAYOUT_INDEX, sample_rng
 
 __all__ = ["Layout", "Agent", "layout", "CAM_CLASSES", "BEV_CLASSES", "ROAD_S"]
 
@@ -276,7 +276,7 @@ def agent_mesh(lay: Layout, t: float) -> Mesh:
 @functools.lru_cache(maxsize=8)
 def layout(seed: int) -> Layout:
     """The street of ``seed`` (cached: the static mesh is built once per seed)."""
-    rng = sample_rng(int(seed), 0, "scene")
+    rng = sample_rng(int(seed), SCENE_LAYOUT_INDEX, "scene")
     kappa = 0.0 if rng.uniform() < 0.4 else float(rng.uniform(-1 / 220, 1 / 220))
     lanes = int(rng.integers(1, 3))
     lane_w = float(rng.uniform(3.1, 3.6))

@@ -41,7 +41,7 @@ from corruptkit.datasets import bev as _bev
 from corruptkit.datasets._layout import BEV_CLASSES, CAM_CLASSES, ROAD_S, Layout, agent_mesh, layout
 from corruptkit.datasets._mesh import Mesh
 from corruptkit.datasets.frame import Frame, Source
-from corruptkit.rng import sample_rng
+from corruptkit.rng import SCENE_FRAME_OFFSET, sample_rng
 
 __all__ = ["render", "route", "default_frame", "SyntheticSource", "CAM_CLASSES", "BEV_CLASSES", "LIDAR_HEIGHT_M",
            "CAMERA_OFFSET", "WAYPOINT_DT_S", "GOAL_AHEAD_M"]
@@ -251,7 +251,7 @@ def render(seed: int, *, frame: int = 0, step_m: float = 2.0, camera_size: tuple
     near = [a for a in lay.agents if abs(a.s - s_ego) < _AGENT_RANGE_M]
     mesh = Mesh.concat([lay.static, _agents_near(lay, near, t)])
     scene = _build_scene(mesh)
-    rng = sample_rng(int(seed), 1 + int(frame), "scene")
+    rng = sample_rng(int(seed), SCENE_FRAME_OFFSET + int(frame), "scene")
 
     # camera: one cast for the image, one towards the sun for shadows
     cdirs, K = _camera_dirs(h, w, float(hfov_deg))

@@ -55,10 +55,24 @@ def test_registration_takes_everything_from_the_catalog(qualified):
     assert "inputs" in row.to_dict() and isinstance(row.to_dict()["inputs"], list)
 
 
-def test_which_inputs_each_mode_accepts():
-    accepts = {s.qualified: s.inputs for s in ck.catalog()}
-    assert all(v == ("image",) for q, v in accepts.items() if q.startswith("camera/"))
-    assert all(v == ("bev", "points") for q, v in accepts.items() if q.startswith("lidar/")), "all five LiDAR modes take clouds"
+@pytest.mark.parametrize("qualified", [q for q in MODE_IDS if q.startswith("lidar/")])
+def test_the_catalog_inputs_are_what_the_mode_does(qualified):
+    """A LiDAR mode listed with "points" corrupts a cloud; one without refuses it with a ValueError."""
+    from _frames import point_cloud
+
+    row = catalog_module.spec(qualified)
+    assert "bev" in row.inputs
+    pts = point_cloud(0, 3000)
+    if "points" in row.inputs:
+        r = ck.corrupt(pts, qualified, seed=0)
+        assert r.data.ndim == 2 and r.data.shape[1] == 4
+    else:
+        with pytest.raises(ValueError):
+            ck.corrupt(pts, qualified, seed=0)
+
+
+def test_camera_modes_take_images_only():
+    assert all(s.inputs == ("image",) for s in ck.catalog("camera"))
 
 
 def test_input_form():

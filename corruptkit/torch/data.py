@@ -29,7 +29,7 @@ import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
 import corruptkit as ck
-from corruptkit.rng import make_rng
+from corruptkit.rng import ROW_ORDER_CODE, SHARD_ORDER_CODE, make_rng
 
 __all__ = ["CLEAN_ID", "MODE_NAMES", "OnlineCorruption", "SharedEpoch", "ShardDataset", "collate", "mode_id", "reader_slot"]
 
@@ -196,7 +196,7 @@ class ShardDataset(IterableDataset):
         n = len(self.reader.row_groups)
         if not self.shuffle:
             return list(range(n))
-        rng = make_rng([self.seed, epoch, 0])
+        rng = make_rng([self.seed, epoch, SHARD_ORDER_CODE])
         return rng.permutation(n).tolist()
 
     def assigned_row_groups(self, epoch: int | None = None) -> list[int]:
@@ -211,7 +211,7 @@ class ShardDataset(IterableDataset):
             rows = self.reader.read_row_group(g)
             order = range(len(rows))
             if self.shuffle:
-                order = make_rng([self.seed, epoch, 1, g]).permutation(len(rows)).tolist()
+                order = make_rng([self.seed, epoch, ROW_ORDER_CODE, g]).permutation(len(rows)).tolist()
             for i in order:
                 if self.modality is not None and rows[i].get("modality") != self.modality:
                     continue

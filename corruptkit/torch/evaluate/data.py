@@ -20,16 +20,17 @@ import numpy as np
 import torch
 
 import corruptkit as ck
-from corruptkit.rng import make_rng
+from corruptkit.rng import EVAL_CODE, EVAL_GENERIC_OFFSET, EVAL_MODALITY_CODES, EVAL_SCHEME_CODES, make_rng
 from corruptkit.torch.config import VGSAFConfig
 from corruptkit.torch.train.data import scene_item
 from corruptkit.torch.train.settings import scene_seeds
 
 __all__ = ["EvalScenes", "RouteViews", "View", "tertile"]
 
-_EVAL_CODE = 77  # SeedSequence purpose code of evaluation draws
-_SCHEME_CODES = {"uniform": 1, "elliptical": 2}
-_MODALITY_CODES = {"camera": 1, "lidar": 2}
+# stream keys of evaluation draws: corruptkit.rng
+_EVAL_CODE = EVAL_CODE
+_SCHEME_CODES = EVAL_SCHEME_CODES
+_MODALITY_CODES = EVAL_MODALITY_CODES
 
 
 def tertile(spec: Any) -> tuple[float, float]:
@@ -124,7 +125,7 @@ class RouteViews:
             if K is None:
                 raise ValueError(f"the generic scheme {mode!r} needs a target K")
             self.mode = GENERIC_MODES[_SCHEME_CODES[mode] - 1]
-            self.codes: tuple[int, ...] = (100 + _MODALITY_CODES[modality], _SCHEME_CODES[mode], int(round(K * 100)))
+            self.codes: tuple[int, ...] = (EVAL_GENERIC_OFFSET + _MODALITY_CODES[modality], _SCHEME_CODES[mode], int(round(K * 100)))
             self.spec = None
         else:
             self.spec = ck.get_mode(mode).spec

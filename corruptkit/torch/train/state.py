@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from corruptkit.fileio import atomic_write, png_bytes
-from corruptkit.rng import make_rng
+from corruptkit.rng import TRAIN_PURPOSE_CODES, make_rng
 
 __all__ = [
     "CHECKPOINT",
@@ -47,8 +47,8 @@ METRICS = "metrics.jsonl"
 
 T = TypeVar("T")
 
-# Stable codes that enter the SeedSequence entropy of each purpose, so no two streams coincide.
-_PURPOSE = {"init": 11, "order": 12, "corrupt": 13, "split": 14, "flags": 15, "eval": 16}
+# Stable codes that enter the SeedSequence entropy of each purpose (corruptkit.rng's stream keys).
+_PURPOSE = TRAIN_PURPOSE_CODES
 
 
 def epoch_seed(seed: int, epoch: int, purpose: str, *extra: int) -> int:
