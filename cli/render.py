@@ -41,8 +41,8 @@ def _input_for(frame: Any, modality: str, source: str) -> np.ndarray:
     return frame.bev()[0]
 
 
-def _points_variant(mode_cls: type) -> bool:
-    return bool(getattr(mode_cls, "accepts_points", False))
+def _points_variant(mode_cls: Any) -> bool:
+    return "points" in mode_cls.spec.inputs  # the catalog's inputs
 
 
 def _pictures(x: np.ndarray, r: Any) -> dict[str, np.ndarray]:

@@ -165,7 +165,7 @@ def _ground_kw(cls: Any, x: np.ndarray, ground_z: float | None) -> dict[str, Any
     """``{"ground_z": ...}`` for a point mode's sampler, ``{}`` when none was given."""
     if ground_z is None:
         return {}
-    if not ("points" in getattr(cls, "inputs", ()) and is_points(x)):
+    if not ("points" in cls.spec.inputs and is_points(x)):
         raise ValueError(f"ground_z applies to point clouds given to a LiDAR point mode; got it for {cls.qualified} on {x.dtype} {x.shape}")
     if isinstance(ground_z, bool) or not isinstance(ground_z, (int, float, np.integer, np.floating)) or not np.isfinite(ground_z):
         raise TypeError(f"ground_z must be a finite number (z of the ground in the sensor frame, e.g. -1.73); got {ground_z!r}")

@@ -137,8 +137,7 @@ def resolve_modes(names: list[str] | tuple[str, ...] | None) -> tuple[tuple[str,
 
 def _has_point_form(cls: type) -> bool:
     """Whether a LiDAR mode corrupts point clouds (the catalog's ``inputs``)."""
-    inputs = getattr(getattr(cls, "spec", None), "inputs", ())
-    return "points" in inputs if inputs else bool(getattr(cls, "accepts_points", False))
+    return "points" in cls.spec.inputs  # type: ignore[attr-defined]
 
 
 def _mode_code(qualified: str) -> int:

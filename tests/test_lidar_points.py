@@ -14,7 +14,11 @@ from corruptkit.lidar import _points
 
 from _frames import REAL, point_cloud
 
-POINT_MODES = ["lidar/signal_drop", "lidar/range_dropout", "lidar/frustum_occlusion", "lidar/local_speckle"]
+#: Modes whose point form perturbs the values of the returns it keeps instead of only dropping or
+#: adding returns: the drop/inject contract below does not describe them (tests/modes/ covers them).
+VALUE_MODES = {"lidar/feature_noise"}
+#: The LiDAR modes with a point form (the catalog's inputs) that drop or add returns.
+POINT_MODES = [s.qualified for s in ck.catalog("lidar") if "points" in s.inputs and s.qualified not in VALUE_MODES]
 
 
 @functools.cache
