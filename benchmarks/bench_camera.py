@@ -3,7 +3,8 @@
 Run: ``.venv/bin/python benchmarks/bench_camera.py [--runs 3] [--budget-s 0.4] [--sizes 160x704 ...]
 [--modes ...] [--json PATH]``.
 
-What is timed: a full ``ck.corrupt`` call with a target K (input checks, the parameter draw, the
+What is timed (process CPU time by default, which a loaded machine inflates far less than wall time;
+``--clock wall`` for elapsed time): a full ``ck.corrupt`` call with a target K (input checks, the parameter draw, the
 severity solve, the kernel, the mask and K), against the albumentations counterpart on the same
 frame (``p=1``, default arguments). The two run interleaved, call by call (their order alternating),
 so both see the same machine load; each run gives the median of each side and their ratio, and the
@@ -129,6 +130,17 @@ def counterparts(A: Any, mode: str, Ks: list[float], width: int) -> list[tuple[s
     return [(name, run(t)) for name, t in table.get(mode, [])]
 
 
+#: The clock of every timing: process CPU time (what a single-threaded call costs, robust to the
+#: machine's load) or wall time (``--clock wall``, what it takes on an idle machine).
+CLOCK: dict[str, Callable[[], float]] = {"cpu": time.process_time, "wall": time.perf_counter}
+_clock = CLOCK["cpu"]
+
+
+def set_clock(name: str) -> None:
+    global _clock
+    _clock = CLOCK[name]
+
+
 def side_by_side(fa: Callable[[int], Any], fb: Callable[[int], Any] | None, budget_s: float) -> tuple[float, float | None]:
     """Median seconds of ``fa`` and ``fb``, called alternately (order swapped every call)."""
     fa(0)
@@ -139,6 +151,7 @@ def side_by_side(fa: Callable[[int], Any], fb: Callable[[int], Any] | None, budg
     if fb is not None:
         fb(1)
     n = int(min(200, max(9, budget_s / max(time.perf_counter() - t0, 1e-6))))
+    clock = _clock
     ta: list[float] = []
     tb: list[float] = []
     for i in range(n):
@@ -146,9 +159,9 @@ def side_by_side(fa: Callable[[int], Any], fb: Callable[[int], Any] | None, budg
         for f, ts in order:
             if f is None:
                 continue
-            t = time.perf_counter()
+            t = clock()
             f(i)
-            ts.append(time.perf_counter() - t)
+            ts.append(clock() - t)
     return statistics.median(ta), (statistics.median(tb) if tb else None)
 
 
@@ -232,8 +245,11 @@ def main() -> int:
     parser.add_argument("--budget-s", type=float, default=0.4, help="seconds of calls per side and run (default 0.4)")
     parser.add_argument("--sizes", nargs="*", default=None, help="HxW sizes (default 160x704 375x1242 900x1600)")
     parser.add_argument("--modes", nargs="*", default=None, help="only these camera modes (bare or qualified names)")
+    parser.add_argument("--clock", choices=sorted(CLOCK), default="cpu",
+                        help="cpu: process CPU time, robust to a loaded machine (default); wall: elapsed time")
     parser.add_argument("--json", dest="json_path", default=None, help="write the numbers to this JSON file")
     args = parser.parse_args()
+    set_clock(args.clock)
     load_at_start = os.getloadavg()[0]
     cv2.setNumThreads(1)
     sizes = [tuple(int(v) for v in s.lower().split("x")) for s in args.sizes] if args.sizes else list(SIZES)
@@ -245,7 +261,7 @@ def main() -> int:
         import albumentations as A
     except ImportError:
         A = None
-    print(f"Camera modes, one thread, {args.runs} interleaved runs: median (min-max across runs).\n")
+    print(f"Camera modes, one thread, {args.clock} time, {args.runs} interleaved runs: median (min-max across runs).\n")
     print("| size | mode | case | ours, ms | albumentations counterpart | theirs, ms | ours / theirs | <= 0.5x? |")
     print("|---|---|---|---:|---|---:|---:|---|")
     rows = measure(sizes, modes, args.runs, args.budget_s, A)
@@ -263,7 +279,7 @@ def main() -> int:
         print("\n(albumentations is not installed: no side-by-side figures; pip install 'corruptkit[bench]')")
     print("\ntargets: " + ("met" if not missed else "missed: " + "; ".join(missed)))
     if args.json_path:
-        meta: dict[str, Any] = {"threads": 1, "runs": args.runs, "budget_s": args.budget_s, "cv2": cv2.__version__,
+        meta: dict[str, Any] = {"threads": 1, "clock": args.clock, "runs": args.runs, "budget_s": args.budget_s, "cv2": cv2.__version__,
                                 "numpy": np.__version__, "cpus": os.cpu_count(), "loadavg_1min_at_start": load_at_start,
                                 "loadavg_1min_at_end": os.getloadavg()[0],
                                 "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE")}

@@ -12,7 +12,7 @@ LiDAR: the real KITTI scan subsampled or repeated to 30k, 60k, 120k and 240k poi
 mode at the middle of its training range with the source's ground_z, beside ``encode_bev`` of the
 same cloud (the floor any point mode that hands back a BEV pays) and a plain copy of the cloud.
 
-One thread; medians of the calls in one run per size (a scaling fit, not a headline figure; the
+One thread, process CPU time by default (``--clock wall`` for elapsed time); medians of the calls in one run per size (a scaling fit, not a headline figure; the
 headline comparisons are in bench_camera.py and bench_lidar.py).
 """
 
@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 import corruptkit as ck  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
-from bench_camera import counterparts, side_by_side  # noqa: E402
+from bench_camera import CLOCK, counterparts, set_clock, side_by_side  # noqa: E402
 
 REAL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real"
 CAMERA_SIZES = ((80, 352), (160, 704), (375, 1242), (900, 1600))
@@ -158,16 +158,18 @@ def _lidar_line(r: dict[str, Any]) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--budget-s", type=float, default=0.25, help="seconds of calls per side and size (default 0.25)")
+    ap.add_argument("--clock", choices=sorted(CLOCK), default="cpu", help="cpu (default) or wall time")
     ap.add_argument("--json", dest="json_path", default=None, help="write the numbers to this JSON file")
     ap.add_argument("--skip-camera", action="store_true")
     ap.add_argument("--skip-lidar", action="store_true")
     args = ap.parse_args()
     cv2.setNumThreads(1)
+    set_clock(args.clock)
     try:
         import albumentations as A
     except ImportError:
         A = None
-    res: dict[str, Any] = {"meta": {"threads": 1, "budget_s": args.budget_s, "numpy": np.__version__, "cv2": cv2.__version__,
+    res: dict[str, Any] = {"meta": {"threads": 1, "clock": args.clock, "budget_s": args.budget_s, "numpy": np.__version__, "cv2": cv2.__version__,
                                     "loadavg_1min_at_start": os.getloadavg()[0], "albumentations": getattr(A, "__version__", None)}}
     if not args.skip_camera:
         sizes = " / ".join(f"{h}x{w}" for h, w in CAMERA_SIZES)

@@ -27,7 +27,7 @@ def _s(d: dict[str, float], digits: int = 2) -> str:
 
 def camera(res: dict[str, Any]) -> list[str]:
     meta = res["meta"]
-    out = [f"Camera modes against albumentations {meta.get('albumentations', '?')}, one thread, {meta['runs']} interleaved "
+    out = [f"Camera modes against albumentations {meta.get('albumentations', '?')}, one thread, {meta.get('clock', 'wall')} time, {meta['runs']} interleaved "
            f"runs: median (min-max across runs); load average {meta.get('loadavg_1min_at_start', float('nan')):.1f} at start, "
            f"{meta.get('loadavg_1min_at_end', float('nan')):.1f} at end.", "",
            "| size | mode | case | ours (ms) | albumentations counterpart | theirs (ms) | ours / theirs | <= 0.5x |",
@@ -56,8 +56,8 @@ def camera(res: dict[str, Any]) -> list[str]:
 def scaling(res: dict[str, Any]) -> list[str]:
     out: list[str] = []
     if "camera" in res:
-        out += ["Cost against pixels (80 x 352, 160 x 704, 375 x 1242, 900 x 1600; exponent = slope of log time on log "
-                "pixels, 1 = linear):", "",
+        out += [f"Cost against pixels ({res['meta'].get('clock', 'wall')} time; 80 x 352, 160 x 704, 375 x 1242, 900 x 1600; "
+                "exponent = slope of log time on log pixels, 1 = linear):", "",
                 "| camera mode | ours (ms) | exponent | albumentations peer | peer (ms) | peer exponent |", "|---|---:|---:|---|---:|---:|"]
         for r in res["camera"]:
             ours = " / ".join(f"{v:.2f}" for v in r["ours_ms"])
