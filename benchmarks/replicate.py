@@ -88,6 +88,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="heatmap logits' supervision of the main runs (default none: the labelled departure; literal = the paper's focal / V)")
     p.add_argument("--heatmap-het-reduction", choices=("mean", "num_pos"), default="mean", help="heatmap L_het reduction of the main runs (default mean)")
     p.add_argument("--no-side-runs", action="store_true", help="skip the literal, anchored and camera-diagnosis side runs")
+    p.add_argument("--skip", action="append", default=[], metavar="TASK_ID", help="leave this task (and what depends on it) out of the plan; repeatable")
     p.add_argument("--report-only", action="store_true", help="rebuild replication.json and report.md from DIR/tasks")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     args = p.parse_args(argv)
@@ -372,6 +373,18 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     tasks = plan(args, out)
+    if args.skip:
+        unknown = set(args.skip) - {t.id for t in tasks}
+        if unknown:
+            raise SystemExit(f"--skip: no such task {sorted(unknown)}; the plan has {sorted(t.id for t in tasks)}")
+        dropped = set(args.skip)
+        while True:  # and everything that depends on a dropped task
+            more = {t.id for t in tasks if t.id not in dropped and dropped & set(t.deps)}
+            if not more:
+                break
+            dropped |= more
+        tasks = [t for t in tasks if t.id not in dropped]
+        log(f"skipping {sorted(dropped)}")
     if args.report_only:
         done = {t.id: json.loads((out / "tasks" / f"{t.id}.json").read_text())["result"] for t in tasks if (out / "tasks" / f"{t.id}.json").exists()}
     else:
