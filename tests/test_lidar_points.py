@@ -121,6 +121,24 @@ def test_encode_cells_is_encode_bev():
         assert bev.tobytes() == bev2.tobytes() and np.array_equal(occ, occ2)
 
 
+def test_cells_of_bins_edges_as_the_encoder():
+    # the grid's edges (x = 0 and 32 m, y = +-16 m), signed zeros, values just inside and outside,
+    # tiny negatives: cells_of's one-test bounds check (bit patterns) against encode_bev's binning
+    edge = np.float32([0.0, -0.0, 1e-30, -1e-30, 1e-45, -1e-45, 31.999998, 32.0, 32.000004, 16.0, -16.0,
+                       15.999999, -15.999999, 16.000002, -16.000002, 5.5, -3.0, 0.125, -0.125])
+    x, y = np.meshgrid(edge, edge, indexing="ij")
+    pts = np.stack([x.ravel(), y.ravel(), np.full(x.size, -1.0), np.full(x.size, 0.5)], 1).astype(np.float32)
+    pts = np.concatenate([pts, point_cloud(2, 3000)])
+    cells = _points.cells_of(pts)
+    from corruptkit.datasets.bev import cell_index
+
+    rows, cols, valid = cell_index(pts)
+    assert np.array_equal(cells.inside, valid)
+    assert np.array_equal(cells.flat, (rows * 256 + cols)[valid])
+    same = _points.cells_of(pts, _points.columns(pts))  # from the contiguous columns: the same cells
+    assert np.array_equal(same.ins, cells.ins) and np.array_equal(same.flat, cells.flat)
+
+
 def test_keep_points_couples_cells_to_one_uniform():
     rng = np.random.default_rng(0)
     rows = rng.integers(0, 2001, 50_000).astype(np.intp)  # ~25 returns a cell, some outside

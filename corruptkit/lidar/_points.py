@@ -26,6 +26,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
+import cv2
 import numpy as np
 
 from corruptkit._kernels import scratch
@@ -41,6 +42,7 @@ __all__ = [
     "checked_points",
     "Cells",
     "cells_of",
+    "columns",
     "cell_rows",
     "encode_cells",
     "expected_returns",
@@ -66,18 +68,20 @@ RETURNS_10M_RANGE = (0.5, 64.0)
 #: KITTI scan the fit moves by 0.5 mm against the full cloud).
 _GROUND_SAMPLE = 2048
 _ONE_BITS = int(np.float32(1.0).view(np.uint32))
+_GRID_BITS = np.uint32(np.float32(GRID_SIZE).view(np.uint32))
 
 
-def checked_points(points: np.ndarray) -> np.ndarray:
+def checked_points(points: np.ndarray, cols: np.ndarray | None = None) -> np.ndarray:
     """The cloud, checked for what the encoder needs beyond :func:`corruptkit.inputs.check_lidar`
-    (which ``corrupt`` and ``replay`` have already run): intensity in [0, 1].
+    (which ``corrupt`` and ``replay`` have already run): intensity in [0, 1]. ``cols``: its
+    :func:`columns`, where the mode has them.
 
     Raises:
         ValueError: intensity (column 3) outside [0, 1], e.g. nuScenes' raw 0-255.
     """
     # One pass instead of min and max: a finite float32 lies in [+0, 1] iff its bit pattern is at
     # most 1.0's (negative values have the sign bit set); -0.0 takes the slow path, which accepts it.
-    if int(points[:, 3].view(np.uint32).max()) > _ONE_BITS:
+    if int((points[:, 3] if cols is None else cols[3]).view(np.uint32).max()) > _ONE_BITS:
         check_points(points, name="lidar")  # raises its one-line message with the fix
     return points
 
@@ -131,20 +135,30 @@ class Cells(NamedTuple):
         return rows
 
 
-def cells_of(points: np.ndarray) -> Cells:
+def columns(points: np.ndarray) -> np.ndarray:
+    """The cloud's columns, contiguous: float32 (C, N) (``cols[0]`` is x ...), one blocked transpose
+    (cv2.transpose). Each ufunc pass over a strided column of an (N, C) cloud reads the whole cloud
+    and runs unvectorised; a mode that reads several columns reads them from here instead."""
+    return cv2.transpose(points)
+
+
+def cells_of(points: np.ndarray, cols: np.ndarray | None = None) -> Cells:
     """The BEV cells of a cloud's points (:class:`Cells`), with the encoder's arithmetic
     (:func:`corruptkit.datasets.bev.encode_bev`: row = 255 - floor(8 x), col = floor(128 - 8 y), exact
     in float32), computed once per call so a mode can both decide per cell and encode its result
-    (:func:`finish`) without binning the cloud twice."""
+    (:func:`finish`) without binning the cloud twice. ``cols``: the cloud's :func:`columns` where the
+    mode has them (the same values, read contiguously)."""
     n = points.shape[0]
-    v = np.multiply(points[:, 0], np.float32(PX_PER_M), out=scratch("points.v", (n,), np.float32))
-    u = np.multiply(points[:, 1], np.float32(-PX_PER_M), out=scratch("points.u", (n,), np.float32))
-    u += np.float32(GRID_SIZE // 2)
-    inside = np.greater_equal(v, 0)
-    test = scratch("points.test", (n,), np.bool_)
-    inside &= np.less(v, GRID_SIZE, out=test)
-    inside &= np.greater_equal(u, 0, out=test)
-    inside &= np.less(u, GRID_SIZE, out=test)
+    x, y = (points[:, 0], points[:, 1]) if cols is None else (cols[0], cols[1])
+    v = np.multiply(x, np.float32(PX_PER_M), out=scratch("points.v", (n,), np.float32))
+    v += np.float32(0.0)  # -0.0 -> +0.0 (every other value unchanged), for the bit test below
+    u = np.multiply(y, np.float32(-PX_PER_M), out=scratch("points.u", (n,), np.float32))
+    u += np.float32(GRID_SIZE // 2)  # never -0.0
+    # 0 <= v, u < 256 in one test: a finite float32 lies in [+0, 256) iff its bit pattern, read as
+    # unsigned, is below 256.0's (negative values have the sign bit set)
+    top = scratch("points.top", (n,), np.uint32)
+    np.maximum(v.view(np.uint32), u.view(np.uint32), out=top)
+    inside = np.less(top, _GRID_BITS)
     ins = np.flatnonzero(inside)
     m = ins.size
     row = np.trunc(np.take(v, ins, out=scratch("points.vk", (m,), np.float32), mode="clip"), out=scratch("points.vk", (m,), np.float32))
@@ -203,8 +217,10 @@ def estimate_returns_10m(points: np.ndarray) -> float:
     # one pass over the cloud picks the returns 6 m ahead and beyond; the rest of the box test
     # runs on those (each pass over a strided column reads the whole cloud)
     cand = np.flatnonzero(np.greater(points[:, 0], np.float32(6.0), out=scratch("points.box", (points.shape[0],), np.bool_)))
-    sub = np.take(points, cand, axis=0)
-    sub = sub[(sub[:, 0] < np.float32(14.0)) & (np.abs(sub[:, 1]) < np.float32(6.0))]
+    sub = np.take(points, cand, axis=0, mode="clip")
+    box = np.less(sub[:, 0], np.float32(14.0))
+    box &= np.abs(sub[:, 1]) < np.float32(6.0)
+    sub = np.take(sub, np.flatnonzero(box), axis=0, mode="clip")  # a row gather, ~10x faster than sub[box]
     if sub.shape[0] == 0:
         return RETURNS_10M
     counts = np.bincount(cells_of(sub).flat, minlength=_N_CELLS)
@@ -383,7 +399,11 @@ def finish(
     data[k:] = fake
     if scale is not None:
         table, index = scale
-        data[:k, 3] *= np.take(table, np.take(index, kept_idx, mode="clip"), mode="clip")
+        at_k = np.take(index, kept_idx, out=scratch("points.scale_at", (k,), np.intp), mode="clip")
+        f = np.take(table, at_k, out=scratch("points.scale", (k,), np.float32), mode="clip")
+        # into a contiguous temporary, then one strided copy: an in-place product on the strided
+        # column is ~3x slower
+        data[:k, 3] = np.multiply(data[:k, 3], f, out=f)
     dmg = np.empty(data.shape[0], np.float32)
     if callable(damage):
         damage(kept_idx, data[:k], dmg[:k])
@@ -394,8 +414,9 @@ def finish(
     dmg[k:] = 1.0
     # the encoding of data (kept rows in input order, then the false returns) from the known cells:
     # the same values in the same order as encode_bev(data) would bin them
-    at = np.flatnonzero(np.take(keep, cells.ins, mode="clip"))  # kept among the in-grid points
-    pos = np.flatnonzero(np.take(cells.inside, kept_idx, mode="clip"))  # the same returns in data
+    kin = np.take(keep, cells.ins, out=scratch("points.kin", (cells.ins.size,), np.bool_), mode="clip")
+    at = np.flatnonzero(kin)  # kept among the in-grid points
+    pos = np.flatnonzero(np.take(cells.inside, kept_idx, out=scratch("points.kins", (k,), np.bool_), mode="clip"))  # the same in data
     m = at.size
     fc = cells_of(fake)
     mf = fc.ins.size

@@ -47,6 +47,7 @@ from __future__ import annotations
 import functools
 from typing import Any
 
+import cv2
 import numpy as np
 
 from corruptkit._kernels import new_noise_seed, scratch
@@ -107,12 +108,12 @@ def _loss_given_rank(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 
 def _rank_bins(intensity: np.ndarray, slot: str) -> tuple[np.ndarray, np.ndarray]:
-    """Intensity bin of every value (intp, in a work array ``slot``) and the rank table: the
+    """Intensity bin of every value (uint8, in a work array ``slot``) and the rank table: the
     probability-integral transform of each bin against the values' own histogram (mid-bin), scaled
     by (1 - SPECKLE) / SPECKLE, float32 (:data:`_BINS`,). Ranks are uniform up to ties within a bin;
     the histogram is taken on a strided eighth of a large cloud (its shape, not its count, matters)."""
     n = intensity.shape[0]
-    b = scratch(slot, (n,), np.intp)
+    b = scratch(slot, (n,), np.uint8)  # 256 bins: one byte a return, read through cv2.LUT
     # a float32 product cast on the way out; intensity in [0, 1]: truncation is the floor, <= _BINS - 1
     np.multiply(intensity, np.float32(_BINS - 1e-3), out=b, casting="unsafe")
     hist = np.bincount(b[:: max(1, n // 16384)], minlength=_BINS).astype(np.float64)
@@ -138,12 +139,13 @@ def _range_tables(beta: float, gamma: float) -> tuple[np.ndarray, np.ndarray]:
     return a, np.exp(-MARGIN_NEPERS * beta * dist / MAX_RANGE_M).astype(np.float32)
 
 
-def _point_index(pts: np.ndarray) -> np.ndarray:
+def _point_index(cols: np.ndarray) -> np.ndarray:
     """Index of every point's planar range into :func:`_range_tables`, intp (N,) in a work array
-    (r > 1 beyond the grid's corners; farther than the tables reach: the last entry)."""
-    n = pts.shape[0]
-    d = np.multiply(pts[:, 0], pts[:, 0], out=scratch("range_dropout.d", (n,), np.float32))
-    d += np.multiply(pts[:, 1], pts[:, 1], out=scratch("range_dropout.y2", (n,), np.float32))
+    (r > 1 beyond the grid's corners; farther than the tables reach: the last entry), from the
+    cloud's contiguous columns (:func:`corruptkit.lidar._points.columns`)."""
+    n = cols.shape[1]
+    d = np.multiply(cols[0], cols[0], out=scratch("range_dropout.d", (n,), np.float32))
+    d += np.multiply(cols[1], cols[1], out=scratch("range_dropout.y2", (n,), np.float32))
     np.sqrt(d, out=d)
     d *= np.float32(1.0 / _TABLE_STEP_M)
     d += np.float32(0.5)
@@ -237,15 +239,16 @@ class RangeDropout(Mode):
         if is_points(x):
             if params["ground_z"] is None:
                 raise ValueError("params['ground_z'] must be a number for a point cloud (z of the ground in the sensor frame); got None")
-            pts = _points.checked_points(x)
+            cols = _points.columns(x)  # x, y and intensity are each read more than once
+            pts = _points.checked_points(x, cols)
             ground_z = float(params["ground_z"])
-            cells_pts = _points.cells_of(pts)
+            cells_pts = _points.cells_of(pts, cols)
             a_table, fade_table = _range_tables(beta, gamma)
-            index = _point_index(pts)
-            b, rank = _rank_bins(pts[:, 3], "range_dropout.bins")
+            index = _point_index(cols)
+            b, rank = _rank_bins(cols[3], "range_dropout.bins")
             # p_j = clip((T^-1(p(R_j)) - (1 - SPECKLE) q_j) / SPECKLE, 0, 1)
             p = np.take(a_table, index, out=scratch("range_dropout.p", (pts.shape[0],), np.float32), mode="clip")
-            p -= np.take(rank, b, out=scratch("range_dropout.q", (pts.shape[0],), np.float32), mode="clip")
+            p -= cv2.LUT(b, rank, dst=scratch("range_dropout.q", (pts.shape[0],), np.float32))  # rank[b], 8-bit gather
             np.clip(p, 0.0, 1.0, out=p)
             untouched = _untouched(mask, cells_pts)
             if untouched is not None:  # cells where M underflowed to 0 keep every return as it was
