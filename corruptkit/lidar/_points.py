@@ -223,9 +223,14 @@ def estimate_returns_10m(points: np.ndarray) -> float:
     sub = np.take(sub, np.flatnonzero(box), axis=0, mode="clip")  # a row gather, ~10x faster than sub[box]
     if sub.shape[0] == 0:
         return RETURNS_10M
-    counts = np.bincount(cells_of(sub).flat, minlength=_N_CELLS)
+    # 6 < x < 14 puts every return in rows 144-207 (row = 255 - floor(8 x), 8 x exact): count
+    # over those 64 rows only, the same cells in the same order
+    first = (GRID_SIZE - 1 - 111) * GRID_SIZE
+    counts = np.bincount(cells_of(sub).flat - first, minlength=64 * GRID_SIZE)
     occ = np.flatnonzero(counts > 0)
-    est = float(np.mean(counts[occ] * grid().r_flat[occ].astype(np.float64) * (MAX_RANGE_M / 10.0)))
+    counts = counts[occ]
+    occ += first
+    est = float(np.mean(counts * grid().r_flat[occ].astype(np.float64) * (MAX_RANGE_M / 10.0)))
     return float(min(max(est, RETURNS_10M_RANGE[0]), RETURNS_10M_RANGE[1]))
 
 
@@ -276,7 +281,8 @@ def keep_points(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed:
     lost_in |= np.take(cell_lost, f, mode="clip")
     # rescue: a surviving cell whose returns all fell by chance keeps its strongest one
     kept_in = np.flatnonzero(~lost_in)
-    rescue = np.bincount(np.take(f, kept_in, out=scratch("points.fk", (kept_in.size,), np.intp), mode="clip"), minlength=_N_CELLS) == 0
+    rescue = np.ones(_N_CELLS, bool)
+    rescue[np.take(f, kept_in, out=scratch("points.fk", (kept_in.size,), np.intp), mode="clip")] = False  # cells none of whose returns is kept
     rescue &= ~cell_lost
     cand = np.flatnonzero(np.take(rescue, f, mode="clip"))
     if cand.size:
