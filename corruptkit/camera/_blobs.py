@@ -106,7 +106,8 @@ class Lattice:
             out = field
         else:
             out = cv2.resize(field, (self.W, self.H), interpolation=cv2.INTER_LINEAR)
-        return np.clip(out, 0.0, 1.0, out=out)
+        np.maximum(out, 0.0, out=out)
+        return np.minimum(out, 1.0, out=out)
 
 
 def blob_fields(peak_max: float = 1.0, **extra: Field) -> dict[str, Field]:
@@ -230,7 +231,8 @@ def plateau(rho2: np.ndarray, scale: float, edge: float) -> np.ndarray:
         return np.zeros_like(rho2)
     t = rho2 * np.float32(-1.0 / (scale * scale * edge))
     t += np.float32(1.0 / edge)
-    np.clip(t, 0.0, 1.0, out=t)
+    np.maximum(t, 0.0, out=t)  # (the clip as two ufuncs: np.clip's Python wrapper costs more than the work)
+    np.minimum(t, 1.0, out=t)
     # smoothstep t^2 (3 - 2 t): continuous slope at both ends of the edge band
     u = np.float32(3.0) - np.float32(2.0) * t
     t *= t
@@ -454,9 +456,14 @@ def light_table() -> np.ndarray:
     return table.ravel()
 
 
-def add_light(sub: np.ndarray, code: np.ndarray) -> np.ndarray:
+def add_light(sub: np.ndarray, code: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """uint8 (h, w, 3): the frame box ``sub`` with light added, ``code`` uint8 (h, w, 3) the rows of
-    the light table (:func:`light_code`, :func:`upsample_code`); code 0 leaves the pixel untouched."""
+    the light table (:func:`light_code`, :func:`upsample_code`); code 0 leaves the pixel untouched.
+    With ``out`` (uint8 (h, w, 3), e.g. the box of the output frame) the result lands there."""
     h, w, _ = sub.shape
     pair = cv2.merge([np.ascontiguousarray(sub).reshape(h, 3 * w), code.reshape(h, 3 * w)], dst=_scratch("light.pair", (h, 3 * w, 2), np.uint8))
-    return np.take(light_table(), pair.view(np.uint16)).reshape(h, w, 3)
+    # (every uint16 is a row of the 65536-entry table: 'clip' only skips numpy's bounds check)
+    if out is None:
+        return np.take(light_table(), pair.view(np.uint16), mode="clip").reshape(h, w, 3)
+    np.take(light_table(), pair.view(np.uint16), out=out.reshape(h, 3 * w, 1), mode="clip")
+    return out

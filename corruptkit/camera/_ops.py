@@ -99,3 +99,22 @@ def encode_code16(code: np.ndarray) -> np.ndarray:
     out = np.empty(code.shape, np.uint8)
     np.take(_encode_table(), code, out=out)
     return out
+
+
+def encode_code16_into(code: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """:func:`encode_code16` written into ``out`` (uint8, the shape of ``code``; a view into a frame
+    is fine) and returned: the same bytes without the temporary and the copy into place.
+
+    Every uint16 is a valid row of the 65536-entry table, so the gather skips numpy's bounds
+    check (``mode="clip"`` never clips here)."""
+    np.take(_encode_table(), code, out=out, mode="clip")
+    return out
+
+
+def encode_srgb_into(linear: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """:func:`encode_srgb` written into ``out`` (uint8, the shape of ``linear``; a view into a frame
+    is fine) and returned: the same rounding and table, without the temporary."""
+    flat = linear.reshape(linear.shape[0], -1)
+    idx = scratch("srgb.idx", flat.shape, np.uint16)
+    cv2.multiply(flat, float(LINEAR_LEVELS), dst=idx, dtype=cv2.CV_16U)
+    return encode_code16_into(idx.reshape(linear.shape), out)

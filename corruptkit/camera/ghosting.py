@@ -41,7 +41,7 @@ import numpy as np
 
 from corruptkit._kernels import scratch
 from corruptkit.camera._blobs import _TINY, LUMA, Lattice, add_light, cell_mean, frame_memo, light_code, linear_luminance, scene_luminance, solve_lattice, upsample_code
-from corruptkit.camera._ops import decode_lut, encode_srgb
+from corruptkit.camera._ops import decode_lut, encode_srgb_into
 from corruptkit.errors import SeverityError
 from corruptkit.params import Choice, Int, Num, Records, Seq
 from corruptkit.mode import Mode
@@ -124,7 +124,7 @@ def _apply_copies(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray
         else:
             cv2.accumulateWeighted(moved, acc, beta)
     acc *= np.float32(1.0 / 65535.0)
-    return encode_srgb(acc), mask
+    return encode_srgb_into(acc, np.empty(image.shape, np.uint8)), mask
 
 
 @functools.cache
@@ -252,7 +252,7 @@ def _apply_lens(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, 
         return out, mask
     code = upsample_code(light_code(G * np.float32(lens_strength(u)), zero=field < _TINY), H, W, box)
     r0, r1, c0, c1 = box
-    out[r0:r1, c0:c1] = add_light(image[r0:r1, c0:c1], code)
+    add_light(image[r0:r1, c0:c1], code, out=out[r0:r1, c0:c1])
     return out, mask
 
 

@@ -85,7 +85,8 @@ def glare(rho2: np.ndarray, scale: float, peaks: np.ndarray, tails: np.ndarray) 
     np.divide(tails[:, None, None], u, out=u)
     psf += u
     psf *= window
-    return np.tensordot(peaks, psf, axes=1)
+    # (np.tensordot's own steps, without its Python bookkeeping: the same BLAS product)
+    return np.dot(peaks.reshape(1, -1), psf.reshape(len(peaks), -1)).reshape(psf.shape[1:])
 
 
 def share(A: np.ndarray, scene: np.ndarray) -> np.ndarray:
@@ -223,5 +224,5 @@ class LocalExposurePulse(Mode):
             m = mask[r0:r1, c0:c1]
             near = cv2.dilate(m, np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
             code[(near >= np.float32(1.0 - LOST_SHARE)) & (m > 0)] = 255
-        out[r0:r1, c0:c1] = add_light(image[r0:r1, c0:c1], code)
+        add_light(image[r0:r1, c0:c1], code, out=out[r0:r1, c0:c1])
         return out, mask

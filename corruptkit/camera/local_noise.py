@@ -22,15 +22,16 @@ squares), clipped at 1). M == 0 outside every patch, where the frame is bit-iden
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
 import cv2
 import numpy as np
 
-from corruptkit._kernels import new_noise_seed, noise_field8, scratch
+from corruptkit._kernels import _normal_lut8, new_noise_seed, noise_field8, random_bytes, scratch
 from corruptkit.camera._blobs import BLOB_FIELDS, blob_geometry, check_blobs, draw_blobs, plateau, solve_scale
-from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_lut16, encode_code16, gray3
+from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_lut16, encode_code16_into, gray3
 from corruptkit.params import Flag, Int, Num, Records
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
@@ -70,6 +71,14 @@ def sigma_lut(shot: float, read: float) -> np.ndarray:
 DEMOSAIC_GAIN = np.float32(1.0 / 0.625)
 
 
+@functools.cache
+def _gained_levels() -> np.ndarray:
+    """(1, 256, 1) float32: noise_field8's 256 normal levels times DEMOSAIC_GAIN."""
+    levels = _normal_lut8() * DEMOSAIC_GAIN
+    levels.setflags(write=False)
+    return levels
+
+
 def sensor_noise(shape: tuple[int, int], box: tuple[int, int, int, int], noise_seed: int, demosaic: bool) -> np.ndarray:
     """float32 (r1 - r0, c1 - c0, 3) unit-variance noise: the box of one full-frame field.
 
@@ -84,12 +93,13 @@ def sensor_noise(shape: tuple[int, int], box: tuple[int, int, int, int], noise_s
     if not demosaic:
         return noise_field8((H, W, 3), noise_seed, slot="noise.z")[r0:r1, c0:c1]
     h2, w2 = (H + 1) // 2 + 2, (W + 1) // 2 + 2
-    half = noise_field8((h2, w2, 3), noise_seed, slot="noise.z2")
     # rows / columns 2 .. 2 + H of the 2x field are interior (never the replicated border)
     R0, C0 = r0 // 2, c0 // 2
     R1, C1 = min(h2, (r1 + 1) // 2 + 3), min(w2, (c1 + 1) // 2 + 3)
-    block = half[R0:R1, C0:C1]
-    block *= DEMOSAIC_GAIN  # (before the upsampling, which is linear: a quarter of the work)
+    # the block of the half-resolution field (noise_field8's bytes and levels), the demosaic gain
+    # folded into its table (the same float32 products; before the upsampling, which is linear)
+    bits = random_bytes(h2 * w2 * 3, noise_seed).reshape(h2, w2, 3)[R0:R1, C0:C1]
+    block = cv2.LUT(bits, _gained_levels(), dst=scratch("noise.z2", bits.shape, np.float32))
     up = cv2.resize(block, (2 * (C1 - C0), 2 * (R1 - R0)), interpolation=cv2.INTER_LINEAR)
     oy, ox = 2 + r0 - 2 * R0, 2 + c0 - 2 * C0
     return up[oy : oy + r1 - r0, ox : ox + c1 - c0]
@@ -146,5 +156,5 @@ class LocalNoise(Mode):
         # M == 0 adds an exact zero and the code of x encodes back to I: those pixels stay
         cv2.multiply(z, cv2.LUT(sub, sigma_lut(shot, read) * np.float32(LINEAR_LEVELS), dst=scratch("noise.sigma", shape, np.float32)), dst=z)
         code = cv2.add(cv2.LUT(sub, decode_lut16(), dst=scratch("noise.x16", shape, np.uint16)), z, dtype=cv2.CV_16U, dst=scratch("noise.code", shape, np.uint16))
-        out[r0:r1, c0:c1] = encode_code16(code)
+        encode_code16_into(code, out[r0:r1, c0:c1])
         return out, mask

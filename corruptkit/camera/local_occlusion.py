@@ -36,7 +36,7 @@ import numpy as np
 
 from corruptkit._kernels import new_noise_seed, scratch
 from corruptkit.camera._blobs import _TINY, blob_fields, blob_geometry, check_blobs, draw_blobs, frame_memo, solve_scale, value_noise
-from corruptkit.camera._ops import decode_lut, encode_srgb, gray3, srgb_eotf
+from corruptkit.camera._ops import decode_lut, encode_srgb_into, gray3, srgb_eotf
 from corruptkit.params import Int, Num, Records, Seq
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
@@ -95,7 +95,8 @@ def transmittance(rho2: np.ndarray, scale: float, peaks: np.ndarray, noise: np.n
     t += np.float32(1.0)
     t += noise
     t *= np.float32(1.0 / EDGE)
-    np.clip(t, 0.0, 1.0, out=t)
+    np.maximum(t, 0.0, out=t)  # (the clip as two ufuncs: np.clip's Python wrapper costs more than the work)
+    np.minimum(t, 1.0, out=t)
     u = np.float32(3.0) - np.float32(2.0) * t
     t *= t
     t *= u
@@ -215,5 +216,5 @@ class LocalOcclusion(Mode):
         debris = cv2.multiply(gray3(shade, slot="occ.sh"), (*color.tolist(), 0.0), dst=blurred)
         cv2.add(linear, debris, dst=linear)
         # no debris: the weights are exactly (1, 0) and the shade 0, so encode(decode(I)) == I
-        out[r0:r1, c0:c1] = encode_srgb(linear)
+        encode_srgb_into(linear, out[r0:r1, c0:c1])
         return out, mask
