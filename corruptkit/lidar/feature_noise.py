@@ -195,10 +195,12 @@ def _bev_returns(x: np.ndarray, returns_10m: float) -> tuple[np.ndarray, ...]:
     # np.take, not fancy indexing: ~6x faster for these row gathers
     n = np.take(_returns_map(float(returns_10m)), occ)
     cx, cy, _ = _centres()
+    # per-cell values repeated to the slots, then flat products: a broadcast over rows of 3 costs ~3x
+    occ3 = np.repeat(occ, N_SUB_MAX)
     px = np.take(_SUB_X, n, axis=0)
-    px += np.take(cx, occ)[:, None]
+    px.reshape(-1)[:] += np.take(cx, occ3)
     py = np.take(_SUB_Y, n, axis=0)
-    py += np.take(cy, occ)[:, None]
+    py.reshape(-1)[:] += np.take(cy, occ3)
     pz = np.take(x.reshape(2, -1)[0], occ)
     pz -= np.float32(SENSOR_HEIGHT)
     return px, py, pz, occ
@@ -222,14 +224,14 @@ def _bev_form(x: np.ndarray, s: float, noise_seed: int, returns_10m: float) -> n
     rel *= f
     shape = px.shape
     z_r, d_az, d_el = (v.reshape(shape) for v in _normals(px.size, noise_seed, (1.0, s * ANGLE, s * ANGLE)))
-    k = z_r * rel[:, None]
+    k = z_r * np.repeat(rel, N_SUB_MAX).reshape(shape)  # per-cell values repeated: see _bev_returns
     k += np.float32(1.0)
     mx = px * k
     mx -= d_az * py
     my = py * k
     my += d_az * px
-    mz = k * z[:, None]
-    d_el *= rho[:, None]
+    mz = k * np.repeat(z, N_SUB_MAX).reshape(shape)
+    d_el *= np.repeat(rho, N_SUB_MAX).reshape(shape)
     mz += d_el
     return _encode(mx, my, mz, intensity)
 
@@ -241,12 +243,14 @@ def _encode(x8: np.ndarray, y8: np.ndarray, z: np.ndarray, intensity: np.ndarray
     # padded row 1 + (255 - floor(x8)) = floor(257 - x8) and column 1 + floor(128 - y8) = floor(129 - y8)
     # (the two differ only where x8 or y8 is an integer exactly); truncation is floor on the grid and
     # whatever truncates to outside it is clipped into the border anyway
+    # whatever leaves the grid lands in the border: clipped to [0, 257] before the truncation, which
+    # is the truncation clipped (and a float32 clip is cheaper than an intp one)
     np.subtract(np.float32(GRID_SIZE + 1), x8, out=x8)
+    np.clip(x8, np.float32(0.0), np.float32(_PAD - 1), out=x8)
     row = x8.astype(np.intp)
     np.subtract(np.float32(GRID_SIZE // 2 + 1), y8, out=y8)
+    np.clip(y8, np.float32(0.0), np.float32(_PAD - 1), out=y8)
     col = y8.astype(np.intp)
-    np.clip(row, 0, _PAD - 1, out=row)  # whatever leaves the grid lands in the border
-    np.clip(col, 0, _PAD - 1, out=col)
     row *= _PAD
     row += col
     cell = row.ravel()

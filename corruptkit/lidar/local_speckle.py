@@ -355,7 +355,7 @@ def _dust_points(cells: np.ndarray, seed: int, ground_z: float, ncols: int) -> n
     offset = _points.uniform16(2 * cells.size, [seed, _LOOK, 1]).reshape(cells.size, 2).astype(np.float32)
     offset *= np.float32(0.9 / 65536.0)  # position inside the cell, in [-0.45, 0.45] cells
     offset -= np.float32(0.45)
-    rows, cols = np.divmod(cells, GRID_SIZE)
+    rows, cols = np.right_shift(cells, 8), np.bitwise_and(cells, GRID_SIZE - 1)  # divmod by 256, ~4x faster
     pts = np.zeros((cells.size, ncols), np.float32)
     pts[:, 0] = (np.float32(GRID_SIZE - 0.5) - rows + offset[:, 0]) / np.float32(PX_PER_M)
     pts[:, 1] = (np.float32(GRID_SIZE // 2 - 0.5) - cols + offset[:, 1]) / np.float32(PX_PER_M)
@@ -445,12 +445,14 @@ def _apply_points(pts: np.ndarray, params: dict[str, Any], seed: int) -> tuple[n
     occ[cells.flat] = True
     mask, echo = speckle_mask(params, occ.reshape(GRID_SIZE, GRID_SIZE))
     echo_cells, hidden_cells = _decide(mask, echo, seed)
-    struck = np.zeros(N_CELLS, bool)
-    struck[echo_cells] = True
-    struck[hidden_cells] = True
-    keep = np.ones(pts.shape[0], bool)
-    keep[cells.ins[np.take(struck, cells.flat)]] = False  # the cell's surface is replaced by dust or hidden
+    # per cell: M, or -1 where the cell is struck (its surface replaced by dust or hidden), so one
+    # gather gives both each point's damage and whether it is kept (finish reads kept points' only)
+    table = scratch("local_speckle.table", (N_CELLS,), np.float32)
+    np.copyto(table, mask.reshape(-1))
+    table[echo_cells] = -1.0
+    table[hidden_cells] = -1.0
     damage = np.zeros(pts.shape[0], np.float32)
-    damage[cells.ins] = np.take(mask, cells.flat)
+    damage[cells.ins] = np.take(table, cells.flat, out=scratch("local_speckle.at", (cells.ins.size,), np.float32), mode="clip")
+    keep = np.greater_equal(damage, np.float32(0.0))
     fake = _dust_points(echo_cells, seed, g, pts.shape[1])
     return _points.finish(pts, keep, damage, echo_cells, None, DUST, g, mask, cells=cells, fake=fake)
