@@ -30,8 +30,9 @@ def test_albumentations_mask_follows_geometric_transforms():
     expect_img = plain["image"][:, ::-1][20:100, 10:170]
     expect_mask = plain[MASK_KEY][:, ::-1][20:100, 10:170]
     assert np.array_equal(out["image"], expect_img) and np.array_equal(out[MASK_KEY], expect_mask)
-    K = 100 * out[MASK_KEY].mean()  # README: K of the transformed mask
-    assert abs(K - 100 * expect_mask.mean()) < 1e-9
+    K = 100 * out[MASK_KEY].mean(dtype=np.float64)  # README: K of the transformed mask
+    assert abs(K - 100 * np.ascontiguousarray(expect_mask).mean(dtype=np.float64)) < 1e-9
+    assert abs(K - rec["K"]) > 0.01  # the crop changed the damage share: the record's K no longer applies
     # a user's own segmentation mask is untouched by the corruption and still transformed
     seg = (np.arange(120 * 200).reshape(120, 200) % 7).astype(np.uint8)
     out = aug(image=img, mask=seg)
