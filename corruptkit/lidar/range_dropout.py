@@ -128,13 +128,23 @@ _TABLE_REACH_M = 4.0 * MAX_RANGE_M
 _TABLE_SIZE = int(_TABLE_REACH_M / _TABLE_STEP_M) + 1
 
 
+@functools.cache
+def _table_ranges() -> tuple[np.ndarray, np.ndarray]:
+    """The tables' planar ranges, metres (float64 (T,)), and the same normalised, float32 (read-only)."""
+    dist = np.arange(_TABLE_SIZE, dtype=np.float64) * _TABLE_STEP_M
+    r = (dist / MAX_RANGE_M).astype(np.float32)  # what drop_probability reads them as
+    for v in (dist, r):
+        v.setflags(write=False)
+    return dist, r
+
+
 def _range_tables(beta: float, gamma: float) -> tuple[np.ndarray, np.ndarray]:
     """Tables over planar range every 1 cm (p moves < 1e-3 within a step), float32 (T,):
     ``T^-1(p(R)) / SPECKLE`` (the loss of a rank-0 return, before the rank term) and the survivors'
     fade ``exp(-2 alpha R)``, so each return or cell needs one table index instead of a power, two
     exponentials and the piecewise inverse."""
-    dist = np.arange(_TABLE_SIZE, dtype=np.float64) * _TABLE_STEP_M
-    a = _blur_inverse(drop_probability(dist / MAX_RANGE_M, beta, gamma))
+    dist, r = _table_ranges()
+    a = _blur_inverse(drop_probability(r, beta, gamma))
     a *= np.float32(1.0 / SPECKLE)
     return a, np.exp(-MARGIN_NEPERS * beta * dist / MAX_RANGE_M).astype(np.float32)
 
