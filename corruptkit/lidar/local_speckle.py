@@ -171,21 +171,26 @@ def _blob_lattice(blobs: tuple[tuple[float, ...], ...]) -> tuple[tuple[Any, ...]
     amplitude times the cut level, and its centre's range (m), azimuth (rad) and major axis (cells per
     unit scale), which bound its support at a scale."""
     row, col = _nodes()
+    axes = [_blob_axes(list(blob)) for blob in blobs]
+    # all blobs at once (the same float32 operations per node, one pass each over the stack)
+    coef = np.array([[r0, c0, math.cos(ang) / a_maj, math.sin(ang) / a_maj, math.cos(ang) / a_min, math.sin(ang) / a_min] for r0, c0, a_maj, a_min, ang, _ in axes], np.float32)
+    coef = coef.T[:, :, None, None]  # (6, n_blobs, 1, 1)
+    dr = np.subtract(row, coef[0])
+    dc = np.subtract(col, coef[1])
+    u = dr * coef[2]
+    u += dc * coef[3]
+    v = dc * coef[4]
+    v -= dr * coef[5]
+    u *= u
+    v *= v
+    u += v
+    u *= np.float32(0.5)
+    u.setflags(write=False)
     out = []
-    for blob in blobs:
-        r0, c0, a_major, a_minor, angle, amp = _blob_axes(list(blob))
-        ca, sa = math.cos(angle), math.sin(angle)
-        dr, dc = row - np.float32(r0), col - np.float32(c0)
-        u = dr * np.float32(ca / a_major) + dc * np.float32(sa / a_major)
-        v = dc * np.float32(ca / a_minor) - dr * np.float32(sa / a_minor)
-        u *= u
-        v *= v
-        u += v
-        u *= np.float32(0.5)
-        u.setflags(write=False)
+    for k, (r0, c0, a_major, _, _, amp) in enumerate(axes):
         x, y = (GRID_SIZE - 0.5 - r0) / PX_PER_M, (GRID_SIZE / 2 - 0.5 - c0) / PX_PER_M
         a = amp / (1.0 - _E_T)
-        out.append((u, math.log(a), a * _E_T, math.hypot(x, y), math.atan2(y, x), a_major))
+        out.append((u[k], math.log(a), a * _E_T, math.hypot(x, y), math.atan2(y, x), a_major))
     return tuple(out)
 
 
