@@ -41,7 +41,7 @@ from corruptkit.lidar import _points, _returns, bernoulli
 from corruptkit.mode import Mode
 from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
-from corruptkit.severity import draw_target, unit_strength
+from corruptkit.severity import draw_target, uniform_mask, unit_strength
 
 #: Virtual rays of the interfered sensor over the BEV's half-plane: azimuth steps (0.18 deg) x beams.
 RAYS_AZIMUTH = 1024
@@ -124,7 +124,7 @@ class SignalDrop(Mode):
     def apply(x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, ...]:
         s = np.float32(unit_strength(params))  # decisions read the strength as the mask holds it
         seed = int(params["noise_seed"])
-        mask = np.full((GRID_SIZE, GRID_SIZE), s, np.float32)
+        mask = uniform_mask((GRID_SIZE, GRID_SIZE), float(s))  # K known without reading 65536 cells
         cells = spurious_cells(params, float(s)) if s > 0 else np.zeros(0, np.int64)
         look_seed = [seed, _LOOK]
         if is_points(x):
