@@ -113,7 +113,9 @@ def _contiguous(v: np.ndarray, out: np.ndarray) -> np.ndarray:
     return out
 
 
-def jitter(x: np.ndarray, y: np.ndarray, h: np.ndarray, intensity: np.ndarray, s: float, noise_seed: int) -> tuple[np.ndarray, ...]:
+def jitter(
+    x: np.ndarray, y: np.ndarray, h: np.ndarray, intensity: np.ndarray, s: float, noise_seed: int, out: np.ndarray | None = None
+) -> tuple[np.ndarray, ...]:
     """The measured positions of returns under the fault.
 
     Args:
@@ -121,10 +123,12 @@ def jitter(x: np.ndarray, y: np.ndarray, h: np.ndarray, intensity: np.ndarray, s
         intensity: (n,) float32 in [0, 1].
         s: severity in [0, 1].
         noise_seed: seed of the (3, n) normals (range, azimuth, elevation).
+        out: float32 (3, n) rows to write x', y', z' into (they may be ``x``, ``y``, ``h``
+            themselves: those are copied first); by default per-thread work arrays.
 
     Returns:
-        x', y', z' and the true planar range of each return, float32 (n,) each (per-thread work
-        arrays, valid until the next call on this thread).
+        x', y', z' and the true planar range of each return, float32 (n,) each (work arrays valid
+        until the next call on this thread, or the rows of ``out``).
     """
     n = x.shape[0]
     buf = lambda name: scratch(f"feature_noise.{name}", (n,), np.float32)  # noqa: E731
@@ -154,11 +158,11 @@ def jitter(x: np.ndarray, y: np.ndarray, h: np.ndarray, intensity: np.ndarray, s
     np.divide(d_el, tilt, out=tilt)
     tilt *= h
     np.subtract(k, tilt, out=tilt)
-    x2 = np.multiply(x, tilt, out=buf("x2"))
+    x2 = np.multiply(x, tilt, out=buf("x2") if out is None else out[0])
     x2 -= np.multiply(d_az, y, out=t)
-    y2 = np.multiply(y, tilt, out=tilt)
+    y2 = np.multiply(y, tilt, out=tilt if out is None else out[1])
     y2 += np.multiply(d_az, x, out=t)
-    z2 = np.multiply(h, k, out=k)
+    z2 = np.multiply(h, k, out=k if out is None else out[2])
     z2 += np.multiply(d_el, rho, out=t)
     return x2, y2, z2, rho
 
@@ -306,7 +310,11 @@ class FeatureNoise:
         s, seed = float(params["strength"]), int(params["noise_seed"])
         mask = _level_grid()[0] * np.float32(s)
         if is_points(x):
-            pts = _points.checked_points(x)
+            # the cloud's columns, contiguous (one blocked transpose; strided column passes read the
+            # whole cloud): jitter reads them and writes x', y', z' back over them, and the
+            # transpose back is the output cloud, its other columns unchanged
+            cols = _points.columns(x)
+            pts = _points.checked_points(x, cols)
             g = params["ground_z"]
             if g is None:
                 raise ValueError("params['ground_z'] must be a finite number for a point cloud (z of the ground in the sensor frame); got None")
@@ -314,11 +322,8 @@ class FeatureNoise:
                 data = pts.copy()
                 rho = np.hypot(pts[:, 0], pts[:, 1])
             else:
-                data = np.empty_like(pts)
-                data[:, 3:] = pts[:, 3:]
-                *moved, rho = jitter(pts[:, 0], pts[:, 1], pts[:, 2], pts[:, 3], s, seed)
-                for c, v in enumerate(moved):
-                    data[:, c] = v
+                *_, rho = jitter(cols[0], cols[1], cols[2], cols[3], s, seed, out=cols[:3])
+                data = cv2.transpose(cols)
             # M at each return's own planar range
             damage = np.multiply(rho, np.float32(s * S1 / _NORM))
             damage += np.float32(s * S0 / _NORM)
