@@ -138,12 +138,15 @@ def _table_ranges() -> tuple[np.ndarray, np.ndarray]:
     return dist, r
 
 
-def _range_tables(beta: float, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+def _range_tables(beta: float, gamma: float, size: int = _TABLE_SIZE) -> tuple[np.ndarray, np.ndarray]:
     """Tables over planar range every 1 cm (p moves < 1e-3 within a step), float32 (T,):
     ``T^-1(p(R)) / SPECKLE`` (the loss of a rank-0 return, before the rank term) and the survivors'
     fade ``exp(-2 alpha R)``, so each return or cell needs one table index instead of a power, two
-    exponentials and the piecewise inverse."""
+    exponentials and the piecewise inverse. ``size``: only the first entries (the BEV form reads
+    those of its cell centres, a quarter of the table; each entry is computed on its own, so a
+    prefix holds the same values)."""
     dist, r = _table_ranges()
+    dist, r = dist[:size], r[:size]
     a = _blur_inverse(drop_probability(r, beta, gamma))
     a *= np.float32(1.0 / SPECKLE)
     return a, np.exp(-MARGIN_NEPERS * beta * dist / MAX_RANGE_M).astype(np.float32)
@@ -170,6 +173,12 @@ def _cell_index() -> np.ndarray:
     idx = np.round(grid().r_flat.astype(np.float64) * MAX_RANGE_M / _TABLE_STEP_M).astype(np.intp)
     idx.setflags(write=False)
     return idx
+
+
+@functools.cache
+def _cell_table_size() -> int:
+    """Entries of :func:`_range_tables` the cell centres read (the farthest one's index + 1)."""
+    return int(_cell_index().max()) + 1
 
 
 def _K_of(beta: float, gamma: float) -> float:
@@ -270,7 +279,7 @@ class RangeDropout(Mode):
             return _points.finish(pts, keep, p, cells, look_seed, _returns.BACKSCATTER, ground_z, mask, cells=cells_pts, fake=fake, scale=(fade_table, index))
         if beta == 0.0:
             return x.copy(), mask
-        a_table, fade_table = _range_tables(beta, gamma)
+        a_table, fade_table = _range_tables(beta, gamma, _cell_table_size())
         occ = np.flatnonzero(occupancy_of(x))
         b, rank = _rank_bins(x[1].ravel()[occ], "range_dropout.cell_bins")
         at = _cell_index()[occ]
