@@ -49,11 +49,12 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import _normal_lut8, new_noise_seed, random_bytes, scratch
-from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, PX_PER_M, cell_centres, encode_bev, normalised_range, occupancy_of
+from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, PX_PER_M, cell_centres, normalised_range, occupancy_of
 from corruptkit.errors import SeverityError
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points
 from corruptkit.lidar._grid import grid
+from corruptkit.mode import ApplyResult, Mode
 from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
 from corruptkit.severity import draw_target
@@ -279,8 +280,7 @@ def _encode(x8: np.ndarray, y8: np.ndarray, z: np.ndarray, intensity: np.ndarray
 
 
 @register_mode("lidar/feature_noise")
-class FeatureNoise:
-    accepts_points = True
+class FeatureNoise(Mode):
     params_schema = {
         "strength": Num(0.0, 1.0),
         "noise_seed": Int(0, 2**63 - 1),
@@ -306,7 +306,7 @@ class FeatureNoise:
         }
 
     @staticmethod
-    def apply(x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, ...]:
+    def apply(x: np.ndarray, params: dict[str, Any]) -> ApplyResult:
         s, seed = float(params["strength"]), int(params["noise_seed"])
         mask = _level_grid()[0] * np.float32(s)
         if is_points(x):
@@ -328,7 +328,9 @@ class FeatureNoise:
             damage = np.multiply(rho, np.float32(s * S1 / _NORM))
             damage += np.float32(s * S0 / _NORM)
             np.minimum(damage, np.float32(s), out=damage)
-            bev, occupancy = encode_bev(data, ground_z=float(g), checked=True)
+            # encode_bev(data)'s encoding, bit-identical, binned from the columns (contiguous: cols
+            # holds data's columns, and cols.T is data with its columns contiguous)
+            bev, occupancy = _points.encode_cells(cols.T, _points.cells_of(data, cols), float(g))
             keep = np.ones(pts.shape[0], bool)
             return data, mask, {"bev": bev, "occupancy": occupancy, "point_damage": damage, "kept": keep}
         if s == 0.0:
