@@ -36,7 +36,7 @@ from corruptkit._kernels import new_noise_seed, scratch
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
 from corruptkit.lidar._grid import N_CELLS, grid, near_cells
-from corruptkit.mode import Mode
+from corruptkit.mode import ApplyResult, Mode
 from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
 from corruptkit.severity import draw_target, solve_strength
@@ -123,7 +123,6 @@ def _false_cells(params: dict[str, Any], blocked: np.ndarray) -> np.ndarray:
 
 @register_mode("lidar/frustum_occlusion")
 class FrustumOcclusion(Mode):
-    accepts_points = True
     params_schema = {
         "azimuth": Num(*AZIMUTH_RANGE),
         "half_width": Num(0.0, HALF_WIDTH_MAX),
@@ -146,7 +145,7 @@ class FrustumOcclusion(Mode):
         return {"azimuth": azimuth0, "half_width": w, "peak": peak, "noise_seed": noise_seed, "ground_z": ground}
 
     @staticmethod
-    def apply(x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, ...]:
+    def apply(x: np.ndarray, params: dict[str, Any]) -> ApplyResult:
         mask = wedge_mask(params)
         blocked = mask > 0.5
         cells = _false_cells(params, blocked)

@@ -48,6 +48,7 @@ from corruptkit.inputs import is_points
 from corruptkit.lidar import _points
 from corruptkit.lidar._grid import GRID_SIZE, N_CELLS
 from corruptkit.lidar._returns import DUST
+from corruptkit.mode import ApplyResult, Mode
 from corruptkit.params import Int, Num, Opt, Seq
 from corruptkit.registry import register_mode
 from corruptkit.severity import SOLVE_TOLERANCE, draw_target, solve_strength
@@ -385,8 +386,7 @@ def _ground(x: np.ndarray, known: float | None) -> float | None:
 
 
 @register_mode("lidar/local_speckle")
-class LocalSpeckle:
-    accepts_points = True
+class LocalSpeckle(Mode):
     params_schema = {
         "blobs": Seq(Seq(Num(-1e4, 1e4), min_len=6, max_len=6), min_len=N_BLOBS[0], max_len=N_BLOBS[1]),
         "scale": Num(0.0, SCALE_MAX),
@@ -423,7 +423,7 @@ class LocalSpeckle:
         }
 
     @staticmethod
-    def apply(x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, ...]:
+    def apply(x: np.ndarray, params: dict[str, Any]) -> ApplyResult:
         seed = int(params["noise_seed"])
         if is_points(x):
             return _apply_points(_points.checked_points(x), params, seed)

@@ -55,7 +55,7 @@ from corruptkit.datasets.bev import MAX_RANGE_M, occupancy_of
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
 from corruptkit.lidar._grid import grid, near_cells
-from corruptkit.mode import Mode
+from corruptkit.mode import ApplyResult, Mode
 from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
 from corruptkit.severity import draw_target, solve_strength
@@ -219,7 +219,6 @@ def _untouched(mask: np.ndarray, cells: _points.Cells) -> np.ndarray | None:
 
 @register_mode("lidar/range_dropout")
 class RangeDropout(Mode):
-    accepts_points = True
     params_schema = {
         "beta": Num(0.0, BETA_MAX),
         "gamma": Num(*GAMMA_RANGE),
@@ -248,7 +247,7 @@ class RangeDropout(Mode):
         }
 
     @staticmethod
-    def apply(x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, ...]:
+    def apply(x: np.ndarray, params: dict[str, Any]) -> ApplyResult:
         beta, gamma = float(params["beta"]), float(params["gamma"])
         seed = int(params["noise_seed"])
         g = grid()

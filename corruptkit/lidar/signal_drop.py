@@ -38,7 +38,7 @@ from corruptkit._kernels import new_noise_seed
 from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, PX_PER_M, occupancy_of
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
-from corruptkit.mode import Mode
+from corruptkit.mode import ApplyResult, Mode
 from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
 from corruptkit.severity import draw_target, uniform_mask, unit_strength
@@ -96,7 +96,6 @@ def _no_cells(n: int) -> _points.Cells:
 
 @register_mode("lidar/signal_drop")
 class SignalDrop(Mode):
-    accepts_points = True
     params_schema = {
         "strength": Num(0.0, 1.0),
         "peak": Num(*bernoulli.PEAK_RANGE),
@@ -121,7 +120,7 @@ class SignalDrop(Mode):
         }
 
     @staticmethod
-    def apply(x: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, ...]:
+    def apply(x: np.ndarray, params: dict[str, Any]) -> ApplyResult:
         s = np.float32(unit_strength(params))  # decisions read the strength as the mask holds it
         seed = int(params["noise_seed"])
         mask = uniform_mask((GRID_SIZE, GRID_SIZE), float(s))  # K known without reading 65536 cells
