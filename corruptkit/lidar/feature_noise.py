@@ -124,8 +124,8 @@ def jitter(
         intensity: (n,) float32 in [0, 1].
         s: severity in [0, 1].
         noise_seed: seed of the (3, n) normals (range, azimuth, elevation).
-        out: float32 (3, n) rows to write x', y', z' into (they may be ``x``, ``y``, ``h``
-            themselves: those are copied first); by default per-thread work arrays.
+        out: float32 (3, n) rows to write x', y', z' into; row i may be the i-th of ``x``, ``y``,
+            ``h`` itself (overwritten); by default per-thread work arrays.
 
     Returns:
         x', y', z' and the true planar range of each return, float32 (n,) each (work arrays valid
@@ -133,8 +133,11 @@ def jitter(
     """
     n = x.shape[0]
     buf = lambda name: scratch(f"feature_noise.{name}", (n,), np.float32)  # noqa: E731
-    # contiguous copies: each coordinate is read three times, and a strided column costs 3x a pass
-    x, y, h = _contiguous(x, buf("x")), _contiguous(y, buf("y")), _contiguous(h, buf("h"))
+    # contiguous copies: each coordinate is read three times, and a strided column costs 3x a pass;
+    # x always (it is read after x' is written), y and h where strided (each is last read by the
+    # operation that writes its primed value, element by element)
+    x = _contiguous(x, buf("x"))
+    y, h = (v if v.flags.c_contiguous else _contiguous(v, buf(name)) for v, name in ((y, "y"), (h, "h")))
     z_r, d_az, d_el = _normals(n, noise_seed, (1.0, s * ANGLE, s * ANGLE))
     rho = np.multiply(x, x, out=buf("rho"))
     t = buf("t")
