@@ -45,6 +45,8 @@ def register_mode(qualified: str) -> Callable[[_M], _M]:
     """
 
     def deco(cls: _M) -> _M:
+        if not (isinstance(cls, type) and issubclass(cls, Mode)):
+            raise TypeError(f"mode {qualified!r} must be a subclass of corruptkit.mode.Mode; got {cls!r}")
         try:
             row = spec(qualified)
         except KeyError:

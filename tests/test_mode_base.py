@@ -91,7 +91,7 @@ def test_base_accepts_reads_the_catalog_row():
 
 
 def test_a_declared_accepts_points_must_agree_with_the_catalog():
-    class Wrong:
+    class Wrong(Mode):
         accepts_points = False
 
     with pytest.raises(ValueError, match="contradicts catalog inputs"):
@@ -100,9 +100,19 @@ def test_a_declared_accepts_points_must_agree_with_the_catalog():
 
 def test_registering_twice_or_without_a_catalog_row_raises():
     with pytest.raises(ValueError, match="registered twice"):
-        register_mode("camera/ghosting")(type("Again", (), {}))
+        register_mode("camera/ghosting")(type("Again", (Mode,), {}))
     with pytest.raises(ValueError, match="no entry in catalog"):
-        register_mode("camera/not_a_mode")(type("Nope", (), {}))
+        register_mode("camera/not_a_mode")(type("Nope", (Mode,), {}))
+    with pytest.raises(TypeError, match="subclass of corruptkit.mode.Mode"):
+        register_mode("camera/ghosting")(type("Plain", (), {}))
+
+
+@pytest.mark.parametrize("qualified", list(MODE_IDS))
+def test_every_mode_subclasses_the_base(qualified):
+    cls = ck.get_mode(qualified)
+    assert issubclass(cls, Mode)
+    assert cls.accepts(cls.spec.inputs[0]) and not cls.accepts("no-such-form")
+    assert "accepts_points" not in vars(cls), "the catalog's inputs say which forms a mode takes"
 
 
 @pytest.mark.parametrize(

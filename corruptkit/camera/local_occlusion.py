@@ -68,11 +68,15 @@ OPAQUE, RAMP = 0.005, 0.03
 MARGIN = 3
 
 
+#: Sub-stream of ``noise_seed`` the outline grids are drawn from (a stream key: see corruptkit.rng).
+_OUTLINE_STREAM = 1
+
+
 def outline_noise(blobs: list[dict[str, Any]], shape: tuple[int, int], H: int, W: int, noise_seed: int) -> np.ndarray:
     """float32 (n, gh, gw): each splash's roughness times its value noise on the lattice."""
     diag = math.hypot(H, W)
     out = np.empty((len(blobs), *shape), np.float32)
-    rng = make_rng([noise_seed, 1])  # one stream for every splash's grids (a SeedSequence costs ~20 us)
+    rng = make_rng([noise_seed, _OUTLINE_STREAM])  # one stream for every splash's grids (a SeedSequence costs ~20 us)
     for i, b in enumerate(blobs):
         out[i] = value_noise(shape, H, W, OUTLINE_CELL * b["a"] * diag, rng)
         out[i] *= np.float32(b["roughness"])
