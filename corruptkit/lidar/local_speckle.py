@@ -361,13 +361,23 @@ def _dust_points(cells: np.ndarray, seed: int, ground_z: float, ncols: int) -> n
     offset = _points.uniform16(2 * cells.size, [seed, _LOOK, 1]).reshape(cells.size, 2).astype(np.float32)
     offset *= np.float32(0.9 / 65536.0)  # position inside the cell, in [-0.45, 0.45] cells
     offset -= np.float32(0.45)
-    rows, cols = np.right_shift(cells, 8), np.bitwise_and(cells, GRID_SIZE - 1)  # divmod by 256, ~4x faster
-    pts = np.zeros((cells.size, ncols), np.float32)
-    pts[:, 0] = (np.float32(GRID_SIZE - 0.5) - rows + offset[:, 0]) / np.float32(PX_PER_M)
-    pts[:, 1] = (np.float32(GRID_SIZE // 2 - 0.5) - cols + offset[:, 1]) / np.float32(PX_PER_M)
-    pts[:, 2] = np.float32(ground_z) + h
-    pts[:, 3] = i
-    return pts
+    if cells.size == 0:
+        return np.zeros((0, ncols), np.float32)
+    # the columns as rows, then one blocked transpose. x = (255.5 - row + offset) / 8 in float32: the
+    # half-integer minus the row is exact, the sum one rounding, the division by 8 exact, so each
+    # value is the correctly rounded exact one (as from float64 arithmetic cast once)
+    t = np.zeros((ncols, cells.size), np.float32)
+    np.right_shift(cells, 8, out=t[0], casting="unsafe")  # the row (cells // 256)
+    np.subtract(np.float32(GRID_SIZE - 0.5), t[0], out=t[0])
+    t[0] += offset[:, 0]
+    t[0] /= np.float32(PX_PER_M)
+    np.bitwise_and(cells, GRID_SIZE - 1, out=t[1], casting="unsafe")  # the column (cells % 256)
+    np.subtract(np.float32(GRID_SIZE // 2 - 0.5), t[1], out=t[1])
+    t[1] += offset[:, 1]
+    t[1] /= np.float32(PX_PER_M)
+    np.add(np.float32(ground_z), h, out=t[2])
+    t[3] = i
+    return cv2.transpose(t)
 
 
 def _occupancy(x: np.ndarray) -> np.ndarray:
