@@ -31,7 +31,7 @@ import numpy as np
 
 from corruptkit._kernels import _normal_lut8, new_noise_seed, noise_field8, random_bytes, scratch
 from corruptkit.camera._blobs import BLOB_FIELDS, blob_geometry, check_blobs, draw_blobs, plateau, solve_scale
-from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_lut16, encode_code16_into, gray3
+from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_lut16, encode_code16, gray3
 from corruptkit.params import Flag, Int, Num, Records
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
@@ -77,6 +77,22 @@ def _gained_levels() -> np.ndarray:
     levels = _normal_lut8() * DEMOSAIC_GAIN
     levels.setflags(write=False)
     return levels
+
+
+def amplitude_steps(demosaic: bool) -> float:
+    """Q: levels per unit of noise amplitude, so that the largest |z| (M <= 1) is 127 levels."""
+    levels = _gained_levels() if demosaic else _normal_lut8()
+    return 127.0 / float(np.abs(levels).max())
+
+
+def noise_table(shot: float, read: float, Q: float) -> np.ndarray:
+    """uint8 (65536,): entry q * 256 + I is the sRGB code of clean code I with the linear-light noise
+    sigma(I) (q - 128) / Q added, sigma = sqrt(a x + b) (:func:`sigma_lut`), on the 16-bit linear
+    code (rounded, clipped to [0, 1]). Row 128 is exactly the identity."""
+    level = ((np.arange(256, dtype=np.float32) - np.float32(128.0)) * np.float32(1.0 / Q))[:, None]
+    sigma = (sigma_lut(shot, read) * np.float32(LINEAR_LEVELS)).reshape(1, 256)
+    code = cv2.add(np.broadcast_to(decode_lut16().reshape(1, 256), (256, 256)), level * sigma, dtype=cv2.CV_16U)
+    return encode_code16(code).ravel()
 
 
 def sensor_noise(shape: tuple[int, int], box: tuple[int, int, int, int], noise_seed: int, demosaic: bool) -> np.ndarray:
@@ -150,11 +166,17 @@ class LocalNoise(Mode):
         r0, r1, c0, c1 = box
         sub = image[r0:r1, c0:c1]
         shape = sub.shape
-        z = sensor_noise((H, W), box, int(params["noise_seed"]), bool(params["demosaic"]))
-        cv2.multiply(z, gray3(mask[r0:r1, c0:c1], slot="noise.m3"), dst=z)
-        # in 16-bit linear codes: code(x) + M z sigma(x), rounded and clipped to [0, 1] in one add;
-        # M == 0 adds an exact zero and the code of x encodes back to I: those pixels stay
-        cv2.multiply(z, cv2.LUT(sub, sigma_lut(shot, read) * np.float32(LINEAR_LEVELS), dst=scratch("noise.sigma", shape, np.float32)), dst=z)
-        code = cv2.add(cv2.LUT(sub, decode_lut16(), dst=scratch("noise.x16", shape, np.uint16)), z, dtype=cv2.CV_16U, dst=scratch("noise.code", shape, np.uint16))
-        encode_code16_into(code, out[r0:r1, c0:c1])
+        demosaic = bool(params["demosaic"])
+        z = sensor_noise((H, W), box, int(params["noise_seed"]), demosaic)
+        # the noise amplitude M z in units of the sensor noise, as one of 255 levels (q - 128) / Q
+        # (a step of 1/Q ~ 0.037 sigma; |M z| never exceeds the largest level, so nothing clips)
+        Q = amplitude_steps(demosaic)
+        cv2.multiply(z, gray3(mask[r0:r1, c0:c1], slot="noise.m3"), dst=z, scale=Q)
+        h, w, _ = shape
+        q = cv2.add(z.reshape(h, 3 * w), 128.0, dtype=cv2.CV_8U, dst=scratch("noise.q", (h, 3 * w), np.uint8))
+        # one table over (clean code I, level q): the 16-bit linear code of I plus sigma(I) (q - 128) / Q,
+        # rounded and clipped to [0, 1], encoded to sRGB. Level 128 (M == 0) adds an exact zero and
+        # the code of I encodes back to I: those pixels stay
+        pair = cv2.merge([np.ascontiguousarray(sub).reshape(h, 3 * w), q], dst=scratch("noise.pair", (h, 3 * w, 2), np.uint8))
+        np.take(noise_table(shot, read, Q), pair.view(np.uint16), out=out[r0:r1, c0:c1].reshape(h, 3 * w, 1), mode="clip")
         return out, mask
