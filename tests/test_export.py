@@ -198,6 +198,9 @@ def test_resolve_modes_and_seeds(monkeypatch):
     # seeds: level-free, distinct per frame and mode, and fixed numbers (stable across runs and platforms)
     assert frame_seed(0, 0, "camera/motion_blur") != frame_seed(0, 1, "camera/motion_blur") != frame_seed(0, 0, "camera/ghosting")
     assert frame_seed(5, 3, "lidar/range_dropout") == frame_seed(5, 3, "lidar/range_dropout") < 2**63
+    # frozen: a changed derivation changes every exported byte, so it must show up here
+    assert frame_seed(0, 0, "camera/motion_blur") == 3147354149698591439
+    assert frame_seed(5, 3, "lidar/range_dropout") == 1634940635926354871
 
 
 @pytest.mark.skipif(not (REAL / "nuscenes" / "LIDAR_TOP.pcd.bin").exists(), reason="real nuScenes sample absent")
