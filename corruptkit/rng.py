@@ -36,6 +36,7 @@ bare number at the call (``tests/test_rng_streams.py`` checks).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Final
 
 import numpy as np
@@ -81,7 +82,7 @@ STREAM_KEYS: Final = {
 }
 
 
-def make_rng(seed: int | list[int] | tuple[int, ...] | np.random.SeedSequence) -> np.random.Generator:
+def make_rng(seed: int | Sequence[int] | np.random.SeedSequence) -> np.random.Generator:
     """Return a Generator on :data:`BIT_GENERATOR` seeded from ``seed`` through a SeedSequence."""
     ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
     return np.random.Generator(getattr(np.random, BIT_GENERATOR)(ss))

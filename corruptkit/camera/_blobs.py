@@ -26,6 +26,7 @@ import numpy as np
 
 from corruptkit._kernels import scratch as _scratch
 from corruptkit.errors import SeverityError
+from corruptkit.mode import Mode
 from corruptkit.params import Field, Num
 from corruptkit.rng import make_rng
 from corruptkit.severity import draw_target, solve_strength
@@ -253,7 +254,7 @@ def bump(rho2: np.ndarray, scale: float) -> np.ndarray:
 
 
 def solve_scale(
-    mode: type,
+    mode: type[Mode],
     blobs: list[dict[str, float]],
     shape: tuple[int, ...],
     field: Callable[[np.ndarray, float, np.ndarray], np.ndarray],
@@ -282,7 +283,7 @@ def solve_scale(
 
 
 def solve_lattice(
-    mode: type,
+    mode: type[Mode],
     lattice: Lattice,
     field_at: Callable[[float], np.ndarray],
     *,
@@ -376,7 +377,7 @@ def frame_memo(image: np.ndarray, key: tuple[Any, ...], compute: Callable[[], An
     after the other); the memo is keyed by the frame's *content* (a copy compared with
     ``cv2.norm``, 0.01 ms at 160 x 704, against ~0.2 ms to recompute), so the result is always what
     ``compute()`` would return. Callers must not modify what it returns."""
-    memo = _FRAME_MEMO.__dict__
+    memo: dict[Any, Any] = _FRAME_MEMO.__dict__
     last = memo.get("image")
     if last is None or last.shape != image.shape or cv2.norm(last, image, cv2.NORM_INF) != 0:
         memo.clear()

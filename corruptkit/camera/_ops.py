@@ -34,13 +34,13 @@ def luminance(image: np.ndarray) -> np.ndarray:
 LINEAR_LEVELS = 65535
 
 
-def srgb_eotf(v: np.ndarray) -> np.ndarray:
+def srgb_eotf(v: np.ndarray | float) -> np.ndarray:
     """Encoded sRGB in [0, 1] -> linear light in [0, 1] (float64), the exact piecewise curve."""
     v = np.asarray(v, np.float64)
     return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
 
 
-def srgb_oetf(y: np.ndarray) -> np.ndarray:
+def srgb_oetf(y: np.ndarray | float) -> np.ndarray:
     """Linear light in [0, 1] -> encoded sRGB in [0, 1] (float64); clips outside [0, 1]."""
     y = np.clip(np.asarray(y, np.float64), 0.0, 1.0)
     return np.where(y <= 0.0031308, 12.92 * y, 1.055 * y ** (1.0 / 2.4) - 0.055)

@@ -118,7 +118,7 @@ def _apply_copies(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray
     for i, ((dx, dy, _), beta) in enumerate(zip(ghosts, betas)):
         # dst(p) = I(p - d), interpolated in linear light; outside the frame the border is
         # replicated (and marked invalid)
-        cv2.warpAffine(linear, np.float32([[1, 0, dx], [0, 1, dy]]), (W, H), dst=moved, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        cv2.warpAffine(linear, np.array([[1, 0, dx], [0, 1, dy]], np.float32), (W, H), dst=moved, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         if i == 0:
             cv2.addWeighted(linear, 1.0 - beta, moved, beta, 0.0, dst=acc, dtype=cv2.CV_32F)
         else:
@@ -193,7 +193,7 @@ def ghost_light(source: np.ndarray, lattice: Lattice, surfaces: list[dict[str, A
         # dst(p) = src(c + (p - c) / m): the sources imaged again through the centre, scaled by m;
         # the same energy over m^2 the area
         inv = 1.0 / m
-        M = np.float32([[inv, 0.0, ci * (1.0 - inv)], [0.0, inv, cj * (1.0 - inv)]])
+        M = np.array([[inv, 0.0, ci * (1.0 - inv)], [0.0, inv, cj * (1.0 - inv)]], np.float32)
         ghost = cv2.warpAffine(source, M, (gw, gh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         k = aperture(float(f["defocus"]) * diag / stride, int(f["blades"]), float(f["rotation"]))
         if k.size > 1:

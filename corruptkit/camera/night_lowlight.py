@@ -174,5 +174,5 @@ class NightLowlight(Mode):
         )
         cv2.add(idx, level, dst=idx, dtype=cv2.CV_16U)
         out = np.empty((H, W, 3), np.uint8)
-        np.take(table, idx, out=out)
+        np.take(table, idx, out=out)  # type: ignore[arg-type]  # idx: cv2.add's uint16 array, typed a cv2 Mat
         return out, mask
