@@ -24,6 +24,7 @@ the manifest states; at most :data:`MAX_PROBLEMS` problems are listed (then thei
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import json
 from collections.abc import Iterator
@@ -160,13 +161,26 @@ def _check_files(folder: Path, manifest: dict[str, Any], config: GenerateConfig,
     return files
 
 
-def _batches(path: Path, columns: list[str] | None, batch_rows: int) -> Iterator[list[dict[str, Any]]]:
-    """The rows of a shard, ``batch_rows`` at a time (never a whole row group in memory)."""
+def _batches(path: Path, columns: list[str] | None, batch_rows: int,
+             wanted: set[int] | None = None) -> Iterator[tuple[int, list[dict[str, Any]]]]:
+    """(index of the first row, rows) of a shard, ``batch_rows`` at a time (never a whole row group
+    in memory); with ``wanted`` (row indices) only the row groups that hold one are read."""
     import pyarrow.parquet as pq
 
     with pq.ParquetFile(path) as pf:
-        for batch in pf.iter_batches(batch_size=batch_rows, columns=columns, use_threads=False):
-            yield batch.to_pylist()
+        starts, k = [], 0
+        for g in range(pf.metadata.num_row_groups):
+            starts.append(k)
+            k += pf.metadata.row_group(g).num_rows
+        ends = [*starts[1:], k]
+        picks = sorted(wanted) if wanted is not None else []
+        groups = [g for g in range(len(starts)) if wanted is None
+                  or bisect.bisect_left(picks, ends[g]) > bisect.bisect_left(picks, starts[g])]
+        for g in groups:
+            k = starts[g]
+            for batch in pf.iter_batches(batch_size=batch_rows, row_groups=[g], columns=columns, use_threads=False):
+                yield k, batch.to_pylist()
+                k += batch.num_rows
 
 
 def _check_positions(maker: RowMaker, config: GenerateConfig, j: int, path: Path, rep: VerifyReport) -> int:
@@ -174,7 +188,7 @@ def _check_positions(maker: RowMaker, config: GenerateConfig, j: int, path: Path
     plan = config.shard_rows(j)
     k = 0
     try:
-        for rows in _batches(path, _POSITION_COLUMNS, SCAN_ROWS):
+        for _, rows in _batches(path, _POSITION_COLUMNS, SCAN_ROWS):
             for row in rows:
                 sid = str(row["sample_id"])
                 if k >= len(plan):
@@ -231,14 +245,12 @@ def _verify_folder(folder: Path, sample: int | None, seed: int, progress: bool) 
         if want is not None and not want:
             continue
         planned = len(config.shard_rows(j))
-        k = 0
-        for rows in _batches(f, None, DECODE_ROWS):
-            for row in rows:
+        for start, rows in _batches(f, None, DECODE_ROWS, want):
+            for k, row in enumerate(rows, start):
                 if (want is None or k in want) and k < planned:
                     _check_row(maker, config, row, rep)
                     rep.rerendered += 1
                     bar.update()
-                k += 1
     bar.close()
     return rep
 
