@@ -9,7 +9,9 @@ and the read-out variance on their log-linear ISO relation ``log b = 2.18 log a 
 The noise is spatially correlated over 2 px (white noise at half resolution, upsampled bilinearly
 and renormalised to unit variance), as demosaicing interpolates each colour from its Bayer
 neighbours; the result is re-encoded to sRGB (the sum is rounded and clipped to [0, 1] as a 16-bit
-linear code). Encoded, the noise is strongest in the shadows, as real low-light noise is.
+linear code). The amplitude M z is applied as one of 255 levels (steps of ~0.037 sigma, a quantisation
+variance of 1e-4 of the noise's) through one (clean code, level) table per call. Encoded, the noise
+is strongest in the shadows, as real low-light noise is.
 
 One noise realisation per ``noise_seed``: a full-frame standard-normal field drawn independently of
 where the patches lie, so the same seed at a higher K adds the same noise, scaled up and spread wider.
@@ -31,7 +33,7 @@ import numpy as np
 
 from corruptkit._kernels import _normal_lut8, new_noise_seed, noise_field8, random_bytes, scratch
 from corruptkit.camera._blobs import BLOB_FIELDS, blob_geometry, check_blobs, draw_blobs, plateau, solve_scale
-from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_lut16, encode_code16, gray3
+from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_lut16, encode_code16_into, gray3
 from corruptkit.params import Flag, Int, Num, Records
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
@@ -91,12 +93,21 @@ def noise_table(shot: float, read: float, Q: float) -> np.ndarray:
     code (rounded, clipped to [0, 1]). Row 128 is exactly the identity."""
     level = ((np.arange(256, dtype=np.float32) - np.float32(128.0)) * np.float32(1.0 / Q))[:, None]
     sigma = (sigma_lut(shot, read) * np.float32(LINEAR_LEVELS)).reshape(1, 256)
-    code = cv2.add(np.broadcast_to(decode_lut16().reshape(1, 256), (256, 256)), level * sigma, dtype=cv2.CV_16U)
-    return encode_code16(code).ravel()
+    code = cv2.add(_clean_codes(), level * sigma, dtype=cv2.CV_16U, dst=scratch("noise.tcode", (256, 256), np.uint16))
+    return encode_code16_into(code.ravel(), np.empty(65536, np.uint8))
+
+
+@functools.cache
+def _clean_codes() -> np.ndarray:
+    """uint16 (256, 256), read-only: every row the 16-bit linear codes of the 256 clean codes."""
+    rows = np.ascontiguousarray(np.broadcast_to(decode_lut16().reshape(1, 256), (256, 256)))
+    rows.setflags(write=False)
+    return rows
 
 
 def sensor_noise(shape: tuple[int, int], box: tuple[int, int, int, int], noise_seed: int, demosaic: bool) -> np.ndarray:
-    """float32 (r1 - r0, c1 - c0, 3) unit-variance noise: the box of one full-frame field.
+    """float32 (r1 - r0, c1 - c0, 3) unit-variance noise: the box of one full-frame field (a view of a
+    per-thread scratch array: valid until the next call on this thread).
 
     The field covers the whole (H, W) frame, so the noise of a pixel never depends on the box asked
     for. ``demosaic``: a white field at half resolution upsampled bilinearly, the 2-pixel
@@ -116,7 +127,7 @@ def sensor_noise(shape: tuple[int, int], box: tuple[int, int, int, int], noise_s
     # folded into its table (the same float32 products; before the upsampling, which is linear)
     bits = random_bytes(h2 * w2 * 3, noise_seed).reshape(h2, w2, 3)[R0:R1, C0:C1]
     block = cv2.LUT(bits, _gained_levels(), dst=scratch("noise.z2", bits.shape, np.float32))
-    up = cv2.resize(block, (2 * (C1 - C0), 2 * (R1 - R0)), interpolation=cv2.INTER_LINEAR)
+    up = cv2.resize(block, (2 * (C1 - C0), 2 * (R1 - R0)), dst=scratch("noise.up", (2 * (R1 - R0), 2 * (C1 - C0), 3), np.float32), interpolation=cv2.INTER_LINEAR)
     oy, ox = 2 + r0 - 2 * R0, 2 + c0 - 2 * C0
     return up[oy : oy + r1 - r0, ox : ox + c1 - c0]
 
