@@ -316,7 +316,7 @@ class FeatureNoise(Mode):
             # the cloud's columns, contiguous (one blocked transpose; strided column passes read the
             # whole cloud): jitter reads them and writes x', y', z' back over them, and the
             # transpose back is the output cloud, its other columns unchanged
-            cols = _points.columns(x)
+            cols = cv2.transpose(x, dst=scratch("feature_noise.cols", x.shape[::-1], np.float32))  # _points.columns, into a work array
             pts = _points.checked_points(x, cols)
             g = params["ground_z"]
             if g is None:
