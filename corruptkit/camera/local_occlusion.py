@@ -116,7 +116,7 @@ def mask_field(T: np.ndarray, g: float) -> np.ndarray:
 
 def _scatter_blur(linear: np.ndarray, sigma: float) -> np.ndarray:
     """(h, w, 3), the dtype of ``linear``: the box blurred by a Gaussian of ``sigma`` px (computed at
-    reduced size)."""
+    reduced size; then a per-thread scratch array, valid until the next call)."""
     h, w = linear.shape[:2]
     if sigma <= 0:
         return linear.copy()
@@ -129,7 +129,10 @@ def _scatter_blur(linear: np.ndarray, sigma: float) -> np.ndarray:
         small = linear
     small = cv2.GaussianBlur(small, (0, 0), sigma / f, borderType=cv2.BORDER_REFLECT)
     if f > 1:
-        small = cv2.warpAffine(small, np.array([[1.0 / f, 0, 0.5 / f - 0.5], [0, 1.0 / f, 0.5 / f - 0.5]], np.float32), (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+        small = cv2.warpAffine(
+            small, np.array([[1.0 / f, 0, 0.5 / f - 0.5], [0, 1.0 / f, 0.5 / f - 0.5]], np.float32), (w, h), dst=scratch("occ.blur", linear.shape, linear.dtype),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE,
+        )
     return small
 
 
@@ -190,13 +193,16 @@ class LocalOcclusion(Mode):
         # 1 - OPAQUE, so that where the mask calls the scene lost the film is opaque
         T[(1.0 - T < _TINY) | (field < _TINY)] = 1.0
         r0, r1, c0, c1 = box
-        Tpx = np.ascontiguousarray((T if T.shape == (H, W) else cv2.resize(T, (W, H), interpolation=cv2.INTER_LINEAR))[r0:r1, c0:c1])
+        # (frame-sized temporaries in per-thread scratch arrays: fresh ones cost more in page faults)
+        Tfull = T if T.shape == (H, W) else cv2.resize(T, (W, H), dst=scratch("occ.Tfull", (H, W), np.float32), interpolation=cv2.INTER_LINEAR)
+        Tpx = scratch("occ.T", (r1 - r0, c1 - c0), np.float32)
+        np.copyto(Tpx, Tfull[r0:r1, c0:c1])
         m = mask[r0:r1, c0:c1]
         if float(field.max()) > 1.0 - OPAQUE - RAMP:
             # the largest M within MARGIN px: every pixel near one the mask calls lost is opaque
             # too, so no neighbourhood of a lost pixel holds scene light
-            near = cv2.dilate(m, np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
-            ramp = np.float32(1.0 - OPAQUE) - near
+            near = cv2.dilate(m, np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8), dst=scratch("occ.near", m.shape, np.float32), borderType=cv2.BORDER_REPLICATE)
+            ramp = np.subtract(np.float32(1.0 - OPAQUE), near, out=near)
             ramp *= np.float32(1.0 / RAMP)
             np.clip(ramp, 0.0, 1.0, out=ramp)
             ramp[m == 0] = 1.0  # (never where M == 0: those pixels stay untouched)
@@ -204,9 +210,9 @@ class LocalOcclusion(Mode):
         # per pixel: the sharp and the scattered scene weigh T (1 - beta) and T beta, beta = g (1 - T);
         # the debris a (1 - 4 d a T), a = 1 - T: one mud colour, darker at the rim where the film
         # is half opaque
-        alpha = np.float32(1.0) - Tpx
-        film = alpha * Tpx  # a T
-        w_blur = film * np.float32(g)
+        alpha = np.subtract(np.float32(1.0), Tpx, out=scratch("occ.alpha", Tpx.shape, np.float32))
+        film = np.multiply(alpha, Tpx, out=scratch("occ.film", Tpx.shape, np.float32))  # a T
+        w_blur = np.multiply(film, np.float32(g), out=scratch("occ.wblur", Tpx.shape, np.float32))
         w_sharp = np.subtract(Tpx, w_blur, out=Tpx)
         film *= alpha
         film *= np.float32(-4.0 * float(params["darkening"]))
