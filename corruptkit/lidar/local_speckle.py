@@ -366,7 +366,8 @@ def _dust_points(cells: np.ndarray, seed: int, ground_z: float, ncols: int) -> n
     # the columns as rows, then one blocked transpose. x = (255.5 - row + offset) / 8 in float32: the
     # half-integer minus the row is exact, the sum one rounding, the division by 8 exact, so each
     # value is the correctly rounded exact one (as from float64 arithmetic cast once)
-    t = np.zeros((ncols, cells.size), np.float32)
+    t = scratch("local_speckle.dust", (ncols, cells.size), np.float32)
+    t[4:] = 0.0
     np.right_shift(cells, 8, out=t[0], casting="unsafe")  # the row (cells // 256)
     np.subtract(np.float32(GRID_SIZE - 0.5), t[0], out=t[0])
     t[0] += offset[:, 0]
