@@ -141,20 +141,49 @@ def highlights(image: np.ndarray, lattice: Lattice) -> np.ndarray:
     smoothstep of luminance from THRESHOLD to 1), averaged over each lattice cell (so small
     highlights keep their energy). Remembered for the last frame (:func:`frame_memo`)."""
 
-    def compute() -> np.ndarray:
-        Y = linear_luminance(image)
+    def weights(Y: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         t = np.subtract(Y, np.float32(THRESHOLD))
         t *= np.float32(1.0 / (1.0 - THRESHOLD))
         np.clip(t, 0.0, 1.0, out=t)
-        w = np.float32(3.0) - np.float32(2.0) * t
+        w = np.subtract(np.float32(3.0), np.float32(2.0) * t, out=out)
         w *= t
         w *= t
         w *= Y
+        return w
+
+    def compute() -> np.ndarray:
+        H, W = image.shape[:2]
+        # only a pixel whose green code exceeds _highlight_green() can pass THRESHOLD (whatever its
+        # red and blue): where those are few (a few per cent on road scenes) the weights are
+        # computed at them alone and are exactly 0 elsewhere (the same per-pixel arithmetic)
+        candidates = cv2.threshold(cv2.extractChannel(image, 1), _highlight_green(), 255, cv2.THRESH_BINARY)[1]  # (green > the code)
+        if cv2.countNonZero(candidates) <= SPARSE_SHARE * H * W:
+            at = np.flatnonzero(candidates)
+            w = scratch("ghost.hw", (H, W), np.float32)
+            w.fill(0.0)
+            if at.size:
+                Y = linear_luminance(image.reshape(H * W, 1, 3)[at], slot="ghost.hY")
+                w.reshape(-1)[at] = weights(Y).reshape(-1)
+        else:
+            w = weights(linear_luminance(image))
         h = cell_mean(w, lattice.shape)
         h.setflags(write=False)
         return h
 
     return frame_memo(image, ("ghost.highlights", lattice.shape), compute)
+
+
+#: The highlight weights are computed at the candidate pixels alone where they are at most this share of the frame.
+SPARSE_SHARE = 0.25
+
+
+@functools.cache
+def _highlight_green() -> int:
+    """The largest green code at which no pixel reaches THRESHOLD even with red and blue at 255
+    (linear luminance <= LUMA_r + LUMA_b + LUMA_g g, with a margin far above float32 rounding)."""
+    g = decode_lut().ravel().astype(np.float64)
+    ok = np.flatnonzero(float(LUMA[0]) + float(LUMA[2]) + float(LUMA[1]) * g + 1e-4 < THRESHOLD)
+    return int(ok[-1])
 
 
 @functools.lru_cache(maxsize=64)

@@ -130,3 +130,22 @@ def test_bad_params_name_the_key():
         p = _lens(0.5)
         p["surfaces"][0]["gain"] = 5.0
         ck.replay(camera_frame(0, 20, 20), p)
+
+
+def test_sparse_highlight_weights_equal_the_dense_ones(monkeypatch):
+    # a few clipped highlights (the sparse path, weights at the candidate pixels only) against the
+    # same frame through the dense path: the same lattice of highlight energy, to the bit
+    from corruptkit.camera import _blobs
+    from corruptkit.camera import ghosting as G
+
+    x = camera_frame(4, 96, 160)
+    x[10:14, 20:30] = 255
+    x[50:52, 100:140] = (250, 240, 230)
+    x[70, 5] = (90, 255, 90)  # bright green, luminance below THRESHOLD: a candidate that adds 0
+    lattice = G.Lattice.for_frame(96, 160)
+    sparse = G.highlights(x, lattice).copy()
+    assert sparse.max() > 0
+    _blobs._FRAME_MEMO.__dict__.clear()
+    monkeypatch.setattr(G, "SPARSE_SHARE", -1.0)
+    dense = G.highlights(x, lattice)
+    assert np.array_equal(sparse, dense)
