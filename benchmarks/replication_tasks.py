@@ -292,6 +292,11 @@ def task_camera_diag(p: dict[str, Any], train_scenes: TrainScenes, eval_scenes: 
             for K in (30.0, 50.0, 70.0, 90.0, 100.0):
                 rs = [fn(x, "camera", K, seed=1000 + i, fill=fill) for i, x in enumerate(frames)]
                 rows.append({"source": f"generic {scheme}", "fill": fill, "K": K, **measure([r.data for r in rs], [r.mask for r in rs])})
+    # the uniform scheme's pixel-level pattern leaves mask edges everywhere: coarser patches, fewer edges
+    for patch in (4, 16):
+        for K in (50.0, 90.0, 100.0):
+            rs = [protocol.uniform_mask(x, "camera", K, seed=1000 + i, patch=patch, fill="black") for i, x in enumerate(frames)]
+            rows.append({"source": f"generic uniform, {patch} px patches", "fill": "black", "K": K, **measure([r.data for r in rs], [r.mask for r in rs])})
     by_variant: dict[str, list[Any]] = {}
     for i, x in enumerate(frames):
         for s in range(12):
