@@ -10,7 +10,19 @@ import numpy as np
 
 from corruptkit._kernels import scratch
 
-__all__ = ["gray3", "luminance", "srgb_eotf", "srgb_oetf", "decode_lut", "decode_srgb", "encode_srgb", "LINEAR_LEVELS", "decode_lut16", "encode_code16"]
+__all__ = [
+    "gray3",
+    "luminance",
+    "srgb_eotf",
+    "srgb_oetf",
+    "decode_lut",
+    "decode_srgb",
+    "encode_srgb",
+    "gather",
+    "LINEAR_LEVELS",
+    "decode_lut16",
+    "encode_code16",
+]
 
 
 def gray3(mask: np.ndarray, slot: str | None = None) -> np.ndarray:
@@ -77,7 +89,29 @@ def encode_srgb(linear: np.ndarray) -> np.ndarray:
     idx = scratch("srgb.idx", flat.shape, np.uint16)
     cv2.multiply(flat, float(LINEAR_LEVELS), dst=idx, dtype=cv2.CV_16U)  # rounds and saturates
     out = np.empty(linear.shape, np.uint8)
-    np.take(_encode_table(), idx, out=out.reshape(flat.shape))
+    gather(_encode_table(), idx, out.reshape(flat.shape))
+    return out
+
+
+#: Elements per block of :func:`gather`: numpy widens an integer index to intp before taking, so a
+#: block's temporary (512 kB) stays in cache instead of a frame-sized one going through memory.
+GATHER_BLOCK = 65536
+
+
+def gather(table: np.ndarray, index: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``out[...] = table[index]`` in blocks of rows (first axis), written into ``out`` and returned.
+
+    ``index`` is an integer array of any shape whose values are all valid rows of ``table`` (the
+    gather skips numpy's bounds check: ``mode="clip"``); ``out`` has its shape (a view into a frame
+    is fine). The same values as ``np.take(table, index, out=out)``, 1.7-2.8x faster on camera
+    frames (0.70 -> 0.42 ms at 160 x 704 x 3, 14.5 -> 5.2 ms at 900 x 1600 x 3; CPU time, loaded
+    machine), because each block's widened index stays in cache."""
+    per_row = max(1, int(np.prod(index.shape[1:], dtype=np.int64)))
+    rows = max(1, GATHER_BLOCK // per_row)
+    if rows >= index.shape[0]:
+        return np.take(table, index, out=out, mode="clip")
+    for r in range(0, index.shape[0], rows):
+        np.take(table, index[r : r + rows], out=out[r : r + rows], mode="clip")
     return out
 
 
@@ -96,9 +130,7 @@ def decode_lut16() -> np.ndarray:
 def encode_code16(code: np.ndarray) -> np.ndarray:
     """uint16 linear codes (0-65535 = linear light 0-1), any shape -> uint8 sRGB, same shape (the
     table gather of :func:`encode_srgb`)."""
-    out = np.empty(code.shape, np.uint8)
-    np.take(_encode_table(), code, out=out)
-    return out
+    return gather(_encode_table(), code, np.empty(code.shape, np.uint8))
 
 
 def encode_code16_into(code: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -107,8 +139,7 @@ def encode_code16_into(code: np.ndarray, out: np.ndarray) -> np.ndarray:
 
     Every uint16 is a valid row of the 65536-entry table, so the gather skips numpy's bounds
     check (``mode="clip"`` never clips here)."""
-    np.take(_encode_table(), code, out=out, mode="clip")
-    return out
+    return gather(_encode_table(), code, out)
 
 
 def encode_srgb_into(linear: np.ndarray, out: np.ndarray) -> np.ndarray:

@@ -40,7 +40,7 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import new_noise_seed, scratch, uniform_field
-from corruptkit.camera._ops import decode_lut, srgb_eotf, srgb_oetf
+from corruptkit.camera._ops import decode_lut, gather, srgb_eotf, srgb_oetf
 from corruptkit.params import Int, Num
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
@@ -173,6 +173,4 @@ class NightLowlight(Mode):
             uniform_field(image.shape, int(params["noise_seed"])), 8 - Z_BITS, out=scratch("night.k", image.shape, np.uint8)
         )
         cv2.add(idx, level, dst=idx, dtype=cv2.CV_16U)
-        out = np.empty((H, W, 3), np.uint8)
-        np.take(table, idx, out=out)  # type: ignore[arg-type]  # idx: cv2.add's uint16 array, typed a cv2 Mat
-        return out, mask
+        return gather(table, idx, np.empty((H, W, 3), np.uint8)), mask
