@@ -36,3 +36,16 @@ def test_encode_is_the_nearest_code_clipped(seed):
     # the nearest code up to half a 16-bit linear step: at most 0.025 codes more, in the steep toe
     assert np.abs(out - exact).max() <= 0.5 + 255 * 12.92 * 0.5 / 65535 + 1e-6
     assert out[v <= 0].max(initial=0) == 0 and out[v >= 1].min(initial=255) == 255
+
+
+@pytest.mark.parametrize("shape", [(7, 5), (300, 700, 3), (1, 200_000), (4000, 20)])
+def test_gather_in_blocks_equals_take(shape):
+    from corruptkit.camera._ops import gather
+
+    rng = np.random.default_rng(len(shape))
+    table = rng.integers(0, 256, 65536).astype(np.uint8)
+    index = rng.integers(0, 65536, shape).astype(np.uint16)
+    assert np.array_equal(gather(table, index, np.empty(shape, np.uint8)), table[index])
+    frame = np.zeros((shape[0] + 2, *shape[1:]), np.uint8)
+    gather(table, index, frame[1:-1])  # into a view of a larger array
+    assert np.array_equal(frame[1:-1], table[index]) and not frame[0].any() and not frame[-1].any()
