@@ -464,7 +464,6 @@ def add_light(sub: np.ndarray, code: np.ndarray, out: np.ndarray | None = None) 
     h, w, _ = sub.shape
     pair = cv2.merge([np.ascontiguousarray(sub).reshape(h, 3 * w), code.reshape(h, 3 * w)], dst=_scratch("light.pair", (h, 3 * w, 2), np.uint8))
     # (every uint16 is a row of the 65536-entry table: 'clip' only skips numpy's bounds check)
-    if out is None:
-        return np.take(light_table(), pair.view(np.uint16), mode="clip").reshape(h, w, 3)
-    np.take(light_table(), pair.view(np.uint16), out=out.reshape(h, 3 * w, 1), mode="clip")
-    return out
+    from corruptkit.camera._ops import gather
+
+    return gather(light_table(), pair.view(np.uint16).reshape(h, w, 3), np.empty((h, w, 3), np.uint8) if out is None else out)

@@ -33,7 +33,7 @@ import numpy as np
 
 from corruptkit._kernels import _normal_lut8, new_noise_seed, noise_field8, random_bytes, scratch
 from corruptkit.camera._blobs import BLOB_FIELDS, blob_geometry, check_blobs, draw_blobs, plateau, solve_scale
-from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_lut16, encode_code16_into, gray3
+from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_lut16, encode_code16_into, gather, gray3
 from corruptkit.params import Flag, Int, Num, Records
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
@@ -189,5 +189,5 @@ class LocalNoise(Mode):
         # rounded and clipped to [0, 1], encoded to sRGB. Level 128 (M == 0) adds an exact zero and
         # the code of I encodes back to I: those pixels stay
         pair = cv2.merge([np.ascontiguousarray(sub).reshape(h, 3 * w), q], dst=scratch("noise.pair", (h, 3 * w, 2), np.uint8))
-        np.take(noise_table(shot, read, Q), pair.view(np.uint16), out=out[r0:r1, c0:c1].reshape(h, 3 * w, 1), mode="clip")
+        gather(noise_table(shot, read, Q), pair.view(np.uint16).reshape(h, w, 3), out[r0:r1, c0:c1])
         return out, mask
