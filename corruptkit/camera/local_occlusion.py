@@ -223,7 +223,7 @@ class LocalOcclusion(Mode):
         blurred = _scatter_blur(linear, float(params["scatter_sigma"]) * math.hypot(H, W))
         cv2.multiply(linear, gray3(w_sharp, slot="occ.ws"), dst=linear)
         cv2.accumulateProduct(blurred, gray3(w_blur, slot="occ.wb"), linear)
-        debris = cv2.multiply(gray3(shade, slot="occ.sh"), (*color.tolist(), 0.0), dst=blurred)
+        debris = cv2.transform(shade[..., None], color.astype(np.float32).reshape(3, 1), dst=blurred)  # shade x colour per channel
         cv2.add(linear, debris, dst=linear)
         # no debris: the weights are exactly (1, 0) and the shade 0, so encode(decode(I)) == I
         encode_srgb_into(linear, out[r0:r1, c0:c1])
