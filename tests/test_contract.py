@@ -222,12 +222,13 @@ def test_severity_error_states_range():
 
 
 def test_registering_twice_raises():
+    from corruptkit.mode import Mode
     from corruptkit.registry import register_mode
 
     with pytest.raises(ValueError, match="registered twice"):
-        register_mode("camera/signal_drop")(type("Dup", (), {}))
+        register_mode("camera/signal_drop")(type("Dup", (Mode,), {}))
     with pytest.raises(ValueError, match="no entry in catalog"):
-        register_mode("camera/not_a_mode")(type("X", (), {}))
+        register_mode("camera/not_a_mode")(type("X", (Mode,), {}))
 
 
 def test_points_input_kind():
