@@ -37,6 +37,7 @@ from corruptkit.core import Corruption, corrupt, normalise_params
 from corruptkit.core import replay as mode_replay
 from corruptkit.curriculum import CLEAN, clean_corruption
 from corruptkit.errors import SeverityError
+from corruptkit.params import Choice, Int, Num, Seq, check_params
 from corruptkit.registry import get_mode, validator
 from corruptkit.rng import HELDOUT_K_CODE, POOL_ROOT, SPLIT_CODES, make_rng, sample_rng
 from corruptkit.severity import check_K, severity_of
@@ -279,7 +280,26 @@ def elliptical_occlusion(
     return dataclasses.replace(r, K_target=K, seed=int(seed))
 
 
+#: The declared params of the two generic schemes (corruptkit.params), checked before either runs.
+GENERIC_SCHEMAS = {
+    "generic/uniform_mask": {
+        "modality": Choice(*MODALITIES),
+        "patch": Int(1, 4096),
+        "n_masked": Int(0, 2**31 - 1),
+        "mask_seed": Int(0, 2**63 - 1),
+        "fill": Choice(*FILLS),
+    },
+    "generic/elliptical_occlusion": {
+        "modality": Choice(*MODALITIES),
+        "ellipses": Seq(Seq(Num(-1e3, 1e3), min_len=5, max_len=5), min_len=0, max_len=64),
+        "fill": Choice(*FILLS),
+        "threshold": Num(-1.0, 1e300),
+    },
+}
+
+
 def _generic_replay(x: np.ndarray, params: dict[str, Any]) -> Corruption:
+    check_params(params, GENERIC_SCHEMAS[params["mode"]])
     modality = _check_modality(params.get("modality"))
     x = validator(modality)(x)
     shape = _grid_shape(x, modality)
@@ -315,10 +335,15 @@ def replay(x: np.ndarray, params: dict[str, Any] | str) -> Corruption:
     Raises:
         TypeError / ValueError: params without a ``"mode"``, an unknown mode, bad input.
     """
-    if isinstance(params, str):
+    if isinstance(params, (str, bytes)):
         import json
 
-        params = json.loads(params)
+        try:
+            params = json.loads(params)
+        except RecursionError:
+            raise ValueError("params JSON is nested too deeply to be Corruption.params") from None
+        except ValueError as exc:
+            raise ValueError(f"params is not valid JSON ({exc})") from None
     if not isinstance(params, dict) or "mode" not in params:
         raise TypeError(f"params must be a dict with a 'mode' key; got {type(params).__name__}")
     name = params["mode"]

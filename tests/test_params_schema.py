@@ -306,3 +306,27 @@ def test_params_at_the_edges_of_the_schema_replay_in_bounded_time_and_memory(mod
                 assert peak < budget, f"{label}: {peak / 2**20:.0f} MiB for a {x.nbytes / 2**20:.2f} MiB input"
                 assert r.mask.dtype == np.float32 and 0.0 <= float(r.mask.min()) and float(r.mask.max()) <= 1.0, label
                 assert np.isfinite(r.data).all(), label
+
+
+# --- the held-out protocol's generic schemes go through the same checks ---
+
+
+@pytest.mark.parametrize("scheme", ["generic/uniform_mask", "generic/elliptical_occlusion"])
+@pytest.mark.parametrize("modality", ["camera", "lidar"])
+def test_tampered_generic_scheme_params_fail_naming_the_param(scheme, modality):
+    from corruptkit import protocol
+
+    x = camera_frame(3, 72, 160) if modality == "camera" else lidar_bev(3)
+    fn = protocol.uniform_mask if scheme == "generic/uniform_mask" else protocol.elliptical_occlusion
+    r = fn(x, modality, 30.0, seed=2)
+    schema = protocol.GENERIC_SCHEMAS[scheme]
+    check_params(r.params, schema)
+    assert protocol.replay(x, json.dumps(r.params)).mask.tobytes() == r.mask.tobytes()
+    n = 0
+    for what, path, tampered in _tamperings(r.params, schema):
+        if what.startswith("unknown mode") or what.startswith("mode not"):
+            continue  # dispatch by name: an unknown name is a registry mode's error (tested above)
+        _fails_well(lambda t=tampered: protocol.replay(x, t), path, f"{scheme} on {modality}: {what}")
+        n += 1
+    assert n >= 10
+    _fails_well(lambda: protocol.replay(x, json.dumps(r.params)[:-3]), "params", f"{scheme}: truncated JSON")
