@@ -255,12 +255,10 @@ def _encode(x8: np.ndarray, y8: np.ndarray, z: np.ndarray, intensity: np.ndarray
     # is the truncation clipped (and a float32 clip is cheaper than an intp one)
     np.subtract(np.float32(GRID_SIZE + 1), x8, out=x8)
     np.clip(x8, np.float32(0.0), np.float32(_PAD - 1), out=x8)
-    row = scratch("feature_noise.row", x8.shape, np.intp)  # astype's truncation, into a work array
-    np.copyto(row, x8, casting="unsafe")
+    row = x8.astype(np.intp)
     np.subtract(np.float32(GRID_SIZE // 2 + 1), y8, out=y8)
     np.clip(y8, np.float32(0.0), np.float32(_PAD - 1), out=y8)
-    col = scratch("feature_noise.col", y8.shape, np.intp)
-    np.copyto(col, y8, casting="unsafe")
+    col = y8.astype(np.intp)
     row *= _PAD
     row += col
     cell = row.ravel()
