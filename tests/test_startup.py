@@ -11,6 +11,7 @@ import sys
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+import pytest
 from _frames import REAL
 
 from corruptkit import _kernels
@@ -66,6 +67,7 @@ def test_rows_to_table_refuses_none_in_a_required_column():
         raise AssertionError("a None in a non-nullable column was written")
 
 
+@pytest.mark.skipif(not (REAL / "kitti" / "000000").exists(), reason="real KITTI frame absent")
 def test_a_kitti_shard_is_built_without_pandas_or_scipy_special(tmp_path):
     script = f"""
 import sys
