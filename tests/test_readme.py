@@ -20,3 +20,12 @@ def test_api_in_five_lines_runs():
     exec(compile(code, "README.md", "exec"), scope)
     r = scope["r"]
     assert r.modality == "lidar" and r.mask.shape == (256, 256)
+
+
+def test_departures_table_matches_the_catalog():
+    import corruptkit as ck
+
+    section = README.read_text().split("### Departures from the paper's text", 1)[1].split("\n## ", 1)[0]
+    rows = {line.split("|")[1].strip().strip("`"): line.split("|", 2)[2].rsplit("|", 1)[0].strip() for line in section.splitlines() if line.startswith("| `")}
+    expected = {s.qualified: s.departure for s in ck.catalog() if s.departure}
+    assert rows == expected
