@@ -150,11 +150,7 @@ class Seq(Field):
         return f"a list of {self.min_len}-{self.max_len} items, each {self.item.describe()}"
 
     def check(self, value: Any, where: str) -> None:
-        if not isinstance(value, (list, tuple)):
-            raise TypeError(f"{where} must be {self.describe()}; got {_got(value)}")
-        if not self.min_len <= len(value) <= self.max_len:
-            raise ValueError(f"{where} must be {self.describe()}; got a list of {len(value)}")
-        for i, v in enumerate(value):
+        for i, v in enumerate(_checked_list(self, value, where)):
             self.item.check(v, f"{where}[{i}]")
 
 
@@ -170,12 +166,17 @@ class Records(Field):
         return f"a list of {self.min_len}-{self.max_len} records with keys {sorted(self.fields)}"
 
     def check(self, value: Any, where: str) -> None:
-        if not isinstance(value, (list, tuple)):
-            raise TypeError(f"{where} must be {self.describe()}; got {_got(value)}")
-        if not self.min_len <= len(value) <= self.max_len:
-            raise ValueError(f"{where} must be {self.describe()}; got a list of {len(value)}")
-        for i, rec in enumerate(value):
+        for i, rec in enumerate(_checked_list(self, value, where)):
             _check_mapping(rec, self.fields, f"{where}[{i}]")
+
+
+def _checked_list(spec: Seq | Records, value: Any, where: str) -> list[Any] | tuple[Any, ...]:
+    """``value`` if it is a list of ``spec.min_len``-``spec.max_len`` items, else the named error."""
+    if not isinstance(value, (list, tuple)):
+        raise TypeError(f"{where} must be {spec.describe()}; got {_got(value)}")
+    if not spec.min_len <= len(value) <= spec.max_len:
+        raise ValueError(f"{where} must be {spec.describe()}; got a list of {len(value)}")
+    return value
 
 
 def _check_mapping(value: Any, schema: Mapping[str, Field], where: str) -> None:
