@@ -2,7 +2,7 @@
 
     python benchmarks/readme_tables.py [--results benchmarks/results] [--write README.md]
 
-Reads bench_camera.json, bench_scaling.json, bench_scene.json and bench_generate.json (whichever
+Reads bench_camera.json, bench_scaling.json, bench_lidar.json, bench_scene.json and bench_generate.json (whichever
 exist) and prints the Markdown tables of the README's "Benchmarks" section; with ``--write README.md``
 it replaces the blocks between ``<!-- bench_camera -->`` and ``<!-- /bench_camera -->`` (and so on)
 in place, so a re-run on a quieter machine updates the README with no number typed by hand.
@@ -76,6 +76,27 @@ def scaling(res: dict[str, Any]) -> list[str]:
     return out
 
 
+def lidar(res: dict[str, Any]) -> list[str]:
+    rows: dict[str, dict[str, dict[str, Any]]] = {}
+    for r in res["results"]:
+        key = r["input"] if r["input"] == "bev" else f"points/{r.get('ground_z', 'given')}"
+        rows.setdefault(r["mode"], {})[key] = r
+    out = [f"LiDAR modes on {res['source']} ({res.get('clock', 'wall')} time, one thread; median of the timed calls, min in "
+           f"brackets; `encode_bev` of the same 120k points: {res['encode_bev_120k_median_ms']:.2f} ms):", "",
+           "| mode | 2 x 256 x 256 BEV (ms) | <= 1 ms | 120k points, source's ground z (ms) | 120k points, plane fitted (ms) | <= 5 ms | points / BEV | <= 3x |",
+           "|---|---:|---|---:|---:|---|---:|---|"]
+
+    def cell(r: dict[str, Any] | None) -> str:
+        return f"{r['median_ms']:.2f} ({r['min_ms']:.2f})" if r else "-"
+
+    for mode, by in rows.items():
+        b, g, f = by.get("bev"), by.get("points/given"), by.get("points/fitted")
+        ratio = g["median_ms"] / b["median_ms"] if b and g else float("nan")
+        out.append(f"| {mode.split('/')[1]} | {cell(b)} | {'yes' if b and b['median_ms'] <= 1.0 else '**no**'} | {cell(g)} | {cell(f)} | "
+                   f"{'yes' if g and g['median_ms'] <= 5.0 else '**no**'} | {ratio:.2f} | {'yes' if ratio <= 3.0 else '**no**'} |")
+    return out
+
+
 def scene(res: dict[str, Any]) -> list[str]:
     b = res["bev"]
     out = [f"BEV encoders on a {b['points'] // 1000}k-point scan (numpy {b.get('numpy', '?')}; median, min in brackets):", "",
@@ -117,7 +138,7 @@ def generate(res: dict[str, Any]) -> list[str]:
 def tables(folder: Path) -> dict[str, str]:
     """{script name: its Markdown block} for the JSON files present in ``folder``."""
     out = {}
-    for name, fn in (("bench_camera", camera), ("bench_scaling", scaling), ("bench_scene", scene), ("bench_generate", generate)):
+    for name, fn in (("bench_camera", camera), ("bench_scaling", scaling), ("bench_lidar", lidar), ("bench_scene", scene), ("bench_generate", generate)):
         res = _load(folder, name)
         if res is None:
             continue
