@@ -64,20 +64,24 @@ def planckian_xy(T: float) -> tuple[float, float]:
     return x, y
 
 
-def _uv(x: float, y: float) -> np.ndarray:
+def _uv(x: float, y: float) -> tuple[float, float]:
     d = -2.0 * x + 12.0 * y + 3.0
-    return np.array([4.0 * x / d, 6.0 * y / d])
+    return 4.0 * x / d, 6.0 * y / d
 
 
 def white_rgb(T: float, duv: float = 0.0) -> np.ndarray:
     """(3,) linear sRGB of the white at CCT T (kelvin), ``duv`` off the Planckian locus (Y = 1)."""
-    uv = _uv(*planckian_xy(T))
-    # unit normal to the locus in uv, pointing to the green side (+v)
-    tangent = _uv(*planckian_xy(T * 1.01)) - _uv(*planckian_xy(T / 1.01))
-    normal = np.array([-tangent[1], tangent[0]]) / np.hypot(*tangent)
-    if normal[1] < 0:
-        normal = -normal
-    u, v = uv + duv * normal
+    u0, v0 = _uv(*planckian_xy(T))
+    # unit normal to the locus in uv, pointing to the green side (+v); plain floats (a handful of
+    # scalar operations, the same IEEE results as on numpy arrays at a fraction of the call cost)
+    u_hi, v_hi = _uv(*planckian_xy(T * 1.01))
+    u_lo, v_lo = _uv(*planckian_xy(T / 1.01))
+    tu, tv = u_hi - u_lo, v_hi - v_lo
+    norm = float(np.hypot(tu, tv))
+    nu, nv = -tv / norm, tu / norm
+    if nv < 0:
+        nu, nv = -nu, -nv
+    u, v = u0 + duv * nu, v0 + duv * nv
     d = 2.0 * u - 8.0 * v + 4.0
     x, y = 3.0 * u / d, 2.0 * v / d
     return _XYZ_TO_RGB @ np.array([x / y, 1.0, (1.0 - x - y) / y])
@@ -102,12 +106,29 @@ def wb_gains(s: float, mired: float, tint: float) -> np.ndarray:
 
 
 def shift_lut(s: float, p: dict[str, Any]) -> np.ndarray:
-    """(1, 256, 3) uint8: the wrong pipeline for each code of each channel."""
-    e = srgb_oetf(_linear_codes() * wb_gains(s, p["mired"], p["tint"])[None, :])
-    e = e ** np.exp(s * np.asarray(p["log_gamma"], np.float64))[None, :]
+    """(1, 256, 3) uint8: the wrong pipeline for each code of each channel.
+
+    The same float64 operations as ``srgb_oetf`` and the tone drift written out in place on the
+    (256, 3) table: this table is most of the mode's fixed cost at small frames."""
+    y = np.multiply(_linear_codes(), wb_gains(s, p["mired"], p["tint"]))
+    np.minimum(y, 1.0, out=y)
+    np.maximum(y, 0.0, out=y)
+    low = y <= 0.0031308
+    lin_part = 12.92 * y
+    e = np.power(y, 1.0 / 2.4, out=y)  # srgb_oetf, written out
+    e *= 1.055
+    e -= 0.055
+    np.copyto(e, lin_part, where=low)
+    np.power(e, np.exp(s * np.asarray(p["log_gamma"], np.float64)), out=e)
     c = math.exp(-s * p["log_contrast"])
-    e = _PIVOT + (e - _PIVOT) * c
-    return np.clip(np.rint(255.0 * e), 0, 255).astype(np.uint8).reshape(1, 256, 3)
+    e -= _PIVOT
+    e *= c
+    e += _PIVOT
+    e *= 255.0
+    np.rint(e, out=e)
+    np.minimum(e, 255.0, out=e)
+    np.maximum(e, 0.0, out=e)
+    return e.astype(np.uint8).reshape(1, 256, 3)
 
 
 @register_mode("camera/color_shift")

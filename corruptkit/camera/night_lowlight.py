@@ -22,7 +22,8 @@ Everything after the noise is one monotone curve of the noisy linear value, eval
 4096-entry table indexed by ``sqrt(y)`` (finer than the 8-bit step at every level). The noise is one
 of 64 standard-normal levels per sample (the top 6 bits of a random byte), so the whole fault is a
 pure function of (channel, clean code, noise level): one 49,152-entry table built per call and one
-gather per sample (about 1 ms at 160 x 704).
+gather per sample, whose 16-bit index is the clean code (low byte) beside ``64 c + level`` (high
+byte), interleaved by ``cv2.merge`` (about 0.6 ms at 160 x 704).
 
 Mask: the darkness level s in [0, 1], uniform over the frame (the fault is sensor-wide); K = 100 * s
 exactly. s = 0 is daylight (the identity); at s = 1 a few percent of the light is left and the frame
@@ -84,29 +85,36 @@ def tone_table(s: float, brightness: float, p: dict[str, Any]) -> np.ndarray:
     """(TABLE,) uint8: the 8-bit output for a noisy linear value y = (i / (TABLE - 1)) ** 2.
 
     sRGB encoding, then the paper's contrast roll-off about the dimmed mid-grey and black-level lift."""
-    y = (np.arange(TABLE, dtype=np.float64) / (TABLE - 1)) ** 2
-    e = srgb_oetf(y)
     pivot = float(srgb_oetf(brightness * srgb_eotf(0.5) ** (1.0 + s * p["gamma"])))
-    e = pivot + (e - pivot) * (1.0 - s * p["contrast"]) + s * p["lift"]
+    e = pivot + (_encoded_grid() - pivot) * (1.0 - s * p["contrast"]) + s * p["lift"]
     return np.clip(np.rint(255.0 * e), 0, 255).astype(np.uint8)
 
 
-def noise_table(s: float, brightness: float, warm: np.ndarray, shot: float, read: float, p: dict[str, Any]) -> np.ndarray:
-    """(3 * 256 * Z_LEVELS,) uint8: the output for channel c, clean code x and noise level k.
+@functools.cache
+def _encoded_grid() -> np.ndarray:
+    """(TABLE,) float64, read-only: sRGB encoding of the table's linear values (i / (TABLE - 1)) ** 2."""
+    e = srgb_oetf((np.arange(TABLE, dtype=np.float64) / (TABLE - 1)) ** 2)
+    e.setflags(write=False)
+    return e
 
-    Entry ``(c * 256 + x) * Z_LEVELS + k`` is the tone-mapped value of the noisy linear signal
+
+def noise_table(s: float, brightness: float, warm: np.ndarray, shot: float, read: float, p: dict[str, Any]) -> np.ndarray:
+    """(3 * Z_LEVELS * 256,) uint8: the output for channel c, noise level k and clean code x.
+
+    Entry ``(c * Z_LEVELS + k) * 256 + x`` is the tone-mapped value of the noisy linear signal
     ``y = mean + std * z_k``, with ``mean = brightness * warm_c * lin(x) ** (1 + s G)`` and
     ``std = sqrt(shot * mean + read)``, clipped to the sensor's range [0, 1]."""
     lin = decode_lut().reshape(256).astype(np.float64)
     mean = brightness * warm[:, None] * lin[None, :] ** (1.0 + s * float(p["gamma"]))  # (3, 256)
     std = np.sqrt(shot * mean + read)
     # float32 from here: 49k values, and the 4096-step code is far coarser than float32's rounding
-    y = mean.astype(np.float32)[:, :, None] + std.astype(np.float32)[:, :, None] * _z_levels()[None, None, :]
+    y = np.multiply(std.astype(np.float32)[:, None, :], _z_levels()[None, :, None])  # (3, Z_LEVELS, 256)
+    y += mean.astype(np.float32)[:, None, :]
     np.clip(y, 0.0, 1.0, out=y)
     np.sqrt(y, out=y)
     y *= np.float32(TABLE - 1)
     y += np.float32(0.5)
-    return np.take(tone_table(s, brightness, p), y.astype(np.intp).ravel())
+    return np.take(tone_table(s, brightness, p), y.astype(np.uint16).ravel())  # y >= 0.5: truncation is floor
 
 
 @functools.cache
@@ -117,11 +125,12 @@ def _z_levels() -> np.ndarray:
     return ((z - z.mean()) / z.std()).astype(np.float32)
 
 
-@functools.cache
-def _base_index() -> np.ndarray:
-    """(1, 256, 3) uint16 cv2.LUT table: (c * 256 + x) * Z_LEVELS for code x of channel c."""
-    x, c = np.meshgrid(np.arange(256), np.arange(3), indexing="ij")
-    return ((c * 256 + x) * Z_LEVELS).astype(np.uint16).reshape(1, 256, 3)
+@functools.lru_cache(maxsize=8)
+def _channel_rows(width: int) -> np.ndarray:
+    """(3 * width,) uint8, read-only: ``64 c`` for the channel c of each sample of an interleaved RGB row."""
+    rows = np.tile(np.array([0, Z_LEVELS, 2 * Z_LEVELS], np.uint8), width)
+    rows.setflags(write=False)
+    return rows
 
 
 @register_mode("camera/night_lowlight")
@@ -165,12 +174,13 @@ class NightLowlight(Mode):
         if s == 0.0:
             return image.copy(), mask
         brightness, warm, shot, read = sensor_model(s, params)
-        # the whole fault as one table over (channel, clean code, noise level): 3 x 256 x 64 entries,
-        # each the tone-mapped noisy linear value; a pixel reads entry (c * 256 + x) * 64 + k
+        # the whole fault as one table over (channel, noise level, clean code): 3 x 64 x 256 entries,
+        # each the tone-mapped noisy linear value; a sample reads entry (64 c + k) * 256 + x
         table = noise_table(s, brightness, warm, shot, read, params)
-        idx = cv2.LUT(image, _base_index(), dst=scratch("night.idx", image.shape, np.uint16))
-        level = np.right_shift(
-            uniform_field(image.shape, int(params["noise_seed"])), 8 - Z_BITS, out=scratch("night.k", image.shape, np.uint8)
-        )
-        cv2.add(idx, level, dst=idx, dtype=cv2.CV_16U)
-        return gather(table, idx, np.empty((H, W, 3), np.uint8)), mask
+        bits = uniform_field((H, 3 * W), int(params["noise_seed"]))
+        high = np.right_shift(bits, 8 - Z_BITS, out=scratch("night.k", (H, 3 * W), np.uint8))
+        np.add(high, _channel_rows(W), out=high)
+        pair = cv2.merge([image.reshape(H, 3 * W), high], dst=scratch("night.pair", (H, 3 * W, 2), np.uint8))
+        out = np.empty((H, W, 3), np.uint8)
+        gather(table, pair.view("<u2").reshape(H, 3 * W), out.reshape(H, 3 * W))
+        return out, mask

@@ -99,8 +99,22 @@ def test_noise_table_entries_hand_computed():
     table = noise_table(s, brightness, warm, shot, read, P)
     tone = tone_table(s, brightness, P)
     z = _z_levels()
-    assert table.shape == (3 * 256 * Z_LEVELS,) and abs(z.mean()) < 1e-6 and z.std() == pytest.approx(1.0, abs=1e-5)
+    assert table.shape == (3 * Z_LEVELS * 256,) and abs(z.mean()) < 1e-6 and z.std() == pytest.approx(1.0, abs=1e-5)
     for c, x, k in ((0, 200, 0), (1, 17, 40), (2, 128, 63), (1, 0, 10)):
         mean = brightness * warm[c] * srgb_eotf(x / 255.0) ** (1 + s * P["gamma"])
         y = min(max(mean + math.sqrt(shot * mean + read) * z[k], 0.0), 1.0)
-        assert table[(c * 256 + x) * Z_LEVELS + k] == tone[int(round(math.sqrt(y) * (TABLE - 1)))]
+        assert table[(c * Z_LEVELS + k) * 256 + x] == tone[int(round(math.sqrt(y) * (TABLE - 1)))]
+
+
+def test_each_sample_reads_its_channel_level_and_code_from_the_table():
+    # the kernel's interleaved 16-bit index: low byte the clean code, high byte 64 c + the top 6 bits of the sample's byte
+    from corruptkit._kernels import uniform_field
+    from corruptkit.camera.night_lowlight import Z_BITS, Z_LEVELS, noise_table
+
+    x = camera_frame(3, 24, 36)
+    s = 0.55
+    out = _night(x, s).data
+    table = noise_table(s, *sensor_model(s, P), {**P, "strength": s})
+    k = uniform_field(x.shape, P["noise_seed"]) >> (8 - Z_BITS)
+    c = np.arange(3)[None, None, :]
+    assert np.array_equal(out, table[(c * Z_LEVELS + k.astype(int)) * 256 + x])
