@@ -29,6 +29,7 @@ import numpy as np
 
 from corruptkit.catalog import MODALITIES, catalog, curriculum_constants
 from corruptkit.core import Corruption, corrupt
+from corruptkit.inputs import is_points
 from corruptkit.registry import validator
 from corruptkit.rng import sample_rng
 
@@ -428,12 +429,21 @@ class Augmentor:
             return CLEAN, mode_seed
         return _draw(self.distribution, float(u_mode)), mode_seed
 
-    def __call__(self, x: np.ndarray, *, index: int) -> Corruption:
-        """Corrupt (or not) sample ``index`` of the dataset; see the class docstring."""
+    def __call__(self, x: np.ndarray, *, index: int, ground_z: float | None = None) -> Corruption:
+        """Corrupt (or not) sample ``index`` of the dataset; see the class docstring.
+
+        Args:
+            x: the frame (camera image, LiDAR BEV or point cloud).
+            index: the sample's position in the dataset.
+            ground_z: for a point cloud whose source knows it (a Frame's ``ground_z``): z of the
+                ground plane in the sensor frame, passed to the point mode (which then fits no
+                plane and records it in params); ignored for images and BEVs, None fits it.
+        """
         mode, mode_seed = self.choose(index)
         if mode == CLEAN:
             return clean_corruption(x, self.modality, seed=mode_seed)
-        return corrupt(x, mode, self.K, seed=mode_seed)
+        known = ground_z if ground_z is not None and isinstance(x, np.ndarray) and is_points(x) else None
+        return corrupt(x, mode, self.K, seed=mode_seed, ground_z=known)
 
     def branches(self, x: np.ndarray, *, index: int) -> tuple[Corruption, ...]:
         """``(noisy,)`` in the single-branch phase, ``(clean, noisy)`` from Phase 2 on."""

@@ -354,8 +354,10 @@ def replay(x: np.ndarray, params: dict[str, Any] | str) -> Corruption:
     return mode_replay(x, params)
 
 
-def corrupt_any(x: np.ndarray, mode: str, K: float | None, *, seed: int, modality: str | None = None) -> Corruption:
-    """:func:`corruptkit.corrupt` extended to the generic schemes (which need ``K`` and ``modality``)."""
+def corrupt_any(x: np.ndarray, mode: str, K: float | None, *, seed: int, modality: str | None = None,
+                ground_z: float | None = None) -> Corruption:
+    """:func:`corruptkit.corrupt` extended to the generic schemes (which need ``K`` and ``modality``);
+    ``ground_z`` (a point cloud's known ground plane) goes to a registered mode's point form."""
     if mode in GENERIC_MODES:
         if K is None:
             raise ValueError(f"{mode} needs a target K")
@@ -363,7 +365,7 @@ def corrupt_any(x: np.ndarray, mode: str, K: float | None, *, seed: int, modalit
         return fn(x, _check_modality(modality), K, seed=seed)
     if mode == CLEAN:
         return clean_corruption(x, _check_modality(modality), seed=seed)
-    return corrupt(x, mode, K, seed=seed)
+    return corrupt(x, mode, K, seed=seed, ground_z=ground_z if ground_z is not None and x.ndim == 2 else None)
 
 
 def persistent_route(
@@ -448,8 +450,8 @@ class HeldoutProtocol:
             K = heldout_K(mode)
         return mode, K, mode_seed
 
-    def __call__(self, x: np.ndarray, modality: str, *, seed: int, index: int) -> Corruption:
-        """The evaluation corruption of sample ``index``.
+    def __call__(self, x: np.ndarray, modality: str, *, seed: int, index: int, ground_z: float | None = None) -> Corruption:
+        """The evaluation corruption of sample ``index`` (``ground_z``: a point cloud's known ground, see :func:`corrupt_any`).
 
         When the chosen severity is outside what the mode can reach on this frame, the sample is
         drawn again (same mode seed) at the nearest reachable K, 0.1 pp inside the frame's range, and
@@ -458,7 +460,7 @@ class HeldoutProtocol:
         """
         mode, K, mode_seed = self.choose(modality, seed=seed, index=index)
         try:
-            return corrupt_any(x, mode, K, seed=mode_seed, modality=modality)
+            return corrupt_any(x, mode, K, seed=mode_seed, modality=modality, ground_z=ground_z)
         except SeverityError as exc:
             lo, hi = exc.feasible
             if K > hi:
@@ -467,4 +469,4 @@ class HeldoutProtocol:
                 nearest = min(hi, lo + 0.1)
             else:  # K jumps across the target on this frame: nothing nearer to retry with
                 raise
-            return corrupt_any(x, mode, round(nearest, 6), seed=mode_seed, modality=modality)
+            return corrupt_any(x, mode, round(nearest, 6), seed=mode_seed, modality=modality, ground_z=ground_z)

@@ -17,6 +17,8 @@ Each key, its value, the entropy words it enters and where:
 - ``POOL_ROOT`` 0x636B706F6F6C ("ckpool") and ``SPLIT_CODES`` train 0, eval 1:
   ``[POOL_ROOT, split code, seed, *index]`` in :func:`corruptkit.protocol.pool_seed`.
 - ``HELDOUT_K_CODE`` 7: ``[seed, index, 7]``, the held-out protocol's "beyond" K draw.
+- ``VERIFY_ROOT`` 0x636B76726679 ("ckvrfy"): ``[VERIFY_ROOT, seed]``, the rows ``corruptkit verify
+  --sample N --seed S`` re-renders (:func:`corruptkit.shards.verify.verify_dataset`).
 - ``SCENE_LAYOUT_INDEX`` 0 and ``SCENE_FRAME_OFFSET`` 1: ``sample_rng(scene seed, 0, "scene")`` (the
   street) and ``sample_rng(scene seed, 1 + frame, "scene")`` in ``corruptkit.datasets.synthetic``.
 - ``SHARD_ORDER_CODE`` 0 and ``ROW_ORDER_CODE`` 1: ``[seed, epoch, 0]`` (row-group order) and
@@ -43,7 +45,7 @@ import numpy as np
 
 __all__ = [
     "BIT_GENERATOR", "make_rng", "sample_rng", "fresh_seed", "STREAM_KEYS", "MODALITY_CODES", "POOL_ROOT",
-    "SPLIT_CODES", "HELDOUT_K_CODE", "SCENE_LAYOUT_INDEX", "SCENE_FRAME_OFFSET", "SHARD_ORDER_CODE", "ROW_ORDER_CODE",
+    "SPLIT_CODES", "HELDOUT_K_CODE", "VERIFY_ROOT", "SCENE_LAYOUT_INDEX", "SCENE_FRAME_OFFSET", "SHARD_ORDER_CODE", "ROW_ORDER_CODE",
     "TRAIN_PURPOSE_CODES", "EVAL_CODE", "EVAL_MODALITY_CODES", "EVAL_SCHEME_CODES", "EVAL_GENERIC_OFFSET",
 ]
 
@@ -58,6 +60,8 @@ POOL_ROOT: Final = 0x636B706F6F6C
 SPLIT_CODES: Final = {"train": 0, "eval": 1}
 #: Third word of the held-out protocol's "beyond the training range" K draw.
 HELDOUT_K_CODE: Final = 7
+#: First entropy word of verify's row sample ("ckvrfy" in ASCII).
+VERIFY_ROOT: Final = 0x636B76726679
 #: Sample index of a synthetic street's layout stream, and the offset of its frames' streams.
 SCENE_LAYOUT_INDEX: Final = 0
 SCENE_FRAME_OFFSET: Final = 1
@@ -75,7 +79,7 @@ EVAL_GENERIC_OFFSET: Final = 100
 #: The table above as data (name -> value), for tests and tools.
 STREAM_KEYS: Final = {
     "MODALITY_CODES": MODALITY_CODES, "POOL_ROOT": POOL_ROOT, "SPLIT_CODES": SPLIT_CODES,
-    "HELDOUT_K_CODE": HELDOUT_K_CODE, "SCENE_LAYOUT_INDEX": SCENE_LAYOUT_INDEX, "SCENE_FRAME_OFFSET": SCENE_FRAME_OFFSET,
+    "HELDOUT_K_CODE": HELDOUT_K_CODE, "VERIFY_ROOT": VERIFY_ROOT, "SCENE_LAYOUT_INDEX": SCENE_LAYOUT_INDEX, "SCENE_FRAME_OFFSET": SCENE_FRAME_OFFSET,
     "SHARD_ORDER_CODE": SHARD_ORDER_CODE, "ROW_ORDER_CODE": ROW_ORDER_CODE,
     "TRAIN_PURPOSE_CODES": TRAIN_PURPOSE_CODES, "EVAL_CODE": EVAL_CODE, "EVAL_MODALITY_CODES": EVAL_MODALITY_CODES,
     "EVAL_SCHEME_CODES": EVAL_SCHEME_CODES, "EVAL_GENERIC_OFFSET": EVAL_GENERIC_OFFSET,

@@ -85,3 +85,39 @@ def test_clean_record_of_points():
     pts = point_cloud(1, 500)
     c = clean_corruption(pts, "lidar")
     assert c.mask.shape == (256, 256) and c.K == 0.0 and np.array_equal(c.data, pts)
+
+
+def _recorded_grounds(rows) -> list[float]:
+    """The ``ground_z`` of every LiDAR row whose mode records one in its params."""
+    return [p["ground_z"] for r in rows if r["modality"] == "lidar" and "ground_z" in (p := json.loads(r["params"]))]
+
+
+@pytest.mark.parametrize("split", ["train", "eval"])
+def test_point_rows_use_the_sources_ground_instead_of_fitting_it(split):
+    # a cloud whose points put the fitted ground near -1.73; its source says -1.5
+    from corruptkit.datasets.frame import Frame
+    from corruptkit.shards.plan import RowMaker
+
+    frames = [Frame(source="test", frame_id=str(i), points=point_cloud(i, 4000), ground_z=-1.5) for i in range(3)]
+    phase = {"phase": 3} if split == "train" else {}
+    modes = ("lidar/feature_noise", "lidar/frustum_occlusion", "lidar/local_speckle", "lidar/range_dropout")
+    grounds = []
+    for seed in range(6):  # phase 3 mixes every mode uniformly: enough rows reach the modes that record a ground
+        cfg = GenerateConfig(source="synthetic", split=split, n=3, seed=seed, modalities=("lidar",), lidar_form="points",
+                             frames_per_route=1, **phase)
+        maker = RowMaker(cfg, source=frames)
+        rows = [maker.row(r) for r in range(cfg.rows)]
+        assert all(r["mode"] != m or "ground_z" in json.loads(r["params"]) for r in rows for m in modes)
+        grounds += _recorded_grounds(rows)
+    assert len(grounds) >= 3 and set(grounds) == {-1.5}
+
+
+def test_augmentor_passes_a_known_ground_to_point_modes_only():
+    from corruptkit.curriculum import Augmentor
+
+    pts = point_cloud(3, 4000)
+    bev = encode_bev(pts, ground_z=-1.73)[0]
+    aug = Augmentor("lidar", phase=3, seed=1, modes=("lidar/feature_noise",))
+    assert aug(pts, index=0, ground_z=-1.5).params["ground_z"] == -1.5
+    assert aug(pts, index=0).params["ground_z"] != -1.5  # fitted on the cloud (about -1.73)
+    assert aug(bev, index=0, ground_z=-1.5).params["ground_z"] is None  # a BEV has no ground to use

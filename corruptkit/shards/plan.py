@@ -250,16 +250,19 @@ class RowMaker:
         M = len(self.config.modalities)
         return r // M, self.config.modalities[r % M]
 
-    def corruption(self, i: int, modality: str, x: np.ndarray) -> Any:
+    def corruption(self, i: int, modality: str, x: np.ndarray, ground_z: float | None = None) -> Any:
+        """The corruption of sample ``i`` in ``modality`` on its input ``x`` (``ground_z``: the
+        source's ground plane, used by the point form of a LiDAR mode instead of fitting one)."""
         if self.config.split == "train":
-            return self.augs[modality](x, index=i)
+            return self.augs[modality](x, index=i, ground_z=ground_z)
         # held out: one corruption per route, drawn on the route's first frame and replayed after it
         L = self.config.frames_per_route
         start = (i // L) * L
         key = (start, modality)
         if key not in self._route_params:
-            x0 = x if start == i else frame_input(self.source[start % self.n_source], modality, self.config.lidar_form)
-            first = self.protocol(x0, modality, seed=self.root, index=start)
+            f0 = None if start == i else self.source[start % self.n_source]
+            x0, g0 = (x, ground_z) if f0 is None else (frame_input(f0, modality, self.config.lidar_form), f0.ground_z)
+            first = self.protocol(x0, modality, seed=self.root, index=start, ground_z=g0)
             # keep only the current route (of every modality): rows walk the frames in order
             self._route_params = {k: v for k, v in self._route_params.items() if k[0] == start}
             self._route_params[key] = (first.params, first.K_target, first.seed)
@@ -276,7 +279,7 @@ class RowMaker:
         i, modality = self.position(r)
         frame = self.frame(i)
         x = frame_input(frame, modality, self.config.lidar_form)
-        c = self.corruption(i, modality, x)
+        c = self.corruption(i, modality, x, frame.ground_z)
 
         row: dict[str, Any] = {
             "sample_id": self.sample_id(i, modality),

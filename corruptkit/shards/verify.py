@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from corruptkit.protocol import replay
+from corruptkit.rng import VERIFY_ROOT, make_rng
 from corruptkit.severity import K_TOLERANCE, severity_of
 from corruptkit.shards.manifest import MANIFEST, find_manifests, read_manifest
 from corruptkit.shards.plan import GenerateConfig, RowMaker, frame_input, lidar_bev_of
@@ -227,6 +228,12 @@ def verify_dataset(path: str | Path, *, sample: int | None = None, seed: int = 0
     return [_verify_folder(folder, sample, seed, progress) for folder in find_manifests(path)]
 
 
+def sample_positions(rows: int, sample: int, seed: int) -> np.ndarray:
+    """The sorted positions (among ``rows``) of the ``sample`` rows verify re-renders: distinct, drawn
+    from the stream ``[VERIFY_ROOT, seed]`` (:mod:`corruptkit.rng`), so a seed always picks the same rows."""
+    return np.sort(make_rng([VERIFY_ROOT, int(seed)]).choice(rows, size=sample, replace=False))
+
+
 def _verify_folder(folder: Path, sample: int | None, seed: int, progress: bool) -> VerifyReport:
     manifest, config = _read_config(folder)
     rep = VerifyReport(str(folder))
@@ -236,7 +243,7 @@ def _verify_folder(folder: Path, sample: int | None, seed: int, progress: bool) 
     rep.rows = sum(counts)
     chosen: np.ndarray | None = None  # sorted positions among the rows read; None: every row
     if sample is not None and sample < rep.rows:
-        chosen = np.sort(np.random.default_rng(seed).choice(rep.rows, size=sample, replace=False))
+        chosen = sample_positions(rep.rows, sample, seed)
     bar = Progress(rep.rows if chosen is None else len(chosen), f"verify {config.split}", enabled=progress)
     offset = 0
     for (j, f), n in zip(files, counts):
