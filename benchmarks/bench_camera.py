@@ -23,6 +23,11 @@ Frames: the real KITTI frame resized to 160 x 704 (cv2.INTER_AREA) and to 375 x 
 Also the fixed cost of ``ck.corrupt`` around the kernel for the uniform-mask modes at 160 x 704:
 ``ck.corrupt`` minus the mode's own ``apply`` on the same params, interleaved.
 
+``night_lowlight`` (exposure loss, the sensor noise of the auto-exposure gain, tone) is judged
+against ``RandomGamma + RandomBrightnessContrast + GaussNoise`` with noise of the std ours adds;
+the bare gamma + brightness/contrast LUT pair is reported beside it as the tone-curve floor (no
+target: it adds no noise).
+
 Targets: every mode <= 0.5x its counterpart wherever the counterpart takes more than 0.3 ms; the
 fixed cost <= 0.05 ms.
 """
@@ -109,8 +114,21 @@ def _odd(L: float) -> int:
     return max(3, 2 * int(round((L - 1) / 2)) + 1)
 
 
+#: night_lowlight's physical counterpart: the tone curve plus GaussNoise (per channel, full resolution)
+#: with the std its sensor noise has on the benchmark frames over its training range (2.4-4.3 of 255
+#: levels, measured as the std of the difference of two noise seeds on the same params, / sqrt 2).
+NIGHT_NOISE_STD = (0.010, 0.017)
+NIGHT_MATCHED = "RandomGamma + RandomBrightnessContrast + GaussNoise"
+#: The bare tone-curve LUT pair: the issue's literal comparison, reported beside the matched pipeline
+#: as the floor a noiseless tone curve sets; no target applies to it (night adds sensor noise since issue 10).
+NIGHT_TONE_FLOOR = "RandomGamma + RandomBrightnessContrast (tone-curve floor)"
+#: Counterparts reported for reference only, never judged against the 0.5x target.
+FLOOR_ROWS = frozenset({NIGHT_TONE_FLOOR})
+
+
 def counterparts(A: Any, mode: str, Ks: list[float], width: int) -> list[tuple[str, Callable[[np.ndarray], Any]]]:
-    """albumentations transforms standing in for ``mode`` (name, call)."""
+    """albumentations transforms standing in for ``mode`` (name, call); the first is the one the
+    target applies to, any named in :data:`FLOOR_ROWS` is a reference floor."""
 
     def run(t: Any) -> Callable[[np.ndarray], Any]:
         return lambda x: t(image=x)["image"]
@@ -123,8 +141,11 @@ def counterparts(A: Any, mode: str, Ks: list[float], width: int) -> list[tuple[s
         "camera/local_noise": [("GaussNoise", A.GaussNoise(p=1.0)), ("ISONoise", A.ISONoise(p=1.0))],
         "camera/local_exposure_pulse": [("RandomSunFlare", A.RandomSunFlare(p=1.0))],
         "camera/local_occlusion": [("Spatter mud", A.Spatter(mode="mud", p=1.0))],
-        "camera/night_lowlight": [("RandomGamma + RandomBrightnessContrast",
-                                   A.Compose([A.RandomGamma(p=1.0), A.RandomBrightnessContrast(p=1.0)]))],
+        "camera/night_lowlight": [
+            (NIGHT_MATCHED, A.Compose([A.RandomGamma(p=1.0), A.RandomBrightnessContrast(p=1.0),
+                                       A.GaussNoise(std_range=NIGHT_NOISE_STD, p=1.0)])),
+            (NIGHT_TONE_FLOOR, A.Compose([A.RandomGamma(p=1.0), A.RandomBrightnessContrast(p=1.0)])),
+        ],
         "camera/color_shift": [("ColorJitter", A.ColorJitter(p=1.0))],
     }
     return [(name, run(t)) for name, t in table.get(mode, [])]
@@ -195,7 +216,8 @@ def measure(sizes: list[tuple[int, int]], modes: list[str], runs: int, budget_s:
                     if ratios:
                         row["theirs_ms"] = _summary(ms_theirs)
                         row["ratio"] = _summary(ratios)
-                        row["target_applies"] = row["theirs_ms"]["median"] > COUNTERPART_FLOOR_MS
+                        row["role"] = "floor" if name in FLOOR_ROWS else "counterpart"
+                        row["target_applies"] = row["role"] == "counterpart" and row["theirs_ms"]["median"] > COUNTERPART_FLOOR_MS
                         row["target_met"] = (not row["target_applies"]) or row["ratio"]["median"] <= RATIO_TARGET
                     rows.append(row)
                     print(_line(row), flush=True)
@@ -234,7 +256,10 @@ def _line(r: dict[str, Any]) -> str:
     ours = _fmt(r["ours_ms"])
     if "ratio" not in r:
         return f"| {r['size'][0]}x{r['size'][1]} | {r['mode'].split('/')[1]} | {r['case']} | {ours} | - | - | - | - |"
-    verdict = "yes" if r["target_met"] and r["target_applies"] else ("n/a (theirs <= 0.3 ms)" if not r["target_applies"] else "**no**")
+    if r.get("role") == "floor":
+        verdict = "floor (no target)"
+    else:
+        verdict = "yes" if r["target_met"] and r["target_applies"] else ("n/a (theirs <= 0.3 ms)" if not r["target_applies"] else "**no**")
     return (f"| {r['size'][0]}x{r['size'][1]} | {r['mode'].split('/')[1]} | {r['case']} | {ours} | {r['counterpart']} | "
             f"{_fmt(r['theirs_ms'])} | {_fmt(r['ratio'], 2)} | {verdict} |")
 
