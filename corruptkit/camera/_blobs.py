@@ -33,7 +33,7 @@ from corruptkit.severity import draw_target, solve_strength
 
 __all__ = [
     "LATTICE_POINTS", "Lattice", "BLOB_FIELDS", "blob_fields", "draw_blobs", "unit_rho2", "blob_geometry", "plateau", "bump",
-    "solve_scale", "solve_lattice", "check_blobs", "value_noise", "LUMA", "linear_luminance", "cell_mean", "frame_memo", "scene_luminance", "light_code", "upsample_code", "light_table", "add_light",
+    "solve_scale", "solve_lattice", "area_guess", "check_blobs", "value_noise", "LUMA", "linear_luminance", "cell_mean", "frame_memo", "scene_luminance", "light_code", "upsample_code", "light_table", "add_light",
 ]
 
 #: About how many lattice points the coarse field has (fewer on frames with fewer pixels).
@@ -262,6 +262,7 @@ def solve_scale(
     rng: np.random.Generator,
     K_target: float | None,
     scale_max: float,
+    guess: Callable[[float], float] | None = None,
 ) -> float:
     """Draw the target (training range when ``K_target`` is None) and solve the blob scale for it.
 
@@ -271,6 +272,8 @@ def solve_scale(
         field: (squared radii at scale 1, scale, peaks) -> the mask field on the lattice; K is
             monotone non-decreasing in the scale.
         scale_max: the largest scale the mode allows.
+        guess: target K -> a first scale to try: the secant solver of :func:`solve_lattice`
+            (about 3.5 lattice evaluations instead of 9; see there). None: regula falsi.
 
     Returns:
         the scale, in [0, scale_max].
@@ -279,7 +282,7 @@ def solve_scale(
         SeverityError: the target is beyond what ``scale_max`` reaches on this frame.
     """
     lattice, rho2, peaks = blob_geometry(blobs, shape[0], shape[1])
-    return solve_lattice(mode, lattice, lambda scale: field(rho2, scale, peaks), rng=rng, K_target=K_target, scale_max=scale_max)
+    return solve_lattice(mode, lattice, lambda scale: field(rho2, scale, peaks), rng=rng, K_target=K_target, scale_max=scale_max, guess=guess)
 
 
 def solve_lattice(
@@ -291,13 +294,20 @@ def solve_lattice(
     K_target: float | None,
     scale_max: float,
     why: str = "the blobs cover the frame at their largest scale",
+    guess: Callable[[float], float] | None = None,
 ) -> float:
     """:func:`solve_scale` for any lattice field: ``field_at(scale)`` -> (gh, gw) mask field on
-    ``lattice``, K monotone non-decreasing in the scale; ``why`` explains the ceiling."""
+    ``lattice``, K monotone non-decreasing in the scale; ``why`` explains the ceiling.
+
+    With ``guess`` (target K -> a first scale) the solve is :func:`_secant_scale`, from that
+    scale, and K at ``scale_max`` is evaluated only where the draw or the ceiling needs it;
+    without, a regula falsi on [0, scale_max] (~9 evaluations). Both land within LATTICE_TOL."""
 
     def K_at(scale: float) -> float:
         return lattice.K(field_at(scale))
 
+    if guess is not None:
+        return _secant_scale(mode, K_at, guess, rng=rng, K_target=K_target, scale_max=scale_max, why=why)
     K_max = K_at(scale_max)
     K = draw_target(mode.spec.train_K, rng, K_target, feasible=(0.0, max(0.0, K_max - 0.1)))
     if K <= 0.0:
@@ -307,6 +317,104 @@ def solve_lattice(
     # regula falsi straight in the scale: K(scale) is smooth and saturates, which it handles in
     # ~7 lattice evaluations (solving in scale^2, the blob area, took ~8.5)
     return solve_strength(K_at, K, 0.0, scale_max, mode=mode.qualified, tol=LATTICE_TOL, K_lo=0.0, K_hi=K_max)
+
+
+#: K is solved in the coordinates (log s, log(-log(1 - K / _K_CEIL))): a blob field's coverage grows
+#: like 1 - exp(-c s^2) (Poisson-like overlap of areas ~ s^2), a straight line of slope ~2 there.
+_K_CEIL = 100.5
+#: Slope of that line for the first step (areas grow as s^2; clipping at the frame edges lowers it).
+_FIRST_SLOPE = 1.8
+
+
+def _coverage(K: float) -> float:
+    return math.log(-math.log1p(-min(K, 100.0) / _K_CEIL)) if K > 0 else -math.inf
+
+
+def _secant_scale(
+    mode: type[Mode],
+    K_at: Callable[[float], float],
+    guess: Callable[[float], float],
+    *,
+    rng: np.random.Generator,
+    K_target: float | None,
+    scale_max: float,
+    why: str,
+) -> float:
+    """The scale of :func:`solve_lattice` by a safeguarded secant in the coverage coordinates.
+
+    From ``guess(K)`` a first step of slope :data:`_FIRST_SLOPE`, then secant steps through the
+    last two points (inverse quadratic through the last three), each kept strictly inside the
+    bracket (a geometric bisection when it would leave it): 3-4 evaluations on the local modes'
+    draws. The draw (:func:`draw_target`) and the ceiling are those of the regula falsi path:
+    K at ``scale_max`` is evaluated when the target is drawn (to clip it into the feasible range)
+    or when the search reaches ``scale_max``; a target above it raises ``SeverityError``.
+    """
+    K_max = K_at(scale_max) if K_target is None else None
+    K = draw_target(mode.spec.train_K, rng, K_target, feasible=None if K_max is None else (0.0, max(0.0, K_max - 0.1)))
+    if K <= LATTICE_TOL:
+        return 0.0  # (as the regula falsi: K(0) = 0 is within the tolerance)
+    lo, hi = 0.0, scale_max  # the bracket: K(lo) < K, and K(hi) > K once hi has been evaluated
+    target = _coverage(K)
+    points: list[tuple[float, float]] = []  # (log s, coverage) of the evaluations with K > 0
+    best_s, best_err = 0.0, K
+    s = min(max(float(guess(K)), 1e-6 * scale_max), scale_max)  # (a guess at or past the ceiling tests it)
+    for _ in range(60):
+        if s >= scale_max:
+            if K_max is None:
+                K_max = K_at(scale_max)
+            if K > K_max + LATTICE_TOL:
+                raise SeverityError(mode.qualified, K, (0.0, K_max), why=why)
+            k = K_max
+        else:
+            k = K_at(s)
+        if abs(k - K) <= LATTICE_TOL:
+            return s
+        if abs(k - K) < best_err:
+            best_s, best_err = s, abs(k - K)
+        if k < K:
+            lo = s
+        else:
+            hi = s
+        if hi - lo <= 1e-12 * scale_max:
+            break
+        if k > 0:
+            points.append((math.log(s), _coverage(k)))
+        x = _next_log_scale(points, target)
+        s_new = math.exp(x) if x is not None and x < 700.0 else math.inf
+        if s_new >= hi and K_max is None:
+            s_new = scale_max  # a step past the ceiling: test the ceiling itself
+        elif not lo < s_new < hi:
+            s_new = math.sqrt(lo * hi) if lo > 0 else 0.25 * hi
+        s = s_new
+    if best_err <= LATTICE_TOL:
+        return best_s
+    K_max = K_at(scale_max) if K_max is None else K_max
+    raise SeverityError(mode.qualified, K, (0.0, K_max), why=f"K jumps across the target here; closest reachable {K_at(best_s):.2f}%")
+
+
+def _next_log_scale(points: list[tuple[float, float]], target: float) -> float | None:
+    """The next log-scale from the evaluations so far (None: no step to take from them)."""
+    if not points:
+        return None
+    if len(points) >= 3:
+        (x0, y0), (x1, y1), (x2, y2) = points[-3:]
+        if y0 != y1 and y0 != y2 and y1 != y2:
+            return (x0 * (target - y1) * (target - y2) / ((y0 - y1) * (y0 - y2))
+                    + x1 * (target - y0) * (target - y2) / ((y1 - y0) * (y1 - y2))
+                    + x2 * (target - y0) * (target - y1) / ((y2 - y0) * (y2 - y1)))
+    if len(points) >= 2 and points[-1][1] != points[-2][1]:
+        (x0, y0), (x1, y1) = points[-2:]
+        return x1 + (target - y1) * (x1 - x0) / (y1 - y0)
+    return points[-1][0] + (target - points[-1][1]) / _FIRST_SLOPE
+
+
+def area_guess(blobs: list[dict[str, float]], H: int, W: int, factor: float) -> Callable[[float], float]:
+    """A first scale for :func:`solve_scale` (``guess``): K -> ``factor`` times the scale at which
+    the blobs' areas at peak, overlapping as random discs do, would cover K % of the frame,
+    ``1 - exp(-sum(pi a_i b_i) s^2 / (H W))``. ``factor`` stands for the mode's mean M inside a
+    blob and for the frame clipping (only the number of solver steps depends on it)."""
+    area = sum(math.pi * b["a"] * b["b"] for b in blobs) * (H * H + W * W)
+    return lambda K: factor * math.sqrt(-math.log1p(-min(K, 99.0) / 100.0) * H * W / area)
 
 
 def value_noise(out_shape: tuple[int, int], H: int, W: int, cell: float, seed: int | np.random.Generator, octaves: int = 2) -> np.ndarray:

@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import new_noise_seed, scratch
-from corruptkit.camera._blobs import _TINY, blob_fields, blob_geometry, check_blobs, draw_blobs, frame_memo, solve_scale, value_noise
+from corruptkit.camera._blobs import _TINY, area_guess, blob_fields, blob_geometry, check_blobs, draw_blobs, frame_memo, solve_scale, value_noise
 from corruptkit.camera._ops import decode_lut, encode_srgb_into, gray3, srgb_eotf
 from corruptkit.params import Int, Num, Records, Seq
 from corruptkit.mode import Mode
@@ -66,6 +66,10 @@ OPAQUE, RAMP = 0.005, 0.03
 #: ... and every pixel within MARGIN px of such a pixel is opaque (the 7 x 7 neighbourhood that the
 #: leakage measure of corruptkit.fidelity reads).
 MARGIN = 3
+#: The severity solver's first scale, as a multiple of :func:`corruptkit.camera._blobs.area_guess`'s
+#: (the median ratio of the solved scale to it over the training range on synthetic and real frames
+#: is 1.23, 5-95 % 1.06-1.47; it sets only how many steps the solver takes, not where it lands).
+GUESS_FACTOR = 1.23
 
 
 #: Sub-stream of ``noise_seed`` the outline grids are drawn from (a stream key: see corruptkit.rng).
@@ -165,7 +169,9 @@ class LocalOcclusion(Mode):
         def field(rho2: np.ndarray, scale: float, peaks: np.ndarray) -> np.ndarray:
             return mask_field(transmittance(rho2, scale, peaks, noise), scatter)
 
-        scale = solve_scale(LocalOcclusion, blobs, image.shape, field, rng=rng, K_target=K_target, scale_max=SCALE_MAX)
+        scale = solve_scale(
+            LocalOcclusion, blobs, image.shape, field, rng=rng, K_target=K_target, scale_max=SCALE_MAX, guess=area_guess(blobs, H, W, GUESS_FACTOR)
+        )
         return {
             "blobs": blobs,
             "scale": scale,
@@ -223,7 +229,8 @@ class LocalOcclusion(Mode):
         blurred = _scatter_blur(linear, float(params["scatter_sigma"]) * math.hypot(H, W))
         cv2.multiply(linear, gray3(w_sharp, slot="occ.ws"), dst=linear)
         cv2.accumulateProduct(blurred, gray3(w_blur, slot="occ.wb"), linear)
-        debris = cv2.transform(shade[..., None], color.astype(np.float32).reshape(3, 1), dst=blurred)  # shade x colour per channel
+        # shade x colour per channel (cv2.transform with a 3 x 1 matrix takes 3x as long)
+        debris = cv2.multiply(gray3(shade, slot="occ.shade"), (*color.astype(np.float32).tolist(), 0.0), dst=blurred)
         cv2.add(linear, debris, dst=linear)
         # no debris: the weights are exactly (1, 0) and the shade 0, so encode(decode(I)) == I
         encode_srgb_into(linear, out[r0:r1, c0:c1])
