@@ -31,10 +31,11 @@ from typing import Any
 import cv2
 import numpy as np
 
-from corruptkit._kernels import _normal_lut8, new_noise_seed, noise_field8, random_bytes, scratch
+from corruptkit._kernels import _normal_lut8, new_noise_seed, scratch
 from corruptkit.camera._blobs import BLOB_FIELDS, blob_geometry, check_blobs, draw_blobs, plateau, solve_scale
-from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_lut16, encode_code16_into, gather, gray3
+from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_lut16, encode_code16_into, gather
 from corruptkit.params import Flag, Int, Num, Records
+from corruptkit.rng import make_rng
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
 
@@ -71,6 +72,9 @@ def sigma_lut(shot: float, read: float) -> np.ndarray:
 #: cv2's 2x bilinear upsampling weighs every output by (3/4, 1/4) per axis, leaving (5/8)^2 of the
 #: source's variance: this gain restores unit variance.
 DEMOSAIC_GAIN = np.float32(1.0 / 0.625)
+#: The noise field is held as int16 in steps of 1 / (Z_SUB Q) sigma (Q: :func:`amplitude_steps`),
+#: finer than the amplitude level it is rounded to once M is applied; M as int16 in steps of 1 / M_ONE.
+Z_SUB, M_ONE = 64, 32767
 
 
 @functools.cache
@@ -87,11 +91,22 @@ def amplitude_steps(demosaic: bool) -> float:
     return 127.0 / float(np.abs(levels).max())
 
 
+@functools.cache
+def _level_codes(demosaic: bool) -> np.ndarray:
+    """(1, 256, 1) int16, read-only: the 256 normal levels of a random byte (times DEMOSAIC_GAIN when
+    ``demosaic``) in units of 1 / (Z_SUB Q): the largest is 127 Z_SUB."""
+    levels = _gained_levels() if demosaic else _normal_lut8()
+    codes = np.rint(levels.astype(np.float64) * (amplitude_steps(demosaic) * Z_SUB)).astype(np.int16)
+    codes.setflags(write=False)
+    return codes
+
+
 def noise_table(shot: float, read: float, Q: float) -> np.ndarray:
-    """uint8 (65536,): entry q * 256 + I is the sRGB code of clean code I with the linear-light noise
-    sigma(I) (q - 128) / Q added, sigma = sqrt(a x + b) (:func:`sigma_lut`), on the 16-bit linear
-    code (rounded, clipped to [0, 1]). Row 128 is exactly the identity."""
-    level = ((np.arange(256, dtype=np.float32) - np.float32(128.0)) * np.float32(1.0 / Q))[:, None]
+    """uint8 (65536,): entry r * 256 + I is the sRGB code of clean code I with the linear-light noise
+    sigma(I) k / Q added, k = r as a signed byte (r - 256 for r >= 128), sigma = sqrt(a x + b)
+    (:func:`sigma_lut`), on the 16-bit linear code (rounded, clipped to [0, 1]). Row 0 is exactly
+    the identity."""
+    level = (np.arange(256, dtype=np.uint8).view(np.int8).astype(np.float32) * np.float32(1.0 / Q))[:, None]
     sigma = (sigma_lut(shot, read) * np.float32(LINEAR_LEVELS)).reshape(1, 256)
     code = cv2.add(_clean_codes(), level * sigma, dtype=cv2.CV_16U, dst=scratch("noise.tcode", (256, 256), np.uint16))
     return encode_code16_into(code.ravel(), np.empty(65536, np.uint8))
@@ -105,29 +120,45 @@ def _clean_codes() -> np.ndarray:
     return rows
 
 
+def _field_rows(shape: tuple[int, int, int], r0: int, r1: int, noise_seed: int) -> np.ndarray:
+    """uint8 (r1 - r0, w, c): rows r0 .. r1 of the (h, w, c) field of :func:`random_bytes` (the same
+    bytes: the PCG64 stream is advanced past the rows before r0 instead of drawing them)."""
+    _, w, c = shape
+    start, stop = r0 * w * c, r1 * w * c
+    skip = start // 8
+    bits = make_rng(noise_seed).bit_generator
+    if skip:
+        bits.advance(skip)
+    words = bits.random_raw(-(-stop // 8) - skip)
+    return words.view(np.uint8)[start - 8 * skip : stop - 8 * skip].reshape(r1 - r0, w, c)
+
+
 def sensor_noise(shape: tuple[int, int], box: tuple[int, int, int, int], noise_seed: int, demosaic: bool) -> np.ndarray:
-    """float32 (r1 - r0, c1 - c0, 3) unit-variance noise: the box of one full-frame field (a view of a
-    per-thread scratch array: valid until the next call on this thread).
+    """int16 (r1 - r0, c1 - c0, 3) unit-variance noise in steps of 1 / (Z_SUB Q) (:func:`_level_codes`):
+    the box of one full-frame field (a view of a per-thread scratch array: valid until the next call
+    on this thread).
 
     The field covers the whole (H, W) frame, so the noise of a pixel never depends on the box asked
     for. ``demosaic``: a white field at half resolution upsampled bilinearly, the 2-pixel
     correlation (0.9 and 0.6 between neighbours, alternating, as the interpolation of a Bayer mosaic
     leaves it) of a demosaiced sensor; one padding sample on every side keeps the borders at unit
-    variance. Else white per pixel.
+    variance. Else white per pixel. Each sample is one random byte through a 256-level inverse-CDF
+    table (tails cut at +-2.9 sigma); only the rows of the box are drawn.
     """
     H, W = shape
     r0, r1, c0, c1 = box
     if not demosaic:
-        return noise_field8((H, W, 3), noise_seed, slot="noise.z")[r0:r1, c0:c1]
+        bits = _field_rows((H, W, 3), r0, r1, noise_seed)[:, c0:c1]
+        return cv2.LUT(bits, _level_codes(False), dst=scratch("noise.z", bits.shape, np.int16))
     h2, w2 = (H + 1) // 2 + 2, (W + 1) // 2 + 2
     # rows / columns 2 .. 2 + H of the 2x field are interior (never the replicated border)
     R0, C0 = r0 // 2, c0 // 2
     R1, C1 = min(h2, (r1 + 1) // 2 + 3), min(w2, (c1 + 1) // 2 + 3)
-    # the block of the half-resolution field (noise_field8's bytes and levels), the demosaic gain
-    # folded into its table (the same float32 products; before the upsampling, which is linear)
-    bits = random_bytes(h2 * w2 * 3, noise_seed).reshape(h2, w2, 3)[R0:R1, C0:C1]
-    block = cv2.LUT(bits, _gained_levels(), dst=scratch("noise.z2", bits.shape, np.float32))
-    up = cv2.resize(block, (2 * (C1 - C0), 2 * (R1 - R0)), dst=scratch("noise.up", (2 * (R1 - R0), 2 * (C1 - C0), 3), np.float32), interpolation=cv2.INTER_LINEAR)
+    # the block of the half-resolution field, the demosaic gain folded into its table (before the
+    # upsampling, which is linear)
+    bits = _field_rows((h2, w2, 3), R0, R1, noise_seed)[:, C0:C1]
+    block = cv2.LUT(bits, _level_codes(True), dst=scratch("noise.z2", bits.shape, np.int16))
+    up = cv2.resize(block, (2 * (C1 - C0), 2 * (R1 - R0)), dst=scratch("noise.up", (2 * (R1 - R0), 2 * (C1 - C0), 3), np.int16), interpolation=cv2.INTER_LINEAR)
     oy, ox = 2 + r0 - 2 * R0, 2 + c0 - 2 * C0
     return up[oy : oy + r1 - r0, ox : ox + c1 - c0]
 
@@ -179,15 +210,16 @@ class LocalNoise(Mode):
         shape = sub.shape
         demosaic = bool(params["demosaic"])
         z = sensor_noise((H, W), box, int(params["noise_seed"]), demosaic)
-        # the noise amplitude M z in units of the sensor noise, as one of 255 levels (q - 128) / Q
-        # (a step of 1/Q ~ 0.037 sigma; |M z| never exceeds the largest level, so nothing clips)
-        Q = amplitude_steps(demosaic)
-        cv2.multiply(z, gray3(mask[r0:r1, c0:c1], slot="noise.m3"), dst=z, scale=Q)
+        # the noise amplitude M z in units of the sensor noise, as one of 255 levels k / Q, k a signed
+        # byte (a step of 1/Q ~ 0.037 sigma; |M z| never exceeds the largest level, so nothing
+        # clips): int16 M z products rounded straight to int8
+        m = cv2.multiply(mask[r0:r1, c0:c1], float(M_ONE), dtype=cv2.CV_16S, dst=scratch("noise.m", shape[:2], np.int16))
+        m3 = cv2.merge([m, m, m], dst=scratch("noise.m3", shape, np.int16))
         h, w, _ = shape
-        q = cv2.add(z.reshape(h, 3 * w), 128.0, dtype=cv2.CV_8U, dst=scratch("noise.q", (h, 3 * w), np.uint8))
-        # one table over (clean code I, level q): the 16-bit linear code of I plus sigma(I) (q - 128) / Q,
-        # rounded and clipped to [0, 1], encoded to sRGB. Level 128 (M == 0) adds an exact zero and
+        k = cv2.multiply(z, m3, scale=1.0 / (Z_SUB * M_ONE), dtype=cv2.CV_8S, dst=scratch("noise.k", shape, np.int8))
+        # one table over (clean code I, level k): the 16-bit linear code of I plus sigma(I) k / Q,
+        # rounded and clipped to [0, 1], encoded to sRGB. Level 0 (M == 0) adds an exact zero and
         # the code of I encodes back to I: those pixels stay
-        pair = cv2.merge([np.ascontiguousarray(sub).reshape(h, 3 * w), q], dst=scratch("noise.pair", (h, 3 * w, 2), np.uint8))
-        gather(noise_table(shot, read, Q), pair.view(np.uint16).reshape(h, w, 3), out[r0:r1, c0:c1])
+        pair = cv2.merge([np.ascontiguousarray(sub).reshape(h, 3 * w), k.view(np.uint8).reshape(h, 3 * w)], dst=scratch("noise.pair", (h, 3 * w, 2), np.uint8))
+        gather(noise_table(shot, read, amplitude_steps(demosaic)), pair.view(np.uint16).reshape(h, w, 3), out[r0:r1, c0:c1])
         return out, mask
