@@ -84,24 +84,41 @@ class MeshBuilder:
     """Accumulates primitives (world coordinates, z up) and their materials."""
 
     def __init__(self) -> None:
-        self._v: list[np.ndarray] = []
+        self._v: list[np.ndarray | None] = []
         self._t: list[np.ndarray] = []
         self._m: list[tuple[Material, int]] = []
         self._n = 0
+        self._box_slots: list[int] = []  # boxes wait in build() for their corners: their slots in _v
+        self._boxes: list[tuple[float, ...]] = []  # and their cx, cy, z0, length, width, height, yaw
 
-    def _add(self, verts: np.ndarray, tris: np.ndarray, mat: Material) -> None:
+    def _add(self, verts: np.ndarray | None, tris: np.ndarray, mat: Material, n_verts: int = 0) -> None:
         self._v.append(verts)
         self._t.append(tris + self._n)
         self._m.append((mat, tris.shape[0]))
-        self._n += verts.shape[0]
+        self._n += verts.shape[0] if verts is not None else n_verts
 
     def box(self, centre_xy: tuple[float, float], z0: float, size: tuple[float, float, float], yaw: float, mat: Material) -> None:
-        """A box of (length along yaw, width, height) whose bottom face is at z0."""
-        c, s = np.cos(yaw), np.sin(yaw)
-        local = _BOX_CORNERS * np.array(size)
-        x = centre_xy[0] + c * local[:, 0] - s * local[:, 1]
-        y = centre_xy[1] + s * local[:, 0] + c * local[:, 1]
-        self._add(np.column_stack([x, y, z0 + local[:, 2]]), _BOX_TRIS, mat)
+        """A box of (length along yaw, width, height) whose bottom face is at z0 (its corners are computed
+        for all boxes at once in :meth:`build`, with the same float64 operations as one at a time)."""
+        self._box_slots.append(len(self._v))
+        self._boxes.append((centre_xy[0], centre_xy[1], z0, *size, yaw))
+        self._add(None, _BOX_TRIS, mat, n_verts=8)
+
+    def _box_corners(self) -> None:
+        """Fill the slots of the pending boxes: corners (8, 3) at x = cx + cos(yaw) lx - sin(yaw) ly,
+        y = cy + sin(yaw) lx + cos(yaw) ly, z = z0 + lz of the unit corners scaled by the size."""
+        if not self._boxes:
+            return
+        b = np.array(self._boxes, np.float64)
+        c, s = np.cos(b[:, 6:7]), np.sin(b[:, 6:7])
+        local = _BOX_CORNERS * b[:, None, 3:6]  # (B, 8, 3)
+        corners = np.empty(local.shape)
+        corners[..., 0] = b[:, 0:1] + c * local[..., 0] - s * local[..., 1]
+        corners[..., 1] = b[:, 1:2] + s * local[..., 0] + c * local[..., 1]
+        corners[..., 2] = b[:, 2:3] + local[..., 2]
+        for slot, v in zip(self._box_slots, corners):
+            self._v[slot] = v
+        self._box_slots, self._boxes = [], []
 
     def prism(self, centre_xy: tuple[float, float], z0: float, radius: float, height: float, mat: Material, sides: int = 8) -> None:
         """A vertical n-sided prism (poles, trunks)."""
@@ -128,11 +145,12 @@ class MeshBuilder:
         self._add(verts, tris, mat)
 
     def build(self) -> Mesh:
+        self._box_corners()
         mats = [m for m, _ in self._m]
         counts = np.array([n for _, n in self._m])
         rep = np.repeat(np.arange(len(mats)), counts)
         return Mesh(
-            np.vstack(self._v).astype(np.float32),
+            np.vstack([v for v in self._v if v is not None]).astype(np.float32),  # every box slot is filled by now
             np.vstack(self._t).astype(np.uint32),
             np.array([m.cam_class for m in mats], np.uint8)[rep],
             np.array([m.bev_class for m in mats], np.uint8)[rep],

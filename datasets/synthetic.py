@@ -2,9 +2,11 @@
 
 ``render(seed)`` draws one street from the seed (:mod:`._layout`: road with lane markings, parking
 strips, kerbs and sidewalks, buildings, parked and moving vehicles, pedestrians, lamp posts, traffic
-lights, trees and hedges), places the ego in the inner right lane and casts, in one
-``RaycastingScene.cast_rays`` call each, a pinhole camera and a spinning LiDAR. Consistent outputs
-of one frame (a :class:`Frame`, source "synthetic"):
+lights, trees and hedges), places the ego in the inner right lane and casts the rays of a pinhole
+camera and a spinning LiDAR together in one ``RaycastingScene.cast_rays`` call (Embree's hit of a
+ray does not depend on the rays cast with it), then the camera's shadow rays in one
+``test_occlusions`` call; shading and the LiDAR returns are whole-column numpy arithmetic on those
+hits. Consistent outputs of one frame (a :class:`Frame`, source "synthetic"):
 
 - ``image`` uint8 (H, W, 3): per-material albedo, Lambertian sun + sky light with cast shadows,
   procedural surface texture (asphalt grain, facade windows), sky gradient, 8-bit sensor noise;
@@ -36,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit._kernels import normal_field8
+from corruptkit._kernels import normal_field8, scratch
 from corruptkit.datasets import bev as _bev
 from corruptkit.datasets._layout import BEV_CLASSES, CAM_CLASSES, ROAD_S, Layout, agent_mesh, layout
 from corruptkit.datasets._mesh import Mesh
@@ -59,78 +61,105 @@ _BOX_RANGE_M = 60.0
 
 
 @functools.lru_cache(maxsize=16)
-def _camera_dirs(h: int, w: int, hfov_deg: float) -> tuple[np.ndarray, np.ndarray]:
+def _camera_dirs(h: int, w: int, hfov_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-pixel ray directions in the sensor frame with unit forward component (so t_hit = z-depth),
-    and the intrinsic matrix K."""
+    as float32 columns (3, H*W) (forward, left, up); the intrinsic matrix K; and each ray's sky blend
+    weight (H*W,) float32 (0 at the horizon, 1 from 23.6 degrees of elevation up). Cached: read-only."""
     fx = (w / 2) / np.tan(np.radians(hfov_deg) / 2)
     K = np.array([[fx, 0, w / 2], [0, fx, h / 2], [0, 0, 1]])
     v, u = np.mgrid[0:h, 0:w].astype(np.float64) + 0.5
-    d = np.stack([np.ones_like(u), -(u - w / 2) / fx, -(v - h / 2) / fx], -1)  # forward, left, up
-    return d.reshape(-1, 3).astype(np.float32), K
+    d = np.stack([np.ones_like(u), -(u - w / 2) / fx, -(v - h / 2) / fx], -1).reshape(-1, 3).astype(np.float32)
+    up = d[:, 2] / np.sqrt(1.0 + d[:, 1] ** 2 + d[:, 2] ** 2)  # sin(elevation), forward = 1
+    sky_k = np.clip(up * 2.5, 0, 1).astype(np.float32)
+    cols = np.ascontiguousarray(d.T)
+    for a in (cols, K, sky_k):
+        a.flags.writeable = False
+    return cols, K, sky_k
 
 
 @functools.lru_cache(maxsize=16)
 def _lidar_dirs(beams: int, fov_up: float, fov_down: float, h_res_deg: float) -> np.ndarray:
+    """Unit ray directions of the sweep (beam-major, azimuth from -180 degrees) as float32 columns
+    (3, beams * n_azimuth) (x, y, z of the sensor frame). Cached: read-only."""
     elev = np.radians(np.linspace(fov_up, fov_down, beams))
     az = np.radians(np.arange(0.0, 360.0, h_res_deg)) - np.pi
     e, a = np.meshgrid(elev, az, indexing="ij")
-    return np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], -1).reshape(-1, 3).astype(np.float32)
+    d = np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], -1).reshape(-1, 3).astype(np.float32)
+    cols = np.ascontiguousarray(d.T)
+    cols.flags.writeable = False
+    return cols
 
 
-def _rot(d: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """Rows of ``d`` (N, 3) rotated by R, as float32 (explicit: BLAS matmul of (N, 3) x (3, 3) is slow
-    and spawns threads)."""
-    d = d.astype(np.float32, copy=False)
+def _rays_into(rays: np.ndarray, origin: np.ndarray, cols: np.ndarray, R: np.ndarray, slot: str) -> np.ndarray:
+    """Fill ``rays`` (N, 6) float32 with ``origin`` and the directions ``cols`` (3, N) rotated by R
+    (sensor -> world); returns the world directions as float32 columns (3, N), in the scratch array
+    ``slot`` (valid until the next call with that slot).
+
+    Row j of the result is ``d_x R[j, 0] + d_y R[j, 1] + d_z R[j, 2]``, each product rounded to
+    float32 and summed left to right (on whole columns: (N, 3) x (3,) broadcasting runs numpy's
+    inner loops 3 elements long, and a BLAS matmul would spawn threads)."""
     R = R.astype(np.float32)
-    out = d[:, :1] * R[:, 0]
-    tmp = np.empty_like(out)  # one temporary for both products (the same float32 operations)
-    out += np.multiply(d[:, 1:2], R[:, 1], out=tmp)
-    out += np.multiply(d[:, 2:3], R[:, 2], out=tmp)
-    return out
+    world = scratch(slot, cols.shape, np.float32)
+    tmp = scratch("synthetic.tmp", (cols.shape[1],), np.float32)
+    rays[:, :3] = origin
+    for j in range(3):
+        wj = np.multiply(cols[0], R[j, 0], out=world[j])
+        wj += np.multiply(cols[1], R[j, 1], out=tmp)
+        wj += np.multiply(cols[2], R[j, 2], out=tmp)
+        rays[:, 3 + j] = wj
+    return world
 
 
-def _hash(p: np.ndarray, scale: float) -> np.ndarray:
-    """Value noise in [0, 1) on a lattice of ``scale`` metres, a pure function of world position."""
-    q = np.floor(p * np.float32(1.0 / scale))
-    h = np.sin(q[:, 0] * np.float32(12.9898) + q[:, 1] * np.float32(78.233) + q[:, 2] * np.float32(37.719))
+def _hash(x: np.ndarray, y: np.ndarray, z: np.ndarray, scale: float) -> np.ndarray:
+    """Value noise in [0, 1) on a lattice of ``scale`` metres, a pure function of world position (x, y, z)."""
+    inv = np.float32(1.0 / scale)
+    h = np.floor(x * inv)
+    h *= np.float32(12.9898)
+    h += np.floor(y * inv) * np.float32(78.233)
+    h += np.floor(z * inv) * np.float32(37.719)
+    np.sin(h, out=h)
     h *= np.float32(437.585453)  # float32-safe: keep the product small enough to retain fractional bits
-    return h - np.floor(h)
+    h -= np.floor(h)
+    return h
 
 
-def _shade(lay: Layout, mesh: Mesh, prim: np.ndarray, hit: np.ndarray, n: np.ndarray, lit: np.ndarray) -> np.ndarray:
-    """Linear RGB radiance of the hit points (albedo x (sky + sun) x texture + emission)."""
-    albedo = mesh.albedo[prim]
+def _shade(mesh: Mesh, prim: np.ndarray, p: np.ndarray, n: np.ndarray, cos_sun: np.ndarray) -> np.ndarray:
+    """Linear RGB radiance (3, N) float32 of the hit points ``p`` (3, N) with normals ``n`` (3, N) facing
+    the camera, on triangles ``prim`` (N,): albedo x (sky + sun) x texture + emission.
+
+    ``cos_sun`` (N,) is max(n . sun, 0), 0 where shadowed. Texture: asphalt grain on the road (one
+    hash lattice of 4 cm), a two-scale grain (60 cm x 7 cm) on every other surface, dark windows on
+    facades (normals within 30 degrees of horizontal) above 1.5 m."""
     cls = mesh.cam_class[prim]
     road = cls == 0
-    tex = np.empty(hit.shape[0], np.float32)
-    tex[road] = 0.82 + 0.3 * _hash(hit[road], 0.04)
-    rest = ~road  # the two-scale grain of every other surface (road pixels never need it)
-    hr = hit[rest]
-    tex[rest] = 0.8 + 0.2 * _hash(hr, 0.6) * (0.6 + 0.4 * _hash(hr, 0.07))
-    facade = (cls == 3) & (np.abs(n[:, 2]) < 0.5)
-    if facade.any():
-        hp, nf = hit[facade], n[facade]
-        u = hp[:, 0] * nf[:, 1] - hp[:, 1] * nf[:, 0]  # along the facade
-        win = ((u / 2.8) % 1.0 > 0.25) & ((u / 2.8) % 1.0 < 0.75) & ((hp[:, 2] / 3.1) % 1.0 > 0.35) & (hp[:, 2] > 1.5)
-        tex[facade] = np.where(win, 0.3, tex[facade])
-    sun = lay.sun.astype(np.float32)
-    cos_sun = np.clip(n[:, 0] * sun[0] + n[:, 1] * sun[1] + n[:, 2] * sun[2], 0.0, None) * lit
-    light = 0.35 + 0.25 * np.clip(n[:, 2], 0, 1) + 0.9 * cos_sun
-    rgb = albedo * (light * tex)[:, None]
+    x, y, z = p
+    tex = np.empty(prim.shape[0], np.float32)
+    tex[road] = 0.82 + 0.3 * _hash(x[road], y[road], z[road], 0.04)
+    rest = ~road
+    xr, yr, zr = x[rest], y[rest], z[rest]
+    tex[rest] = 0.8 + 0.2 * _hash(xr, yr, zr, 0.6) * (0.6 + 0.4 * _hash(xr, yr, zr, 0.07))
+    facade = np.flatnonzero((cls == 3) & (np.abs(n[2]) < 0.5))
+    if facade.size:
+        zf = z[facade]
+        u = x[facade] * n[1, facade] - y[facade] * n[0, facade]  # along the facade
+        fu = (u / 2.8) % 1.0
+        win = (fu > 0.25) & (fu < 0.75) & ((zf / 3.1) % 1.0 > 0.35) & (zf > 1.5)
+        tex[facade[win]] = np.float32(0.3)
+    light = 0.35 + 0.25 * np.clip(n[2], 0, 1) + 0.9 * cos_sun
+    light *= tex
+    albedo = np.ascontiguousarray(mesh.albedo.T)
+    rgb = np.empty((3, prim.shape[0]), np.float32)
     glow = mesh.emissive[prim]
     lamps = np.flatnonzero(glow)  # only lit lamps emit (adding 0 elsewhere changes no value)
-    rgb[lamps] += glow[lamps, None] * albedo[lamps]
-    return rgb.astype(np.float32, copy=False)
+    glow = glow[lamps]
+    for j in range(3):
+        a = albedo[j].take(prim)
+        np.multiply(a, light, out=rgb[j])
+        rgb[j, lamps] += glow * a[lamps]
+    return rgb
 
 
 _GAMMA = (255.0 * (np.arange(1024, dtype=np.float32) / 1023.0) ** (1 / 2.2)).astype(np.float32)
-
-
-def _sky(lay: Layout, cdirs: np.ndarray) -> np.ndarray:
-    """Sky radiance per camera ray: horizon colour blending to the zenith colour with elevation."""
-    up = cdirs[:, 2] / np.sqrt(1.0 + cdirs[:, 1] ** 2 + cdirs[:, 2] ** 2)  # sin(elevation), forward = 1
-    k = np.clip(up * 2.5, 0, 1).astype(np.float32)[:, None]
-    return lay.sky_horizon.astype(np.float32) + (lay.sky_top - lay.sky_horizon).astype(np.float32) * k
 
 
 def _ego_pose(lay: Layout, s_ego: float) -> tuple[np.ndarray, np.ndarray]:
@@ -141,44 +170,71 @@ def _ego_pose(lay: Layout, s_ego: float) -> tuple[np.ndarray, np.ndarray]:
     return R, np.array([float(x), float(y), LIDAR_HEIGHT_M])
 
 
-def _build_scene(mesh: Mesh) -> Any:
+def _open3d() -> Any:
     import open3d as o3d  # heavy import, only when a scene is rendered
 
+    return o3d
+
+
+def _build_scene(mesh: Mesh) -> Any:
+    o3d = _open3d()
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(mesh.vertices), o3d.core.Tensor(mesh.triangles))
     return scene
 
 
-def _cast(scene: Any, origins: np.ndarray, dirs: np.ndarray, threads: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    import open3d as o3d
-
-    rays = np.empty((dirs.shape[0], 6), np.float32)
-    rays[:, :3] = origins
-    rays[:, 3:] = dirs
-    out = scene.cast_rays(o3d.core.Tensor(rays), nthreads=threads)
+def _cast(scene: Any, rays: np.ndarray, threads: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest hits of ``rays`` (N, 6): t_hit (N,) float32 (inf: miss), triangle id (N,) uint32 and unit
+    geometric normal (N, 3) float32 (Embree's per-ray result: the same whichever rays share the call)."""
+    out = scene.cast_rays(_open3d().core.Tensor.from_numpy(rays), nthreads=threads)
     return out["t_hit"].numpy(), out["primitive_ids"].numpy(), out["primitive_normals"].numpy()
 
 
 def _occluded(scene: Any, origins: np.ndarray, direction: np.ndarray, threads: int) -> np.ndarray:
-    """Whether each ray from ``origins`` along ``direction`` hits anything (any hit, not the nearest:
-    Embree stops at the first triangle, so shadow rays cost about half a nearest-hit cast)."""
-    import open3d as o3d
-
-    rays = np.empty((origins.shape[0], 6), np.float32)
-    rays[:, :3] = origins
+    """Whether each ray from ``origins`` (3, N) along ``direction`` hits anything (any hit, not the
+    nearest: Embree stops at the first triangle, so shadow rays cost about half a nearest-hit cast)."""
+    rays = scratch("synthetic.rays", (origins.shape[1], 6), np.float32)
+    rays[:, :3] = origins.T
     rays[:, 3:] = direction
-    return scene.test_occlusions(o3d.core.Tensor(rays), nthreads=threads).numpy().astype(bool)
+    return scene.test_occlusions(_open3d().core.Tensor.from_numpy(rays), nthreads=threads).numpy().astype(bool)
+
+
+def _near_agents(lay: Layout, o: np.ndarray, t: float, radius: float, kind: str | None = None) -> list[Any]:
+    """The agents (of ``kind``, or all) whose centre at time t may lie within ``radius`` metres of the
+    sensor origin ``o``, in layout order: a conservative pre-filter (1 m of slack) on positions computed
+    for all agents at once, so the exact per-agent tests below run only on the few near ones."""
+    agents = [a for a in lay.agents if kind is None or a.kind == kind]
+    if not agents:
+        return []
+    s, l, heading, speed = (np.array([getattr(a, k) for a in agents]) for k in ("s", "l", "heading", "speed"))
+    x, y, _ = lay.to_world(s + np.cos(heading) * speed * t, l)
+    keep = np.hypot(x - o[0], y - o[1]) <= radius + 1.0
+    return [a for a, k in zip(agents, keep) if k]
+
+
+def _lateral(lay: Layout, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The lateral road coordinate l of world points (x, y): ``lay.to_road(x, y)[1]`` without the arc length."""
+    if abs(lay.kappa) < 1e-9:
+        return np.asarray(y, np.float64)
+    inv = 1.0 / lay.kappa
+    return inv - np.sign(lay.kappa) * np.hypot(np.asarray(x) - 0.0, np.asarray(y) - inv)
+
+
+@functools.cache
+def _cell_centres() -> tuple[np.ndarray, np.ndarray]:
+    x, y = _bev.cell_centres()
+    x.flags.writeable = y.flags.writeable = False
+    return x, y
 
 
 def _bev_seg(lay: Layout, R: np.ndarray, o: np.ndarray, t: float) -> np.ndarray:
-    x, y = _bev.cell_centres()
+    x, y = _cell_centres()
     wx, wy = o[0] + R[0, 0] * x + R[0, 1] * y, o[1] + R[1, 0] * x + R[1, 1] * y
-    _, l = lay.to_road(wx, wy)
+    l = _lateral(lay, wx, wy)
     seg = np.where(np.abs(l) < lay.road_half, 1, 0).astype(np.uint8)
     ego_yaw = float(np.arctan2(R[1, 0], R[0, 0]))
-    for a in lay.agents:
-        if a.kind != "vehicle":
-            continue
+    reach = _bev.MAX_RANGE_M + 0.5 * max((np.hypot(a.length, a.width) for a in lay.agents), default=0.0)
+    for a in _near_agents(lay, o, t, reach, "vehicle"):  # a vehicle farther away covers no cell centre
         ax, ay, yaw = lay.agent_state(a, t)
         ex, ey = R[:2, :2].T @ np.array([ax - o[0], ay - o[1]])
         rad = 0.5 * np.hypot(a.length, a.width)
@@ -197,7 +253,7 @@ def _bev_seg(lay: Layout, R: np.ndarray, o: np.ndarray, t: float) -> np.ndarray:
 
 def _boxes(lay: Layout, R: np.ndarray, o: np.ndarray, t: float) -> tuple[np.ndarray, list[str]]:
     rows, names = [], []
-    for a in lay.agents:
+    for a in _near_agents(lay, o, t, _BOX_RANGE_M):
         ax, ay, yaw = lay.agent_state(a, t)
         d = np.array([ax - o[0], ay - o[1]])
         if np.hypot(*d) > _BOX_RANGE_M:
@@ -253,51 +309,67 @@ def render(seed: int, *, frame: int = 0, step_m: float = 2.0, camera_size: tuple
     scene = _build_scene(mesh)
     rng = sample_rng(int(seed), SCENE_FRAME_OFFSET + int(frame), "scene")
 
-    # camera: one cast for the image, one towards the sun for shadows
-    cdirs, K = _camera_dirs(h, w, float(hfov_deg))
+    # one cast for the camera and the LiDAR together (each ray's hit is independent of the others)
+    cdirs, K, sky_k = _camera_dirs(h, w, float(hfov_deg))
+    ldirs = _lidar_dirs(int(beams), float(vfov_deg[0]), float(vfov_deg[1]), float(h_res_deg))
+    nc = h * w
+    rays = scratch("synthetic.rays", (nc + ldirs.shape[1], 6), np.float32)  # page faults of fresh buffers cost more than the fill
     cam_o = o + R @ np.array(CAMERA_OFFSET)
-    wd = _rot(cdirs, R)
-    depth, prim, nrm = _cast(scene, cam_o, wd, threads)
-    hit = np.flatnonzero(np.isfinite(depth))
-    prim_h = prim[hit].astype(np.int64)
-    wdh = wd[hit]
-    n = nrm[hit]
-    n *= -np.sign(np.einsum("ij,ij->i", n, wdh))[:, None]  # face the camera
-    pts = cam_o.astype(np.float32) + wdh * depth[hit, None]
-    lit = np.ones(pts.shape[0], np.float32)
-    if shadows:  # only surfaces facing the sun can be shadowed
-        sun = lay.sun.astype(np.float32)
-        front = np.flatnonzero(n[:, 0] * sun[0] + n[:, 1] * sun[1] + n[:, 2] * sun[2] > 0)
-        lit[front[_occluded(scene, pts[front] + n[front] * np.float32(0.02), sun, threads)]] = 0.0
-    rgb = np.empty((h * w, 3), np.float32)
+    wd = _rays_into(rays[:nc], cam_o, cdirs, R, "synthetic.camera_dirs")
+    wl = _rays_into(rays[nc:], o, ldirs, R, "synthetic.lidar_dirs")
+    t_hit, prims, normals = _cast(scene, rays, threads)
+
+    # camera: shading on every ray (sky rays are overwritten below), shadow rays towards the sun
+    depth = t_hit[:nc]
     sky = np.isinf(depth)
-    rgb[sky] = _sky(lay, cdirs[sky])
-    rgb[hit] = _shade(lay, mesh, prim_h, pts, n, lit)
-    rgb *= np.float32(1023.0)
-    np.clip(rgb, 0, 1023, out=rgb)
-    img = _GAMMA.take(rgb.astype(np.int16)).reshape(h, w, 3)
+    prim = prims[:nc].astype(np.intp)
+    prim[sky] = 0
+    n = np.ascontiguousarray(normals[:nc].T)  # (3, N)
+    n[:, sky] = 0.0
+    n *= -np.sign(n[0] * wd[0] + n[1] * wd[1] + n[2] * wd[2])  # face the camera
+    dist = np.where(sky, np.float32(0.0), depth)
+    pts = wd * dist  # (3, N) world positions of the hits
+    pts += cam_o.astype(np.float32)[:, None]
+    sun = lay.sun.astype(np.float32)
+    cos_sun = n[0] * sun[0] + n[1] * sun[1] + n[2] * sun[2]
+    lit = np.ones(nc, np.float32)
+    if shadows:  # only surfaces facing the sun can be shadowed
+        front = np.flatnonzero(cos_sun > 0)
+        lit[front[_occluded(scene, pts[:, front] + n[:, front] * np.float32(0.02), sun, threads)]] = 0.0
+    cos_sun = np.clip(cos_sun, 0.0, None) * lit
+    rgb = _shade(mesh, prim, pts, n, cos_sun)
+    horizon = lay.sky_horizon.astype(np.float32)
+    zenith = (lay.sky_top - lay.sky_horizon).astype(np.float32)
+    k_sky = sky_k[sky]
+    img = np.empty((nc, 3), np.float32)
+    for j in range(3):
+        c = rgb[j]
+        c[sky] = horizon[j] + zenith[j] * k_sky
+        c *= np.float32(1023.0)
+        np.clip(c, 0, 1023, out=c)
+        img[:, j] = _GAMMA.take(c.astype(np.int16))
+    pix = img.reshape(h, w, 3)
     noise = normal_field8((h, w, 3), int(rng.integers(2**62)))
     noise *= np.float32(2.0)
-    img += noise
-    img += np.float32(0.5)
-    image = np.clip(img, 0, 255, out=img).astype(np.uint8)
-    sem = np.full(h * w, 6, np.uint8)
-    sem[hit] = mesh.cam_class[prim_h]
-    depth_map = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32).reshape(h, w)
+    pix += noise
+    pix += np.float32(0.5)
+    image = np.clip(pix, 0, 255, out=pix).astype(np.uint8)
+    sem = mesh.cam_class[prim]
+    sem[sky] = 6
+    depth_map = dist.reshape(h, w)
 
     # LiDAR: one 360-degree sweep
-    ldirs = _lidar_dirs(int(beams), float(vfov_deg[0]), float(vfov_deg[1]), float(h_res_deg))
-    wl = _rot(ldirs, R)
-    rng_l, lprim, lnrm = _cast(scene, o, wl, threads)
+    rng_l, lprim, lnrm = t_hit[nc:], prims[nc:], normals[nc:]
     ok = np.isfinite(rng_l) & (rng_l <= max_range_m) & (rng.random(rng_l.shape[0], np.float32) >= 0.01)
     ok = np.flatnonzero(ok)
     r = rng_l[ok] + rng.normal(0.0, 0.015, ok.shape[0]).astype(np.float32)
-    cos_inc = np.abs(np.einsum("ij,ij->i", lnrm, wl)[ok])  # row by row: the same sums as on the kept rows
-    refl = mesh.reflectivity[lprim[ok].astype(np.int64)]
+    cos_inc = np.abs((lnrm[:, 0] * wl[0] + lnrm[:, 1] * wl[1] + lnrm[:, 2] * wl[2])[ok])
+    refl = mesh.reflectivity[lprim[ok]]
     inten = refl * (0.3 + 0.7 * cos_inc) * np.exp(-r / np.float32(200.0))
     inten += rng.normal(0.0, 0.01, r.shape[0]).astype(np.float32)
     points = np.empty((ok.shape[0], 4), np.float32)
-    points[:, :3] = ldirs[ok] * r[:, None]
+    for j in range(3):
+        points[:, j] = ldirs[j, ok] * r
     points[:, 3] = np.clip(inten, 0.0, 1.0)
 
     T_cam = np.eye(4)
