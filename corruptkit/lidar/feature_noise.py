@@ -194,6 +194,22 @@ def _returns_map(returns_10m: float) -> np.ndarray:
     return np.minimum(n, N_SUB_MAX).astype(np.intp)  # expected_returns is >= 1
 
 
+@functools.lru_cache(maxsize=4)
+def _slots(returns_10m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where every cell's N_SUB_MAX pseudo-return slots sit, in cells (8 x, 8 y), float32
+    (65536, 3) each (read-only): the cell centre plus its n(r)'s in-cell offsets, unused slots far
+    behind the sensor. A BEV call gathers the rows of its occupied cells."""
+    n = _returns_map(returns_10m)
+    cx, cy, _ = _centres()
+    px = np.take(_SUB_X, n, axis=0)
+    px += cx[:, None]
+    py = np.take(_SUB_Y, n, axis=0)
+    py += cy[:, None]
+    for a in (px, py):
+        a.setflags(write=False)
+    return px, py
+
+
 def _bev_returns(x: np.ndarray, returns_10m: float) -> tuple[np.ndarray, ...]:
     """The pseudo-returns an occupied-cell BEV stands for, in N_SUB_MAX slots per occupied cell of
     which the first n = min(N_SUB_MAX, round(n(r))) are used (the others lie far outside the grid):
@@ -201,14 +217,9 @@ def _bev_returns(x: np.ndarray, returns_10m: float) -> tuple[np.ndarray, ...]:
     float32 (n_occ,), and the cells (flat indices, (n_occ,))."""
     occ = np.flatnonzero(occupancy_of(x))
     # np.take, not fancy indexing: ~6x faster for these row gathers
-    n = np.take(_returns_map(float(returns_10m)), occ)
-    cx, cy, _ = _centres()
-    # per-cell values repeated to the slots, then flat products: a broadcast over rows of 3 costs ~3x
-    occ3 = np.repeat(occ, N_SUB_MAX)
-    px = np.take(_SUB_X, n, axis=0)
-    px.reshape(-1)[:] += np.take(cx, occ3)
-    py = np.take(_SUB_Y, n, axis=0)
-    py.reshape(-1)[:] += np.take(cy, occ3)
+    slot_x, slot_y = _slots(float(returns_10m))
+    px = np.take(slot_x, occ, axis=0)
+    py = np.take(slot_y, occ, axis=0)
     pz = np.take(x.reshape(2, -1)[0], occ)
     pz -= np.float32(SENSOR_HEIGHT)
     return px, py, pz, occ

@@ -36,6 +36,8 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
+import weakref
 from typing import Any
 
 import cv2
@@ -160,9 +162,13 @@ def _adjoint_all() -> np.ndarray:
     return _adjoint(np.ones((GRID_SIZE, GRID_SIZE), np.float32))
 
 
+def _blob_key(blobs: list[list[float]]) -> tuple[tuple[float, ...], ...]:
+    return tuple(tuple(float(v) for v in blob) for blob in blobs)
+
+
 def _lattice_q(blobs: list[list[float]]) -> tuple[tuple[Any, ...], ...]:
     """:func:`_blob_lattice` of the blobs (cached: the sampler and the kernel ask for the same ones)."""
-    return _blob_lattice(tuple(tuple(float(v) for v in blob) for blob in blobs))
+    return _blob_lattice(_blob_key(blobs))
 
 
 @functools.lru_cache(maxsize=8)
@@ -251,16 +257,38 @@ def interception(rho: np.ndarray, beta: float) -> np.ndarray:
     return tau
 
 
+#: The last lattice evaluation of each thread's solver, ``(key, (m, echo, cols))``: the kernel that
+#: follows the sampler asks for the same (blobs, scale, beta) and reuses it (a memo on the params'
+#: exact bytes, so the kernel stays a pure function of its params).
+_LAST = threading.local()
+
+
+def _params_key(blobs: tuple[tuple[float, ...], ...], scale: float, beta: float) -> bytes:
+    """The exact bits of (blobs, scale, beta) (-0.0 and 0.0 differ)."""
+    return np.array([v for blob in blobs for v in blob] + [scale, beta], np.float64).tobytes()
+
+
+def _lattice_parts(lattice: tuple[tuple[Any, ...], ...], scale: float, beta: float) -> tuple[np.ndarray, np.ndarray, slice]:
+    """The interception probability ``m`` on the azimuth columns ``cols`` that hold dust, float32
+    (N_RANGE, n_cols), its part inside the dust (``echo``, the same shape; ``m - echo`` lies behind
+    it) and ``cols``."""
+    rho, cols = _density(lattice, scale)
+    rho = rho[:, cols]  # the rays that cross no dust are not intercepted
+    m = interception(rho, beta)
+    return m, np.multiply(m, rho > 0), cols
+
+
 def _parts(params: dict[str, Any]) -> np.ndarray:
     """The interception probability on the lattice split into the part inside the dust (echoes,
     channel 0) and the part behind it (shadow, channel 1), float32 (N_RANGE, N_AZ, 2): each node
     holds one of the two."""
-    rho, cols = _density(_lattice_q(params["blobs"]), float(params["scale"]))
-    rho = rho[:, cols]  # the rays that cross no dust are not intercepted
-    m = interception(rho, float(params["beta"]))
+    blobs, scale, beta = _blob_key(params["blobs"]), float(params["scale"]), float(params["beta"])
+    last = getattr(_LAST, "parts", None)
+    key = _params_key(blobs, scale, beta)
+    m, echo, cols = last[1] if last is not None and last[0] == key else _lattice_parts(_blob_lattice(blobs), scale, beta)
     parts = np.zeros((N_RANGE, N_AZ, 2), np.float32)
-    np.multiply(m, rho > 0, out=parts[:, cols, 0])
-    np.subtract(m, parts[:, cols, 0], out=parts[:, cols, 1])
+    parts[:, cols, 0] = echo
+    np.subtract(m, echo, out=parts[:, cols, 1])
     return parts
 
 
@@ -285,17 +313,17 @@ def _solve(blobs: list[list[float]], beta: float, occupied: np.ndarray, K: float
     ``W`` the adjoint of the lattice -> grid map over all cells and over the occupied ones, so each
     solver step costs one lattice evaluation and no full-grid pass.
     """
-    lattice = _lattice_q(blobs)
+    key = _blob_key(blobs)
+    lattice = _blob_lattice(key)
     w_occ = (_adjoint(occupied) * np.float32(100.0 / N_CELLS)).reshape(N_RANGE, N_AZ)
     w_dust = _adjoint_all().reshape(N_RANGE, N_AZ) * np.float32(100.0 / N_CELLS) - w_occ
 
     def K_of(area: float) -> float:  # solved in scale^2: K is close to linear in it until blobs merge
-        rho, cols = _density(lattice, math.sqrt(area))
-        rho = rho[:, cols]  # the rays that cross no dust add nothing
-        m = interception(rho, beta)
+        scale = math.sqrt(area)
+        m, echo, cols = got = _lattice_parts(lattice, scale, beta)
+        _LAST.parts = (_params_key(key, scale, beta), got)  # the kernel's, if this is the solution
         k = float(np.einsum("ij,ij->", w_occ[:, cols], m))
-        m *= rho > 0
-        return k + float(np.einsum("ij,ij->", w_dust[:, cols], m))
+        return k + float(np.einsum("ij,ij->", w_dust[:, cols], echo))
 
     minor = min(float(blob[3]) for blob in blobs)
     top = min(SCALE_MAX, 1.05 * math.hypot(GRID_SIZE, GRID_SIZE) / (TRUNCATE * minor)) ** 2
@@ -334,12 +362,12 @@ def _decide(mask: np.ndarray, echo: np.ndarray, seed: int) -> tuple[np.ndarray, 
     """Flat indices of the echo cells and of the hidden cells, from one 16-bit uniform per cell:
     ``u < echo`` gives a dust echo, ``echo <= u < M`` hides the cell's return (M exceeds the echo
     part only on occupied cells)."""
-    u = scratch("local_speckle.u", (GRID_SIZE, GRID_SIZE), np.float32)  # reused: no page faults a call
-    np.multiply(_points.uniform16(N_CELLS, [seed, _CELLS]).reshape(GRID_SIZE, GRID_SIZE), np.float32(1.0 / 65536.0), out=u)
-    is_echo = u < echo
-    hit = u < mask
-    hit ^= is_echo  # is_echo implies hit: echo <= M
-    return np.flatnonzero(is_echo), np.flatnonzero(hit)
+    u = scratch("local_speckle.u", (N_CELLS,), np.float32)  # reused: no page faults a call
+    np.multiply(_points.uniform16(N_CELLS, [seed, _CELLS]), np.float32(1.0 / 65536.0), out=u)
+    # the struck cells (u < M) in one pass over the grid, then echo or hidden among those only
+    struck = np.flatnonzero(np.less(u, mask.reshape(-1), out=scratch("local_speckle.hit", (N_CELLS,), np.bool_)))
+    is_echo = np.take(u, struck) < np.take(echo.reshape(-1), struck)  # echo <= M: every echo cell is struck
+    return struck[is_echo], struck[~is_echo]
 
 
 def echo_values(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -381,12 +409,36 @@ def _dust_points(cells: np.ndarray, seed: int, ground_z: float, ncols: int) -> n
     return cv2.transpose(t)
 
 
-def _occupancy(x: np.ndarray) -> np.ndarray:
-    if is_points(x):
-        occ = np.zeros(N_CELLS, bool)
-        occ[_points.cells_of(x).flat] = True
-        return occ.reshape(GRID_SIZE, GRID_SIZE)
-    return occupancy_of(x)
+def _cloud_cells(pts: np.ndarray) -> tuple[_points.Cells, np.ndarray]:
+    """The cloud's :class:`corruptkit.lidar._points.Cells` and its occupancy, bool (256, 256)."""
+    cells = _points.cells_of(pts)
+    occ = np.zeros(N_CELLS, bool)
+    occ[cells.flat] = True
+    return cells, occ.reshape(GRID_SIZE, GRID_SIZE)
+
+
+def _layout(pts: np.ndarray) -> tuple[Any, ...]:
+    """Where and how a cloud's buffer lies, and a strided sample of its x, y (512 rows)."""
+    sample = pts[:: max(1, pts.shape[0] // 512), :2].copy()
+    return pts.__array_interface__["data"][0], pts.shape, pts.strides, sample
+
+
+def _remember_cells(pts: np.ndarray, noise_seed: int, got: tuple[_points.Cells, np.ndarray]) -> None:
+    """Hand the sampler's binning of a cloud to the kernel that follows it (``ck.corrupt`` calls
+    ``apply`` on the same array right after ``sample``): one entry per thread, taken once."""
+    _LAST.cells = (weakref.ref(pts), _layout(pts), noise_seed, got)
+
+
+def _recall_cells(pts: np.ndarray, noise_seed: int) -> tuple[_points.Cells, np.ndarray]:
+    """:func:`_cloud_cells` of ``pts``: the sampler's, when it binned this very array (the same
+    object, buffer, shape, strides and sampled x, y) for these params' ``noise_seed``; else binned
+    now. Either way the same cells, so ``apply`` stays a pure function of (x, params)."""
+    last, _LAST.cells = getattr(_LAST, "cells", None), None
+    if last is not None and last[0]() is pts and last[2] == noise_seed:
+        (ptr, shape, strides, sample), now = last[1], _layout(pts)
+        if (ptr, shape, strides) == now[:3] and np.array_equal(sample, now[3]):
+            return last[3]
+    return _cloud_cells(pts)
 
 
 def _ground(x: np.ndarray, known: float | None) -> float | None:
@@ -425,13 +477,18 @@ class LocalSpeckle(Mode):
         beta = float(rng.uniform(*BETA_RANGE))
         noise_seed = new_noise_seed(rng)
         K = draw_target(LocalSpeckle.spec.train_K, rng, K_target)
-        return {
+        _LAST.cells = None
+        binned = _cloud_cells(x) if is_points(x) else None
+        params = {
             "blobs": blobs,
-            "scale": _solve(blobs, beta, _occupancy(x), K),
+            "scale": _solve(blobs, beta, occupancy_of(x) if binned is None else binned[1], K),
             "beta": beta,
             "noise_seed": noise_seed,
             "ground_z": _ground(x, ground_z),
         }
+        if binned is not None:
+            _remember_cells(x, noise_seed, binned)
+        return params
 
     @staticmethod
     def apply(x: np.ndarray, params: dict[str, Any]) -> ApplyResult:
@@ -456,10 +513,8 @@ def _apply_points(pts: np.ndarray, params: dict[str, Any], seed: int) -> tuple[n
     if g is None:
         raise ValueError("params['ground_z'] must be a finite number for a point cloud (z of the ground in the sensor frame); got None")
     g = float(g)
-    cells = _points.cells_of(pts)
-    occ = np.zeros(N_CELLS, bool)
-    occ[cells.flat] = True
-    mask, echo = speckle_mask(params, occ.reshape(GRID_SIZE, GRID_SIZE))
+    cells, occ = _recall_cells(pts, seed)
+    mask, echo = speckle_mask(params, occ)
     echo_cells, hidden_cells = _decide(mask, echo, seed)
     # per cell: M, or -1 where the cell is struck (its surface replaced by dust or hidden), so one
     # gather gives both each point's damage and whether it is kept (finish reads kept points' only)

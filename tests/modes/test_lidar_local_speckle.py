@@ -9,6 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import corruptkit as ck
+from corruptkit.core import normalise_params
 from corruptkit.datasets.bev import encode_bev, occupancy_of
 from corruptkit.lidar import local_speckle as ls
 from corruptkit.lidar._grid import grid
@@ -169,3 +170,39 @@ def test_bad_params_name_the_key():
         ck.replay(x, {**p, "blobs": p["blobs"] * 3})  # more than 5 clouds
     with pytest.raises(ValueError, match="ground_z"):
         ck.replay(point_cloud(0, 500), p)  # a BEV's params carry no ground for a cloud
+
+
+def _fresh_thread(f):
+    """f() run on a new thread, which holds none of this thread's memos."""
+    import threading
+
+    out = []
+    t = threading.Thread(target=lambda: out.append(f()))
+    t.start()
+    t.join()
+    return out[0]
+
+
+@pytest.mark.parametrize("form", ["bev", "points"])
+def test_the_sampler_memos_change_no_byte(form):
+    # corrupt() hands the solver's lattice (and, for a cloud, its binning) to apply; a replay on a
+    # thread that holds neither must give the same bytes
+    x = lidar_bev(2) if form == "bev" else point_cloud(4, 4000)
+    r = ck.corrupt(x, "lidar/local_speckle", K=12.0, seed=3)
+    again = _fresh_thread(lambda: ck.replay(x.copy(), r.params))
+    assert again.data.tobytes() == r.data.tobytes() and again.mask.tobytes() == r.mask.tobytes()
+    if form == "points":
+        assert again.extras["bev"].tobytes() == r.extras["bev"].tobytes()
+
+
+def test_a_cloud_rewritten_in_place_after_sampling_is_binned_again():
+    # a caller that samples, then loads the next scan into the same buffer and applies, gets the
+    # kernel of the new contents (the memo is keyed on the array, its buffer and a sample of x, y)
+    a, b = point_cloud(5, 4000), point_cloud(6, 4000)
+    buf = a.copy()
+    drawn = ls.LocalSpeckle.sample(buf, rng=np.random.default_rng(1), K_target=15.0)
+    params = normalise_params({"mode": "lidar/local_speckle", **drawn})
+    buf[:] = b
+    got = ls.LocalSpeckle.apply(buf, params)
+    want = ls.LocalSpeckle.apply(b.copy(), params)
+    assert got[0].tobytes() == want[0].tobytes() and got[2]["bev"].tobytes() == want[2]["bev"].tobytes()
