@@ -57,6 +57,7 @@ __all__ = [
     "MAX_RANGE_M",
     "TRANSFUSER_SPLIT_M",
     "TRANSFUSER_MAX_COUNT",
+    "point_cells",
     "cell_index",
     "cell_centres",
     "normalised_range",
@@ -115,37 +116,65 @@ def check_points(points: Any, name: str = "points") -> np.ndarray:
     return pts
 
 
+_GRID_BITS = np.uint32(np.float32(GRID_SIZE).view(np.uint32))
+
+
+def point_cells(x: np.ndarray, y: np.ndarray, *, slot: str | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where points fall on the grid: the one binning :func:`encode_bev`, :func:`cell_index` and
+    every LiDAR kernel share (row = 255 - floor(8 x), col = floor(128 - 8 y), exact in float32).
+
+    Args:
+        x, y: (N,) float32 forward and left coordinates (column views of a cloud, any stride; the
+            contiguous columns of a transposed cloud are read ~4x faster).
+        slot: when given, ``flat`` is written into this per-thread work array (valid until the next
+            call with the same slot) instead of a fresh one.
+
+    Returns:
+        inside: bool (N,), the point lies in the grid (fresh).
+        ins: intp (m,), the indices of the in-grid points, ascending (fresh).
+        flat: intp (m,), their flat cells row * 256 + col.
+    """
+    n = x.shape[0]
+    v = np.multiply(x, np.float32(PX_PER_M), out=scratch("bev.v", (n,), np.float32))  # 8 x; rows count down from 255
+    v += np.float32(0.0)  # -0.0 -> +0.0 (every other value unchanged), for the bit test below
+    u = np.multiply(y, np.float32(-PX_PER_M), out=scratch("bev.u", (n,), np.float32))
+    u += np.float32(_HALF)  # 128 - 8 y, never -0.0
+    # 0 <= v, u < 256 in one test: a finite float32 lies in [+0, 256) iff its bit pattern, read as
+    # unsigned, is below 256.0's (negative values and NaN have larger patterns)
+    top = np.maximum(v.view(np.uint32), u.view(np.uint32), out=scratch("bev.top", (n,), np.uint32))
+    inside = np.less(top, _GRID_BITS)
+    ins = np.flatnonzero(inside)
+    # The flat cell of every point in float32, gathered once for the in-grid ones: there both are
+    # non-negative, truncation is floor, and (255 - v) * 256 + u is exact (integers below 2^24).
+    # v is clipped first so that far-away points cannot overflow the product.
+    np.clip(v, np.float32(-1.0), np.float32(GRID_SIZE), out=v)
+    np.trunc(v, out=v)
+    np.trunc(u, out=u)
+    v *= np.float32(-GRID_SIZE)
+    v += u
+    m = ins.size
+    # (mode="clip": np.take with out= is buffered, hence slow, in the default mode="raise")
+    cell = np.take(v, ins, out=scratch("bev.cell", (m,), np.float32), mode="clip")
+    cell += np.float32((GRID_SIZE - 1) * GRID_SIZE)
+    # float32 -> int32 is one vector instruction, float32 -> int64 is not: two casts beat one
+    narrow = scratch("bev.cell32", (m,), np.int32)
+    np.copyto(narrow, cell, casting="unsafe")
+    flat = np.empty(m, np.intp) if slot is None else scratch(slot, (m,), np.intp)
+    np.copyto(flat, narrow)
+    return inside, ins, flat
+
+
 def _flat_cells(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Flat cell index (row * 256 + col, int32) of the points inside the grid, and their positions."""
-    flat, keep = _work_cells(pts)
-    return flat.astype(np.int32), keep
+    _, ins, flat = point_cells(pts[:, 0], pts[:, 1], slot="bev.flat")
+    return flat.astype(np.int32), ins
 
 
 def _work_cells(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_flat_cells` with the index as intp in a work array (valid until the next call on
     this thread; what ``ufunc.at`` and ``bincount`` take without a conversion). ``keep`` is fresh."""
-    n = pts.shape[0]
-    v = np.multiply(pts[:, 0], np.float32(PX_PER_M), out=scratch("bev.v", (n,), np.float32))  # 8 x; rows count down from 255
-    u = np.multiply(pts[:, 1], np.float32(-PX_PER_M), out=scratch("bev.u", (n,), np.float32))
-    u += np.float32(_HALF)  # 128 - 8 y
-    inside = np.greater_equal(v, 0, out=scratch("bev.inside", (n,), np.bool_))
-    test = scratch("bev.test", (n,), np.bool_)
-    inside &= np.less(v, GRID_SIZE, out=test)
-    inside &= np.greater_equal(u, 0, out=test)
-    inside &= np.less(u, GRID_SIZE, out=test)
-    keep = np.flatnonzero(inside)
-    m = keep.size
-    # Inside the grid both are non-negative, where truncation is floor; (255 - v) * 256 + u is then
-    # computed exactly in float32 (integers below 2^24) and converted once. (mode="clip": np.take
-    # with out= is buffered, hence slow, in the default mode="raise"; the indices are in range.)
-    row = np.trunc(np.take(v, keep, out=scratch("bev.vk", (m,), np.float32), mode="clip"), out=scratch("bev.vk", (m,), np.float32))
-    col = np.trunc(np.take(u, keep, out=scratch("bev.uk", (m,), np.float32), mode="clip"), out=scratch("bev.uk", (m,), np.float32))
-    row *= np.float32(-GRID_SIZE)
-    row += col
-    row += np.float32((GRID_SIZE - 1) * GRID_SIZE)
-    flat = scratch("bev.flat", (m,), np.intp)
-    np.copyto(flat, row, casting="unsafe")
-    return flat, keep
+    _, ins, flat = point_cells(pts[:, 0], pts[:, 1], slot="bev.flat")
+    return flat, ins
 
 
 def point_occupancy(points: np.ndarray) -> np.ndarray:

@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import scratch
-from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, PX_PER_M, check_points, estimate_ground_z
+from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, check_points, estimate_ground_z, point_cells
 from corruptkit.lidar._grid import grid
 from corruptkit.lidar._returns import Appearance, false_points
 from corruptkit.rng import make_rng
@@ -48,6 +48,9 @@ __all__ = [
     "expected_returns",
     "estimate_returns_10m",
     "keep_points",
+    "Survivors",
+    "survivors",
+    "survivors_of",
     "lose_cells",
     "beam_heights",
     "RETURNS_10M",
@@ -68,7 +71,6 @@ RETURNS_10M_RANGE = (0.5, 64.0)
 #: KITTI scan the fit moves by 0.5 mm against the full cloud).
 _GROUND_SAMPLE = 2048
 _ONE_BITS = int(np.float32(1.0).view(np.uint32))
-_GRID_BITS = np.uint32(np.float32(GRID_SIZE).view(np.uint32))
 
 
 def checked_points(points: np.ndarray, cols: np.ndarray | None = None) -> np.ndarray:
@@ -143,31 +145,12 @@ def columns(points: np.ndarray) -> np.ndarray:
 
 
 def cells_of(points: np.ndarray, cols: np.ndarray | None = None) -> Cells:
-    """The BEV cells of a cloud's points (:class:`Cells`), with the encoder's arithmetic
-    (:func:`corruptkit.datasets.bev.encode_bev`: row = 255 - floor(8 x), col = floor(128 - 8 y), exact
-    in float32), computed once per call so a mode can both decide per cell and encode its result
-    (:func:`finish`) without binning the cloud twice. ``cols``: the cloud's :func:`columns` where the
-    mode has them (the same values, read contiguously)."""
-    n = points.shape[0]
+    """The BEV cells of a cloud's points (:class:`Cells`), binned by the encoder's own function
+    (:func:`corruptkit.datasets.bev.point_cells`), computed once per call so a mode can both decide
+    per cell and encode its result (:func:`finish`) without binning the cloud twice. ``cols``: the
+    cloud's :func:`columns` where the mode has them (the same values, read contiguously)."""
     x, y = (points[:, 0], points[:, 1]) if cols is None else (cols[0], cols[1])
-    v = np.multiply(x, np.float32(PX_PER_M), out=scratch("points.v", (n,), np.float32))
-    v += np.float32(0.0)  # -0.0 -> +0.0 (every other value unchanged), for the bit test below
-    u = np.multiply(y, np.float32(-PX_PER_M), out=scratch("points.u", (n,), np.float32))
-    u += np.float32(GRID_SIZE // 2)  # never -0.0
-    # 0 <= v, u < 256 in one test: a finite float32 lies in [+0, 256) iff its bit pattern, read as
-    # unsigned, is below 256.0's (negative values have the sign bit set)
-    top = scratch("points.top", (n,), np.uint32)
-    np.maximum(v.view(np.uint32), u.view(np.uint32), out=top)
-    inside = np.less(top, _GRID_BITS)
-    ins = np.flatnonzero(inside)
-    m = ins.size
-    row = np.trunc(np.take(v, ins, out=scratch("points.vk", (m,), np.float32), mode="clip"), out=scratch("points.vk", (m,), np.float32))
-    col = np.trunc(np.take(u, ins, out=scratch("points.uk", (m,), np.float32), mode="clip"), out=scratch("points.uk", (m,), np.float32))
-    row *= np.float32(-GRID_SIZE)
-    row += col
-    flat = np.empty(m, np.intp)
-    np.add(row, np.float32((GRID_SIZE - 1) * GRID_SIZE), out=flat, casting="unsafe")  # exact in float32
-    return Cells(inside, ins, flat)
+    return Cells(*point_cells(x, y))
 
 
 def cell_rows(points: np.ndarray) -> np.ndarray:
@@ -176,17 +159,36 @@ def cell_rows(points: np.ndarray) -> np.ndarray:
     return cells_of(points).rows()
 
 
-def _encode(flat: np.ndarray, h: np.ndarray, i: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _encode(
+    flat: np.ndarray,
+    h: np.ndarray,
+    i: np.ndarray,
+    counts: np.ndarray | None = None,
+    extra: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """The BEV of in-grid returns given as flat cells, heights above ground (float32, clamped here
     to >= 0, in place) and intensities (float32), in the encoder's order: max height, mean
-    intensity from float64 sums in input order (bit-identical to :func:`encode_bev`)."""
+    intensity from float64 sums in input order (bit-identical to :func:`corruptkit.datasets.bev.encode_bev`).
+
+    ``counts``: ``bincount(flat)`` where the caller has it. ``extra``: further returns (flat, h, i)
+    that follow these in the cloud (false returns, few): accumulated after them, as the encoder
+    would, without concatenating the arrays.
+    """
     bev = np.zeros((2, _N_CELLS), np.float32)
     np.maximum(h, np.float32(0.0), out=h)
     np.maximum.at(bev[0], flat, h)
     w = scratch("points.w", (i.size,), np.float64)
     np.copyto(w, i)
-    counts = np.bincount(flat, minlength=_N_CELLS)
+    if counts is None:
+        counts = np.bincount(flat, minlength=_N_CELLS)
     sums = np.bincount(flat, weights=w, minlength=_N_CELLS)
+    if extra is not None and extra[0].size:
+        sums = sums.astype(np.float64, copy=False)  # bincount of no points is int64 whatever the weights
+        e_flat, e_h, e_i = extra
+        np.maximum.at(bev[0], e_flat, np.maximum(e_h, np.float32(0.0)))
+        counts = counts.copy()
+        np.add.at(counts, e_flat, 1)
+        np.add.at(sums, e_flat, e_i.astype(np.float64))  # sequential float64 adds, as bincount's
     np.divide(sums, np.maximum(counts, 1), out=bev[1], casting="unsafe")
     return bev.reshape(2, GRID_SIZE, GRID_SIZE), (counts > 0).reshape(GRID_SIZE, GRID_SIZE)
 
@@ -234,8 +236,34 @@ def estimate_returns_10m(points: np.ndarray) -> float:
     return float(min(max(est, RETURNS_10M_RANGE[0]), RETURNS_10M_RANGE[1]))
 
 
-def keep_points(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed: Any) -> np.ndarray:
-    """Which returns survive when each return j is lost with probability ``p[j]``, bool (N,).
+class Survivors(NamedTuple):
+    """The returns a loss process keeps (:func:`survivors`), with what encoding them needs.
+
+    Attributes:
+        keep: bool (N,), the input returns that survive.
+        kept_in: intp (k,), positions in ``cells.ins`` of the surviving in-grid returns, each cell's
+            in input order (ascending, but for returns a rescue appended, each alone in its cell).
+        flat: intp (k,), their flat cells.
+        counts: int64 (65536,), surviving in-grid returns per cell (``bincount(flat)``).
+    """
+
+    keep: np.ndarray
+    kept_in: np.ndarray
+    flat: np.ndarray
+    counts: np.ndarray
+
+
+def survivors_of(keep: np.ndarray, cells: Cells, kept_in_grid: np.ndarray | None = None) -> Survivors:
+    """:class:`Survivors` of a known ``keep`` (bool (N,)); ``kept_in_grid``: ``keep[cells.ins]``
+    where the mode has it (a mode that decides per cell)."""
+    kin = np.take(keep, cells.ins, out=scratch("points.kin", (cells.ins.size,), np.bool_), mode="clip") if kept_in_grid is None else kept_in_grid
+    kept_in = np.flatnonzero(kin)
+    flat = np.take(cells.flat, kept_in, mode="clip")
+    return Survivors(keep, kept_in, flat, np.bincount(flat, minlength=_N_CELLS))
+
+
+def survivors(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed: Any) -> Survivors:
+    """Which returns survive when each return j is lost with probability ``p[j]`` (:class:`Survivors`).
 
     Per cell c, the probability that all its returns are lost is ``P_c = prod_j p_j``; the cell is
     emptied when its uniform ``u_c`` (16-bit, stream ``cell_seed``, one per grid cell: the same
@@ -258,7 +286,8 @@ def keep_points(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed:
     ins, f = cells.ins, cells.flat
     m = ins.size
     if m == 0:
-        return ~lost
+        empty = np.zeros(0, np.intp)
+        return Survivors(~lost, empty, empty, np.zeros(_N_CELLS, np.int64))
     if scalar:  # one probability: P_c = p ** count, the conditional one per cell
         prod = np.power(np.float32(p), np.bincount(f, minlength=_N_CELLS).astype(np.float32))
         cond_cell = (np.float32(p) - prod) / np.maximum(np.float32(1.0) - prod, np.float32(1e-30))
@@ -279,10 +308,11 @@ def keep_points(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed:
     cell_lost = uniform16(_N_CELLS, cell_seed) < prod * np.float32(65536.0)
     lost_in = np.take(u, ins, out=scratch("points.uin", (m,), np.uint16), mode="clip") < cond
     lost_in |= np.take(cell_lost, f, mode="clip")
-    # rescue: a surviving cell whose returns all fell by chance keeps its strongest one
     kept_in = np.flatnonzero(~lost_in)
-    rescue = np.ones(_N_CELLS, bool)
-    rescue[np.take(f, kept_in, out=scratch("points.fk", (kept_in.size,), np.intp), mode="clip")] = False  # cells none of whose returns is kept
+    flat = np.take(f, kept_in, mode="clip")
+    counts = np.bincount(flat, minlength=_N_CELLS)
+    # rescue: a surviving cell whose returns all fell by chance keeps its strongest one
+    rescue = counts == 0
     rescue &= ~cell_lost
     cand = np.flatnonzero(np.take(rescue, f, mode="clip"))
     if cand.size:
@@ -291,9 +321,21 @@ def keep_points(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed:
         c = f[cand][order]
         first = np.ones(c.size, bool)
         first[1:] = c[1:] != c[:-1]
-        lost_in[cand[order[first]]] = False
+        saved = cand[order[first]]
+        lost_in[saved] = False
+        # each is the only survivor of its cell, so appending them keeps every cell's returns in
+        # input order, all the encoding needs (Survivors)
+        kept_in = np.concatenate([kept_in, saved])
+        flat = np.concatenate([flat, f[saved]])
+        counts[f[saved]] = 1
     lost[ins] = lost_in
-    return ~lost
+    return Survivors(~lost, kept_in, flat, counts)
+
+
+def keep_points(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed: Any) -> np.ndarray:
+    """Which returns survive when each return j is lost with probability ``p[j]``, bool (N,):
+    ``survivors(p, cells, cell_seed, point_seed).keep`` (:func:`survivors`)."""
+    return survivors(p, cells, cell_seed, point_seed).keep
 
 
 def lose_cells(bev: np.ndarray, occ: np.ndarray, p: float | np.ndarray, returns_10m: float, seed: Any) -> np.ndarray:
@@ -366,6 +408,8 @@ def finish(
     cells: Cells | None = None,
     fake: np.ndarray | None = None,
     scale: tuple[np.ndarray, np.ndarray] | None = None,
+    kept: Survivors | None = None,
+    cols: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """Assemble a point-level result.
 
@@ -385,8 +429,14 @@ def finish(
             :func:`beam_heights`); by default :func:`corruptkit.lidar._returns.false_points` of
             ``false_cells``.
         scale: ``(table, index)``: the kept points' intensity is multiplied by ``table[index[j]]``
-            (float32 table, intp (N,) index; e.g. the fog's attenuation by range), read for the
-            kept points only.
+            (float32 table, intp (N,) index; e.g. the fog's attenuation by range).
+        kept: the :class:`Survivors` of ``keep`` where the mode has them (:func:`survivors`,
+            :func:`survivors_of`); the encoding then reuses their cells and counts.
+        cols: the cloud's :func:`columns` where the mode has them (read instead of strided columns).
+
+    The BEV is encoded from the kept in-grid returns' known cells (``kept``) and the false returns
+    after them, in the order :func:`corruptkit.datasets.bev.encode_bev` would read the output
+    cloud: bit-identical to encoding ``data`` from scratch, without binning it again.
 
     Raises:
         ValueError: ``ground_z`` not finite in float32.
@@ -394,7 +444,9 @@ def finish(
     if not np.isfinite(np.float32(ground_z)):
         raise ValueError(f"params['ground_z'] must be a finite number (z of the ground in the sensor frame); got {ground_z!r}")
     if cells is None:
-        cells = cells_of(points)
+        cells = cells_of(points, cols)
+    if kept is None:
+        kept = survivors_of(keep, cells)
     kept_idx = np.flatnonzero(keep)
     k = kept_idx.size
     if fake is None:
@@ -403,13 +455,13 @@ def finish(
     # np.take with out= is buffered (slow) in its default mode="raise"; the indices are in range
     np.take(points, kept_idx, axis=0, out=data[:k], mode="clip")
     data[k:] = fake
+    intensity = points[:, 3] if cols is None else cols[3]
     if scale is not None:
+        # the scaled intensity of every return, contiguous: the kept rows and the encoding read it
         table, index = scale
-        at_k = np.take(index, kept_idx, out=scratch("points.scale_at", (k,), np.intp), mode="clip")
-        f = np.take(table, at_k, out=scratch("points.scale", (k,), np.float32), mode="clip")
-        # into a contiguous temporary, then one strided copy: an in-place product on the strided
-        # column is ~3x slower
-        data[:k, 3] = np.multiply(data[:k, 3], f, out=f)
+        scaled = np.take(table, index, out=scratch("points.scale", (points.shape[0],), np.float32), mode="clip")
+        intensity = np.multiply(intensity, scaled, out=scaled)
+        data[:k, 3] = np.take(intensity, kept_idx, out=scratch("points.scale_k", (k,), np.float32), mode="clip")
     dmg = np.empty(data.shape[0], np.float32)
     if callable(damage):
         damage(kept_idx, data[:k], dmg[:k])
@@ -418,25 +470,12 @@ def finish(
     else:
         dmg[:k] = damage
     dmg[k:] = 1.0
-    # the encoding of data (kept rows in input order, then the false returns) from the known cells:
-    # the same values in the same order as encode_bev(data) would bin them
-    kin = np.take(keep, cells.ins, out=scratch("points.kin", (cells.ins.size,), np.bool_), mode="clip")
-    at = np.flatnonzero(kin)  # kept among the in-grid points
-    pos = np.flatnonzero(np.take(cells.inside, kept_idx, out=scratch("points.kins", (k,), np.bool_), mode="clip"))  # the same in data
-    m = at.size
-    fc = cells_of(fake)
-    mf = fc.ins.size
-    flat = scratch("points.flat_k", (m + mf,), np.intp)
-    np.take(cells.flat, at, out=flat[:m], mode="clip")
-    flat[m:] = fc.flat
-    # one gather of the in-grid kept rows of data (whole rows, their intensity already scaled)
-    sel = np.take(data, pos, axis=0, out=scratch("points.sel", (m, data.shape[1]), np.float32), mode="clip")
-    h = scratch("points.h", (m + mf,), np.float32)
-    h[:m] = sel[:, 2]
-    h[m:] = fake[fc.ins, 2]
+    # the kept in-grid returns in input order (as data holds them), then the false returns
+    ins_k = np.take(cells.ins, kept.kept_in, out=scratch("points.ins_k", (kept.kept_in.size,), np.intp), mode="clip")
+    h = np.take(points[:, 2] if cols is None else cols[2], ins_k, out=scratch("points.h", (ins_k.size,), np.float32), mode="clip")
     h -= np.float32(ground_z)
-    i = scratch("points.i", (m + mf,), np.float32)
-    i[:m] = sel[:, 3]
-    i[m:] = fake[fc.ins, 3]
-    bev, occupancy = _encode(flat, h, i)
+    i = np.take(intensity, ins_k, out=scratch("points.i", (ins_k.size,), np.float32), mode="clip")
+    fc = cells_of(fake)
+    h_fake = fake[fc.ins, 2] - np.float32(ground_z)
+    bev, occupancy = _encode(kept.flat, h, i, kept.counts, (fc.flat, h_fake, fake[fc.ins, 3]))
     return data, mask, {"bev": bev, "occupancy": occupancy, "point_damage": dmg, "kept": keep}

@@ -25,14 +25,14 @@ false returns grow monotonically with strength.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 from corruptkit.rng import make_rng
 
-__all__ = ["PEAK_RANGE", "check_peak", "inclusion_probability", "draw", "draw_peak"]
+__all__ = ["PEAK_RANGE", "check_peak", "inclusion_probability", "draw", "draw_sparse", "draw_peak"]
 
 #: Allowed peak inclusion probability (at r = 0), inclusive.
 PEAK_RANGE = (0.01, 0.03)
@@ -104,10 +104,33 @@ def draw(r: np.ndarray, peak: float, noise_seed: int | Sequence[int], weight: An
     Raises:
         TypeError / ValueError: ``peak`` outside [0.01, 0.03], a weight of the wrong shape or range.
     """
-    p = check_peak(peak)
+    check_peak(peak)
     r = np.asarray(r)
     w = _check_weight(weight, r.shape)
-    n = r.size
+    flat_w = w.ravel() if isinstance(w, np.ndarray) else w
+    out = np.zeros(r.size, bool)
+    out[draw_sparse(r.size, r.ravel().__getitem__, peak, noise_seed, flat_w)] = True
+    return out.reshape(r.shape)
+
+
+def draw_sparse(
+    n: int, r_at: Callable[[np.ndarray], np.ndarray], peak: float, noise_seed: int | Sequence[int], weight: Any = None
+) -> np.ndarray:
+    """:func:`draw` over ``n`` elements given by their range at the candidates only: the indices
+    (intp, ascending) of the drawn elements, the same as ``np.flatnonzero(draw(r, ...))``.
+
+    For a draw over many elements whose ranges are cheap to compute where needed (e.g. the 65,536
+    rays of a sensor, a few hundred of which are candidates), this skips building ``r`` and the
+    dense result.
+
+    Args:
+        n: number of elements.
+        r_at: maps candidate indices (intp, ascending) to their normalised ranges.
+        peak, noise_seed: as in :func:`draw`.
+        weight: None, a scalar in [0, 1], or an (n,) array in [0, 1].
+    """
+    p = check_peak(peak)
+    w = _check_weight(weight, (n,))
     rng = make_rng(noise_seed)
     # Bernoulli(peak) candidates from geometric gaps, in chunks sized so one chunk nearly always does.
     chunk = int(n * p + 8.0 * math.sqrt(n * p) + 32)
@@ -119,11 +142,9 @@ def draw(r: np.ndarray, peak: float, noise_seed: int | Sequence[int], weight: An
     pos = np.cumsum(np.concatenate(gaps)) - 1
     cand = pos[: np.searchsorted(pos, n)]
     u = rng.random(cand.size)
-    keep_p = 1.0 - r.ravel()[cand].astype(np.float64)
+    keep_p = 1.0 - np.asarray(r_at(cand)).astype(np.float64)
     if isinstance(w, np.ndarray):
-        keep_p *= w.ravel()[cand]
+        keep_p *= w[cand]
     else:
         keep_p *= w
-    out = np.zeros(n, bool)
-    out[cand[u < keep_p]] = True
-    return out.reshape(r.shape)
+    return cand[u < keep_p]

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit._kernels import new_noise_seed, scratch
+from corruptkit._kernels import new_noise_seed
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
 from corruptkit.lidar._grid import N_CELLS, grid, near_cells
@@ -95,10 +95,11 @@ def wedge_mask(params: dict[str, Any]) -> np.ndarray:
     return coverage(g.azimuth, g.ang_width, float(params["azimuth"]), float(params["half_width"]))
 
 
-def _in_wedge(pts: np.ndarray, sel: np.ndarray, azimuth0: float, half_width: float) -> np.ndarray:
-    """bool: which points ``pts[sel]`` lie in the wedge |azimuth - azimuth0| < half_width (wrapping
-    round behind the sensor), from cos(angle) against cos(half_width), without an arctangent."""
-    x, y = pts[sel, 0], pts[sel, 1]
+def _in_wedge(cols: np.ndarray, sel: np.ndarray, azimuth0: float, half_width: float) -> np.ndarray:
+    """bool: which points ``sel`` of a cloud given as its columns (:func:`corruptkit.lidar._points.columns`)
+    lie in the wedge |azimuth - azimuth0| < half_width (wrapping round behind the sensor), from
+    cos(angle) against cos(half_width), without an arctangent."""
+    x, y = np.take(cols[0], sel, mode="clip"), np.take(cols[1], sel, mode="clip")
     dot = x * np.float32(math.cos(azimuth0)) + y * np.float32(math.sin(azimuth0))  # R cos(angle)
     d2 = x * x + y * y
     c = np.float32(math.cos(half_width))
@@ -119,6 +120,18 @@ def _false_cells(params: dict[str, Any], blocked: np.ndarray) -> np.ndarray:
     idx, r, profile = _mud_profile()
     hit = bernoulli.draw(r, params["peak"], [int(params["noise_seed"]), _CELLS], weight=profile * blocked.ravel()[idx])
     return idx[hit]
+
+
+def _ramp_damage(mask: np.ndarray, kept_cells: np.ndarray, cells: _points.Cells, kept_idx: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:
+    """``point_damage`` of the surviving returns (finish's callable form): M at the cell of an
+    in-grid return, 0 outside the grid. Survivors' cells have M <= 1/2, and M > 0 only on the
+    wedge's edge ramp, so only the returns in those few cells are looked up."""
+    out.fill(0.0)
+    ramp = mask.ravel() > 0
+    ramp &= kept_cells
+    at = np.flatnonzero(np.take(ramp, cells.flat, mode="clip"))  # in-grid returns in ramp cells
+    if at.size:
+        out[np.searchsorted(kept_idx, cells.ins[at])] = mask.ravel()[cells.flat[at]]
 
 
 @register_mode("lidar/frustum_occlusion")
@@ -153,25 +166,26 @@ class FrustumOcclusion(Mode):
         if is_points(x):
             if params["ground_z"] is None:
                 raise ValueError("params['ground_z'] must be a number for a point cloud (z of the ground in the sensor frame); got None")
-            pts = _points.checked_points(x)
+            cols = _points.columns(x)  # x and y are read for the cells, z and intensity for the encoding
+            pts = _points.checked_points(x, cols)
             ground_z = float(params["ground_z"])
-            cells_pts = _points.cells_of(pts)
+            cells_pts = _points.cells_of(pts, cols)
             # in the grid the cell decides (M > 1/2 blocked), so M <= 1/2 cells keep every return;
             # outside it the wedge at the return's own azimuth does
+            kept_in_grid = np.take(~blocked.ravel(), cells_pts.flat, mode="clip")
             keep = np.ones(pts.shape[0], bool)
-            keep[cells_pts.ins] = ~blocked.ravel()[cells_pts.flat]
+            keep[cells_pts.ins] = kept_in_grid
             azimuth0, hw = float(params["azimuth"]), float(params["half_width"])
             outside = ~cells_pts.inside
             if abs(azimuth0) + hw < 0.5 * math.pi:  # a wedge in the front half-plane misses x <= 0
-                outside &= pts[:, 0] > 0
+                outside &= cols[0] > 0
             sel = np.flatnonzero(outside)
-            keep[sel] = ~_in_wedge(pts, sel, azimuth0, hw)
-            dmg = scratch("frustum_occlusion.dmg", (pts.shape[0],), np.float32)  # finish copies it
-            dmg.fill(0.0)
-            dmg[cells_pts.ins] = mask.ravel()[cells_pts.flat]
+            keep[sel] = ~_in_wedge(cols, sel, azimuth0, hw)
+            kept = _points.survivors_of(keep, cells_pts, kept_in_grid)
             fake = _returns.false_points(cells, look_seed, _returns.MUD, ground_z, pts.shape[1])
             _points.beam_heights(fake, pts, ~keep)
-            return _points.finish(pts, keep, dmg, cells, look_seed, _returns.MUD, ground_z, mask, cells=cells_pts, fake=fake)
+            damage = functools.partial(_ramp_damage, mask, ~blocked.ravel(), cells_pts)
+            return _points.finish(pts, keep, damage, cells, look_seed, _returns.MUD, ground_z, mask, cells=cells_pts, fake=fake, kept=kept, cols=cols)
         out_bev = x * ~blocked  # exact copy outside the wedge (x * 1), zeros inside
         _returns.write_cells(out_bev, cells, look_seed, _returns.MUD)
         return out_bev, mask

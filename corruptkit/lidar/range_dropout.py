@@ -162,8 +162,12 @@ def _point_index(cols: np.ndarray) -> np.ndarray:
     np.sqrt(d, out=d)
     d *= np.float32(1.0 / _TABLE_STEP_M)
     d += np.float32(0.5)
+    np.minimum(d, np.float32(_TABLE_SIZE - 1), out=d)
+    # float32 -> int32 is one vector instruction, float32 -> int64 is not: two casts beat one
+    narrow = scratch("range_dropout.index32", (n,), np.int32)
+    np.copyto(narrow, d, casting="unsafe")
     index = scratch("range_dropout.index", (n,), np.intp)
-    np.minimum(d, np.float32(_TABLE_SIZE - 1), out=index, casting="unsafe")
+    np.copyto(index, narrow)
     return index
 
 
@@ -261,8 +265,8 @@ class RangeDropout(Mode):
             pts = _points.checked_points(x, cols)
             ground_z = float(params["ground_z"])
             cells_pts = _points.cells_of(pts, cols)
-            a_table, fade_table = _range_tables(beta, gamma)
             index = _point_index(cols)
+            a_table, fade_table = _range_tables(beta, gamma, int(index.max()) + 1)  # the entries the returns read
             b, rank = _rank_bins(cols[3], "range_dropout.bins")
             # p_j = clip((T^-1(p(R_j)) - (1 - SPECKLE) q_j) / SPECKLE, 0, 1)
             p = np.take(a_table, index, out=scratch("range_dropout.p", (pts.shape[0],), np.float32), mode="clip")
@@ -272,10 +276,13 @@ class RangeDropout(Mode):
             if untouched is not None:  # cells where M underflowed to 0 keep every return as it was
                 p[untouched] = 0.0
                 index[untouched] = 0  # the fade at range 0 is exactly 1
-            keep = _points.keep_points(p, cells_pts, [seed, _DROP], [seed, _POINT])
+            kept = _points.survivors(p, cells_pts, [seed, _DROP], [seed, _POINT])
             fake = _returns.false_points(cells, look_seed, _returns.BACKSCATTER, ground_z, pts.shape[1])
-            _points.beam_heights(fake, pts, ~keep)
-            return _points.finish(pts, keep, p, cells, look_seed, _returns.BACKSCATTER, ground_z, mask, cells=cells_pts, fake=fake, scale=(fade_table, index))
+            _points.beam_heights(fake, pts, ~kept.keep)
+            return _points.finish(
+                pts, kept.keep, p, cells, look_seed, _returns.BACKSCATTER, ground_z, mask,
+                cells=cells_pts, fake=fake, scale=(fade_table, index), kept=kept, cols=cols,
+            )
         if beta == 0.0:
             return x.copy(), mask
         a_table, fade_table = _range_tables(beta, gamma, _cell_table_size())

@@ -75,10 +75,9 @@ def spurious_cells(params: dict[str, Any], s: float) -> np.ndarray:
     """Flat cells (int64, sorted, unique) where a spurious ray lands, for strength ``s``."""
     seed = int(params["noise_seed"])
     r_step = _arc_ranges(seed)
-    r_rays = np.repeat(r_step, BEAMS)  # ray (step, beam) at its step's false range
-    hit = bernoulli.draw(r_rays, params["peak"], [seed, _CELLS], weight=s)
-    step = np.flatnonzero(hit) // BEAMS
-    step = np.unique(step)  # all beams of a step land in the same cell
+    # ray (step, beam), step-major, lies at its step's false range
+    hit = bernoulli.draw_sparse(RAYS_AZIMUTH * BEAMS, lambda rays: r_step[rays // BEAMS], params["peak"], [seed, _CELLS], weight=s)
+    step = np.unique(hit // BEAMS)  # all beams of a step land in the same cell
     cos, sin = _step_azimuth()
     dist = r_step[step] * MAX_RANGE_M
     x, y = dist * cos[step], dist * sin[step]
@@ -129,17 +128,20 @@ class SignalDrop(Mode):
         if is_points(x):
             if params["ground_z"] is None:
                 raise ValueError("params['ground_z'] must be a number for a point cloud (z of the ground in the sensor frame); got None")
-            pts = _points.checked_points(x)
             ground_z = float(params["ground_z"])
             if s == 1:  # every return is lost: nothing to bin
+                pts = _points.checked_points(x)
                 keep = np.zeros(pts.shape[0], bool)
                 return _points.finish(pts, keep, 1.0, cells, look_seed, _returns.SPURIOUS, ground_z, mask, cells=_no_cells(pts.shape[0]))
-            cells_pts = _points.cells_of(pts)
+            cols = _points.columns(x)  # x and y are read for the cells, z and intensity for the encoding
+            pts = _points.checked_points(x, cols)
+            cells_pts = _points.cells_of(pts, cols)
             if s == 0:
                 keep = np.ones(pts.shape[0], bool)
+                kept = _points.survivors_of(keep, cells_pts, np.ones(cells_pts.ins.size, bool))
             else:
-                keep = _points.keep_points(float(s), cells_pts, [seed, _DROP], [seed, _POINT])
-            return _points.finish(pts, keep, float(s), cells, look_seed, _returns.SPURIOUS, ground_z, mask, cells=cells_pts)
+                kept = _points.survivors(float(s), cells_pts, [seed, _DROP], [seed, _POINT])
+            return _points.finish(pts, kept.keep, float(s), cells, look_seed, _returns.SPURIOUS, ground_z, mask, cells=cells_pts, kept=kept, cols=cols)
         if s == 0:
             return x.copy(), mask
         out = _points.lose_cells(x, np.flatnonzero(occupancy_of(x)), float(s), float(params["returns_10m"]), [seed, _DROP])
