@@ -149,7 +149,11 @@ def _plain_copy(v: Any) -> Any:
         for k, x in v.items():
             if type(k) is not str:
                 raise _NotPlain
-            out[k] = _plain_copy(x)
+            tx = type(x)
+            if tx is float and -_FINITE <= x <= _FINITE or tx is str or tx is int or tx is bool:
+                out[k] = x  # a plain scalar leaf, without a call per key
+            else:
+                out[k] = _plain_copy(x)
         return out
     raise _NotPlain
 
@@ -228,9 +232,12 @@ def corrupt(
     elif not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator; got {type(rng).__name__}")
     try:
-        params = cls.sample(x, rng=rng, K_target=K_target, **_ground_kw(cls, x, ground_z))
-        if ground_z is not None and "ground_z" in params:  # a sampler that fitted its own
-            params["ground_z"] = float(ground_z)
+        if ground_z is None:
+            params = cls.sample(x, rng=rng, K_target=K_target)
+        else:
+            params = cls.sample(x, rng=rng, K_target=K_target, **_ground_kw(cls, x, ground_z))
+            if "ground_z" in params:  # a sampler that fitted its own
+                params["ground_z"] = float(ground_z)
     except SeverityError as exc:
         if level is None:
             raise

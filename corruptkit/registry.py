@@ -141,4 +141,5 @@ def resolve_name(name: object) -> str:
 
 def get_mode(name: object) -> type[Mode]:
     """The registered mode class for a (possibly bare) name; see :func:`resolve_name`."""
-    return _REGISTRY[resolve_name(name)]
+    cls = _REGISTRY.get(name) if type(name) is str else None  # a qualified name: one dict lookup
+    return cls if cls is not None else _REGISTRY[resolve_name(name)]

@@ -143,15 +143,16 @@ class ColorShift(Mode):
 
     @staticmethod
     def sample(image: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
-        warm = 1.0 if rng.uniform() < 0.5 else -1.0
-        mired, tint, contrast = rng.uniform(size=3)
-        log_gamma = rng.uniform(-GAMMA, GAMMA, size=3)
+        # rng.random() is the double rng.uniform() draws (uniform(lo, hi) = lo + (hi - lo) * it)
+        warm = 1.0 if rng.random() < 0.5 else -1.0
+        mired, tint, contrast = rng.random(3).tolist()
+        log_gamma = [-GAMMA + 2.0 * GAMMA * v for v in rng.random(3).tolist()]
         K = draw_target(ColorShift.spec.train_K, rng, K_target)
         return {
-            "mired": float(warm * (MIRED[0] + mired * (MIRED[1] - MIRED[0]))),
-            "tint": float(TINT[0] + tint * (TINT[1] - TINT[0])),
-            "log_gamma": [float(v) for v in log_gamma],
-            "log_contrast": float(CONTRAST[0] + contrast * (CONTRAST[1] - CONTRAST[0])),
+            "mired": warm * (MIRED[0] + mired * (MIRED[1] - MIRED[0])),
+            "tint": TINT[0] + tint * (TINT[1] - TINT[0]),
+            "log_gamma": log_gamma,
+            "log_contrast": CONTRAST[0] + contrast * (CONTRAST[1] - CONTRAST[0]),
             "strength": K / 100.0,
         }
 

@@ -152,11 +152,13 @@ class NightLowlight(Mode):
 
     @staticmethod
     def sample(image: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
-        u = rng.uniform(size=len(_NAMES))
-        params: dict[str, Any] = {n: float(lo + v * (hi - lo)) for n, (lo, hi), v in zip(_NAMES, _RANGES, u)}
+        # rng.random() is the double rng.uniform() draws; lo + (hi - lo) * it is rng.uniform(lo, hi)
+        u = rng.random(len(_NAMES)).tolist()
+        params: dict[str, Any] = {n: lo + v * (hi - lo) for n, (lo, hi), v in zip(_NAMES, _RANGES, u)}
         for name, (lo, hi) in (("max_gain", MAX_GAIN), ("electrons", ELECTRONS)):
-            params[name] = float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
-        params["read_offset"] = float(np.clip(rng.normal(0.0, READ_SPREAD), -3 * READ_SPREAD, 3 * READ_SPREAD))
+            log_lo = math.log(lo)
+            params[name] = math.exp(log_lo + (math.log(hi) - log_lo) * rng.random())
+        params["read_offset"] = min(max(rng.normal(0.0, READ_SPREAD), -3 * READ_SPREAD), 3 * READ_SPREAD)
         params["noise_seed"] = new_noise_seed(rng)
         params["strength"] = draw_target(NightLowlight.spec.train_K, rng, K_target) / 100.0
         return params
