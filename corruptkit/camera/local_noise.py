@@ -32,8 +32,8 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import _normal_lut8, new_noise_seed, scratch
-from corruptkit.camera._blobs import BLOB_FIELDS, blob_geometry, check_blobs, draw_blobs, plateau, solve_scale
-from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_lut16, encode_code16_into, gather
+from corruptkit.camera._blobs import BLOB_FIELDS, area_guess, blob_geometry, check_blobs, draw_blobs, plateau, solve_scale
+from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_lut16, encode_code16_into
 from corruptkit.params import Flag, Int, Num, Records
 from corruptkit.rng import make_rng
 from corruptkit.mode import Mode
@@ -52,6 +52,11 @@ SCALE_MAX = 6.0
 SHOT = (1e-3, 1.2e-2)
 #: Brooks et al.'s read-noise line: log b = SLOPE log a + INTERCEPT + N(0, SPREAD).
 READ_SLOPE, READ_INTERCEPT, READ_SPREAD = 2.18, 1.20, 0.26
+#: The severity solver's first scale, as a multiple of :func:`corruptkit.camera._blobs.area_guess`'s
+#: (the median ratio of the solved scale to it over the training range and Table II K, 40 draws on
+#: five synthetic frame sizes, is 1.42, 5-95 % 1.23-1.61; the mask is geometry alone, so no frame
+#: content enters; it sets only how many steps the solver takes, not where it lands).
+GUESS_FACTOR = 1.42
 
 
 def noise_mask_field(rho2: np.ndarray, scale: float, peaks: np.ndarray) -> np.ndarray:
@@ -163,6 +168,29 @@ def sensor_noise(shape: tuple[int, int], box: tuple[int, int, int, int], noise_s
     return up[oy : oy + r1 - r0, ox : ox + c1 - c0]
 
 
+#: Elements (pixels x channels) per strip of :func:`_add_noise`'s work.
+STRIP = 131072
+
+
+def _add_noise(sub: np.ndarray, z: np.ndarray, m: np.ndarray, table: np.ndarray, out: np.ndarray) -> None:
+    """Rows of the box: ``out = table[k, sub]`` with k = round(Q M z) (:func:`noise_table`).
+
+    ``sub`` uint8 (h, w, 3) clean codes, ``z`` int16 (h, w, 3) the noise (:func:`sensor_noise`),
+    ``m`` float32 (h, w) the mask, ``out`` uint8 (h, w, 3) (a view into the output frame)."""
+    h, w, _ = sub.shape
+    # the noise amplitude M z in units of the sensor noise, as one of 255 levels k / Q, k a signed
+    # byte (a step of 1/Q ~ 0.037 sigma; |M z| never exceeds the largest level, so nothing clips):
+    # int16 M z products rounded straight to int8
+    m16 = cv2.multiply(m, float(M_ONE), dtype=cv2.CV_16S, dst=scratch("noise.m", (h, w), np.int16))
+    m3 = cv2.merge([m16, m16, m16], dst=scratch("noise.m3", (h, w, 3), np.int16))
+    k = cv2.multiply(z, m3, scale=1.0 / (Z_SUB * M_ONE), dtype=cv2.CV_8S, dst=scratch("noise.k", (h, w, 3), np.int8))
+    # one table over (level k, clean code I): the 16-bit linear code of I plus sigma(I) k / Q,
+    # rounded and clipped to [0, 1], encoded to sRGB. Level 0 (M == 0) adds an exact zero and the
+    # code of I encodes back to I: those pixels stay
+    pair = cv2.merge([np.ascontiguousarray(sub).reshape(h, 3 * w), k.view(np.uint8).reshape(h, 3 * w)], dst=scratch("noise.pair", (h, 3 * w, 2), np.uint8))
+    np.take(table, pair.view(np.uint16).reshape(h, w, 3), out=out, mode="clip")  # (every uint16 is a row: 'clip' only skips the bounds check)
+
+
 @register_mode("camera/local_noise")
 class LocalNoise(Mode):
     params_schema = {
@@ -180,7 +208,9 @@ class LocalNoise(Mode):
         blobs = draw_blobs(rng, n, size=SIZE, aspect=ASPECT, peak=PEAK)
         log_shot = rng.uniform(math.log(SHOT[0]), math.log(SHOT[1]))
         log_read = READ_SLOPE * log_shot + READ_INTERCEPT + READ_SPREAD * rng.standard_normal()
-        scale = solve_scale(LocalNoise, blobs, image.shape, noise_mask_field, rng=rng, K_target=K_target, scale_max=SCALE_MAX)
+        H, W = image.shape[:2]
+        guess = area_guess(blobs, H, W, GUESS_FACTOR)
+        scale = solve_scale(LocalNoise, blobs, image.shape, noise_mask_field, rng=rng, K_target=K_target, scale_max=SCALE_MAX, guess=guess)
         return {
             "blobs": blobs,
             "scale": scale,
@@ -210,16 +240,11 @@ class LocalNoise(Mode):
         shape = sub.shape
         demosaic = bool(params["demosaic"])
         z = sensor_noise((H, W), box, int(params["noise_seed"]), demosaic)
-        # the noise amplitude M z in units of the sensor noise, as one of 255 levels k / Q, k a signed
-        # byte (a step of 1/Q ~ 0.037 sigma; |M z| never exceeds the largest level, so nothing
-        # clips): int16 M z products rounded straight to int8
-        m = cv2.multiply(mask[r0:r1, c0:c1], float(M_ONE), dtype=cv2.CV_16S, dst=scratch("noise.m", shape[:2], np.int16))
-        m3 = cv2.merge([m, m, m], dst=scratch("noise.m3", shape, np.int16))
+        table = noise_table(shot, read, amplitude_steps(demosaic))
         h, w, _ = shape
-        k = cv2.multiply(z, m3, scale=1.0 / (Z_SUB * M_ONE), dtype=cv2.CV_8S, dst=scratch("noise.k", shape, np.int8))
-        # one table over (clean code I, level k): the 16-bit linear code of I plus sigma(I) k / Q,
-        # rounded and clipped to [0, 1], encoded to sRGB. Level 0 (M == 0) adds an exact zero and
-        # the code of I encodes back to I: those pixels stay
-        pair = cv2.merge([np.ascontiguousarray(sub).reshape(h, 3 * w), k.view(np.uint8).reshape(h, 3 * w)], dst=scratch("noise.pair", (h, 3 * w, 2), np.uint8))
-        gather(noise_table(shot, read, amplitude_steps(demosaic)), pair.view(np.uint16).reshape(h, w, 3), out[r0:r1, c0:c1])
+        # in strips of rows, so the temporaries stay in cache (the frame's box is streamed once)
+        rows = max(1, STRIP // (3 * w))
+        for a in range(0, h, rows):
+            b = min(h, a + rows)
+            _add_noise(sub[a:b], z[a:b], mask[r0 + a : r0 + b, c0:c1], table, out[r0 + a : r0 + b, c0:c1])
         return out, mask
