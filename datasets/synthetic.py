@@ -33,7 +33,13 @@ every other agent moves on for the same time. Deterministic by seed: the street 
 from __future__ import annotations
 
 import functools
+import importlib.machinery
+import importlib.util
+import os
+import sys
+import threading
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -170,10 +176,42 @@ def _ego_pose(lay: Layout, s_ego: float) -> tuple[np.ndarray, np.ndarray]:
     return R, np.array([float(x), float(y), LIDAR_HEIGHT_M])
 
 
-def _open3d() -> Any:
-    import open3d as o3d  # heavy import, only when a scene is rendered
+_OPEN3D_LOCK = threading.Lock()
 
-    return o3d
+
+@functools.cache
+def _open3d() -> Any:
+    """open3d's compiled module (it has ``core`` and ``t.geometry``), loaded when a scene is first rendered.
+
+    ``import open3d`` runs the package's ``__init__``, which also imports ``open3d.visualization`` and
+    with it plotly and dash: about half of its 0.6 s, paid by every generate worker before its first
+    sample. Where open3d is not imported yet, its extension ``open3d/pybind*.so`` is loaded alone and
+    registered as ``open3d.pybind``, so a later ``import open3d`` in the process builds the package
+    around that same module. Falls back to ``import open3d`` where it is already imported, on Windows
+    (the package sets up DLL directories first) and where no ``pybind`` extension lies in the package.
+    """
+    with _OPEN3D_LOCK:
+        mod = sys.modules.get("open3d.pybind")
+        if mod is None and "open3d" not in sys.modules and sys.platform != "win32":
+            spec = importlib.util.find_spec("open3d")  # finds the package without running its __init__
+            pkg = Path(spec.origin).parent if spec is not None and spec.origin else None
+            paths = [pkg / f"pybind{suffix}" for suffix in importlib.machinery.EXTENSION_SUFFIXES] if pkg else []
+            path = next((p for p in paths if p.is_file()), None)
+            if path is not None:
+                os.environ.setdefault("TCM_ENABLE", "1")  # as open3d's __init__ sets before loading it
+                loader = importlib.machinery.ExtensionFileLoader("open3d.pybind", str(path))
+                mod = importlib.util.module_from_spec(importlib.util.spec_from_file_location("open3d.pybind", path, loader=loader))
+                sys.modules["open3d.pybind"] = mod
+                try:
+                    loader.exec_module(mod)
+                except BaseException:
+                    del sys.modules["open3d.pybind"]
+                    raise
+        if mod is None:
+            import open3d as o3d  # the package (its __init__ imports open3d.visualization)
+
+            mod = o3d
+        return mod
 
 
 def _build_scene(mesh: Mesh) -> Any:

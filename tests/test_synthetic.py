@@ -163,3 +163,84 @@ def test_scene_cli(tmp_path):
     assert bad.exit_code == 2 and "seed" in bad.output.lower()
     far = CliRunner().invoke(main, ["scene", "--frame", "100000", "--out", str(tmp_path)])
     assert far.exit_code == 1 and "Error:" in far.output and "Traceback" not in far.output
+
+
+def test_one_batched_cast_gives_the_hits_of_separate_casts():
+    """The camera and LiDAR rays share one cast_rays call: each ray's hit must not depend on the batch."""
+    lay = layout(5)
+    R, o = S._ego_pose(lay, 4.0)
+    scene = S._build_scene(lay.static)
+    cdirs, _, _ = S._camera_dirs(24, 80, 100.0)
+    ldirs = S._lidar_dirs(8, 2.0, -24.8, 1.0)
+    nc, nl = cdirs.shape[1], ldirs.shape[1]
+    both = np.empty((nc + nl, 6), np.float32)
+    S._rays_into(both[:nc], o + R @ np.array(S.CAMERA_OFFSET), cdirs, R, "test.cam")
+    S._rays_into(both[nc:], o, ldirs, R, "test.lidar")
+    joint = S._cast(scene, both.copy(), 1)
+    apart = [S._cast(scene, both[sl].copy(), 1) for sl in (slice(0, nc), slice(nc, None))]
+    for k in range(3):
+        assert np.array_equal(joint[k], np.concatenate([apart[0][k], apart[1][k]]))
+    assert np.isfinite(joint[0]).mean() > 0.5
+
+
+def test_rays_into_matches_the_row_formula():
+    rng = np.random.default_rng(0)
+    cols = rng.standard_normal((3, 1000)).astype(np.float32)
+    yaw = 0.7
+    R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1.0]])
+    rays = np.empty((1000, 6), np.float32)
+    world = S._rays_into(rays, np.array([1.0, -2.0, 1.73]), cols, R, "test.rot")
+    R32, d = R.astype(np.float32), cols.T
+    want = d[:, :1] * R32[:, 0] + d[:, 1:2] * R32[:, 1] + d[:, 2:3] * R32[:, 2]  # float32, left to right
+    assert np.array_equal(world.T, want) and np.array_equal(rays[:, 3:], want)
+    assert np.array_equal(rays[:, :3], np.broadcast_to(np.float32([1.0, -2.0, 1.73]), (1000, 3)))
+
+
+def test_box_corners_are_built_in_order_with_the_one_box_formula():
+    from corruptkit.datasets._layout import M_POLE, M_ROAD
+    from corruptkit.datasets._mesh import _BOX_CORNERS, _BOX_TRIS, MeshBuilder
+
+    b = MeshBuilder()
+    boxes = [((1.0, 2.0), 0.1, (4.0, 1.8, 1.5), 0.3), ((-5.5, 0.25), 0.0, (0.5, 1.6, 0.12), -2.9)]
+    b.box(*boxes[0], M_ROAD)
+    b.prism((0.0, 0.0), 0.0, 0.1, 3.0, M_POLE, sides=6)
+    b.box(*boxes[1], M_POLE)
+    m = b.build()
+    assert m.vertices.shape == (8 + 12 + 8, 3) and m.triangles.shape == (12 + 16 + 12, 3)
+    for (centre, z0, size, yaw), first in zip(boxes, (0, 20)):
+        local = _BOX_CORNERS * np.array(size)
+        x = centre[0] + np.cos(yaw) * local[:, 0] - np.sin(yaw) * local[:, 1]
+        y = centre[1] + np.sin(yaw) * local[:, 0] + np.cos(yaw) * local[:, 1]
+        want = np.column_stack([x, y, z0 + local[:, 2]]).astype(np.float32)
+        assert np.array_equal(m.vertices[first:first + 8], want)
+    assert np.array_equal(m.triangles[-12:], _BOX_TRIS + 20)
+    assert list(m.cam_class[:12]) == [0] * 12 and list(m.cam_class[-12:]) == [6] * 12
+
+
+def test_label_prefilter_drops_no_agent(monkeypatch):
+    """bev_seg and boxes test only agents near the sensor: the same labels as testing every agent."""
+    cases = [(seed, frame) for seed in (0, 4, 7) for frame in (0, 40, 90)]
+    fast = {c: S.render(c[0], frame=c[1], **SMALL).labels for c in cases}
+    monkeypatch.setattr(S, "_near_agents", lambda lay, o, t, radius, kind=None: [a for a in lay.agents if kind in (None, a.kind)])
+    for c in cases:
+        slow = S.render(c[0], frame=c[1], **SMALL).labels
+        assert np.array_equal(fast[c]["bev_seg"], slow["bev_seg"]) and (fast[c]["bev_seg"] == 2).any(), c
+        assert np.array_equal(fast[c]["boxes"], slow["boxes"]) and fast[c]["box_classes"] == slow["box_classes"], c
+
+
+def test_open3d_loads_without_its_visualization_package():
+    """A render pulls in open3d's compiled module only (not plotly / dash); a later ``import open3d`` still works."""
+    import subprocess
+    import sys
+
+    script = """
+import sys
+from corruptkit.datasets import synthetic as S
+S.render(1, camera_size=(16, 32), beams=4, h_res_deg=5.0)
+print(sorted(m for m in ("open3d", "open3d.visualization", "dash", "plotly") if m in sys.modules))
+import open3d
+print(open3d.t.geometry.RaycastingScene is sys.modules["open3d.pybind"].t.geometry.RaycastingScene, hasattr(open3d, "visualization"))
+"""
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split("\n")[:2] == ["[]", "True True"]
