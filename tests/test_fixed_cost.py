@@ -66,3 +66,38 @@ def test_corrupt_hands_back_the_K_of_the_mask_it_returns():
         assert c.mask.flags.writeable and c.K == severity_of(c.mask)
         r = ck.replay(x, c.params)
         assert r.K == c.K and np.array_equal(r.mask, c.mask)
+
+
+def test_uniform_mask_is_a_read_only_zero_stride_view_of_one_float32():
+    m = uniform_mask((160, 704), 0.3)
+    assert m.shape == (160, 704) and m.dtype == np.float32 and m.strides == (0, 0)
+    assert not m.flags.writeable and m.base.size == 1 and m[159, 703] == np.float32(0.3)
+    with pytest.raises(ValueError, match="read-only"):
+        m[0, 0] = 1.0
+    assert np.array_equal(m, np.broadcast_to(np.float32(0.3), (160, 704)))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**63 - 1), st.floats(-1e6, 1e6), st.floats(0.0, 1e6))
+def test_random_is_the_double_uniform_draws(seed, lo, width):
+    # the samplers draw rng.random() where they used rng.uniform(lo, hi): the same stream, the same values
+    from corruptkit.rng import make_rng
+
+    a, b = make_rng(seed), make_rng(seed)
+    hi = lo + width
+    assert a.uniform() == b.random()
+    assert a.uniform(lo, hi) == lo + (hi - lo) * b.random()
+    assert a.uniform(size=5).tolist() == b.random(5).tolist()
+    assert a.integers(0, 2**63 - 1) == b.integers(0, 2**63 - 1)  # still aligned
+
+
+def test_get_mode_fast_path_and_names():
+    from corruptkit.registry import resolve_name
+
+    for q in ck.modes():
+        assert ck.get_mode(q) is ck.modes()[q] and resolve_name(q) == q
+    assert ck.get_mode("night_lowlight") is ck.get_mode("camera/night_lowlight")
+    with pytest.raises(TypeError, match="mode must be a string"):
+        ck.get_mode(["camera/night_lowlight"])
+    with pytest.raises(ValueError, match="unknown mode"):
+        ck.get_mode("camera/nightlowlight")
