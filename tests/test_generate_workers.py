@@ -4,6 +4,7 @@ write the bytes one process writes, and die with their parent (kill -9 leaves no
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import signal
 import subprocess
@@ -28,12 +29,55 @@ def test_row_groups_cover_every_row_of_every_shard_once():
 
 
 def test_many_shards_with_two_workers_write_the_bytes_of_one_worker(tmp_path):
+    import cv2
+
     cfg = GenerateConfig(source="synthetic", split="train", n=9, seed=2, phase=3, rows_per_shard=4)
     assert cfg.shard_count == 5  # this process and one spawned worker claim them in turn
+    keys = sys.modules["corruptkit.shards.generate"]._CHILD_ENV
+    env, threads = {k: os.environ.get(k) for k in keys}, cv2.getNumThreads()
     one = generate(cfg, tmp_path / "one", workers=1, progress=False)
     two = generate(cfg, tmp_path / "two", workers=2, progress=False)
     assert one["rows"] == two["rows"] == 18 and two["shards"] == 5
     assert _shas(tmp_path / "one") == _shas(tmp_path / "two")
+    assert {k: os.environ.get(k) for k in keys} == env and cv2.getNumThreads() == threads  # the workers' settings stay theirs
+    # the accounting: every process, what it built, where its time went
+    for summary, roles in ((one, ["parent"]), (two, ["parent", "worker"])):
+        acc = summary["accounting"]
+        procs = acc["processes"]
+        assert [p["role"] for p in procs] == roles
+        assert sum(p["rows"] for p in procs) == 18 and sum(p["shards"] for p in procs) == 5
+        assert len({p["pid"] for p in procs}) == len(procs)
+        for p in procs:
+            assert 0 <= p["first"] <= p["last"] <= acc["wall_s"] and p["idle_at_end_s"] >= 0
+            assert p["work"]["cpu_s"] > 0 and p["startup_cpu_s"] > 0
+        assert min(p["idle_at_end_s"] for p in procs) == 0 and acc["setup_s"] >= 0 and acc["finish_s"] >= 0
+    worker = two["accounting"]["processes"][1]
+    assert worker["pid"] != os.getpid() and worker["start"] is not None and worker["start"] <= worker["first"]
+
+
+def test_the_manifest_is_rewritten_at_most_once_a_second_and_lists_what_finished_before_an_error(tmp_path, monkeypatch):
+    gen = sys.modules["corruptkit.shards.generate"]
+    cfg = GenerateConfig(source="synthetic", split="train", n=6, seed=2, phase=3, rows_per_shard=2, modalities=("lidar",))
+    writes = []
+    real_write, real_build = gen.write_manifest, gen.build_shard
+    monkeypatch.setattr(gen, "write_manifest", lambda out, m: (writes.append(len(m["shards"])), real_write(out, m)))
+
+    def third_fails(config, j, out, on_row=None):
+        if j == 2:
+            raise OSError(28, "No space left on device")
+        return real_build(config, j, out, on_row)
+
+    monkeypatch.setattr(gen, "MANIFEST_INTERVAL_S", 1e9)
+    monkeypatch.setattr(gen, "build_shard", third_fails)
+    with pytest.raises(OSError, match="No space"):
+        generate(cfg, tmp_path / "o", workers=1, progress=False)
+    assert writes == [0, 0, 2]  # created, resumed (nothing), then the two finished shards once, at the error
+    listed = json.loads((tmp_path / "o" / "_manifest.json").read_text())["shards"]
+    assert [s["index"] for s in listed] == [0, 1]
+    monkeypatch.setattr(gen, "build_shard", real_build)
+    writes.clear()
+    summary = generate(cfg, tmp_path / "o", workers=1, progress=False)
+    assert summary["resumed_shards"] == 2 and summary["rows"] == 6 and writes == [2, 3]  # resumed, then final
 
 
 def test_one_shard_run_with_two_workers_writes_the_bytes_of_one_worker(tmp_path):

@@ -13,6 +13,7 @@ the file atomically. :func:`generate` owns the manifest and the resume logic:
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -26,6 +27,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from corruptkit.shards import accounting
 from corruptkit.shards.manifest import (
     BINDING_VERSIONS,
     MANIFEST,
@@ -37,7 +39,7 @@ from corruptkit.shards.manifest import (
 from corruptkit.shards.plan import GenerateConfig, RowMaker, open_frames
 from corruptkit.shards.progress import Progress
 from corruptkit.shards.schema import LAYOUT, arrow_schema
-from corruptkit.shards.writer import TMP_SUFFIX, remove_stale_temporaries, rows_to_table, sha256_of, write_shard, write_tables
+from corruptkit.shards.writer import TMP_SUFFIX, Written, remove_stale_temporaries, rows_to_table, sha256_of, write_shard, write_tables
 
 __all__ = ["ENGINES", "build_shard", "build_rows", "generate", "shard_schema"]
 
@@ -69,14 +71,15 @@ def build_shard(config: GenerateConfig | dict[str, Any], j: int, out: str, on_ro
     path = Path(out) / name
     maker = _maker(config)
     try:
-        n = write_shard(path, shard_schema(config, j), maker.rows(config.shard_rows(j), on_row), config.row_group_rows)
+        written = write_shard(path, shard_schema(config, j), maker.rows(config.shard_rows(j), on_row), config.row_group_rows)
     except OSError as exc:
         raise OSError(exc.errno, f"cannot write shard {path}: {exc.strerror or exc}") from None
-    return _entry(j, name, n, path)
+    return _entry(j, name, written)
 
 
-def _entry(j: int, name: str, rows: int, path: Path) -> dict[str, Any]:
-    return {"index": j, "name": name, "rows": rows, "bytes": path.stat().st_size, "sha256": sha256_of(path)}
+def _entry(j: int, name: str, written: Written) -> dict[str, Any]:
+    """The manifest entry of shard ``j`` (size and sha256 as hashed while it was written)."""
+    return {"index": j, "name": name, "rows": written.rows, "bytes": written.bytes, "sha256": written.sha256}
 
 
 #: This worker process's row makers, by config (a worker builds many row groups of one config).
@@ -109,6 +112,17 @@ def build_rows(config: dict[str, Any], start: int, stop: int) -> Any:
 _NEXT: Any = None
 
 
+#: What the OS started this worker process at, and a usage snapshot once its imports were done.
+_BORN: dict[str, Any] = {}
+#: Environment a spawned worker starts with (unless the caller set them): one BLAS / OpenMP thread,
+#: as a worker is one process per core.
+_CHILD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: glibc ``mallopt`` settings of a worker: blocks up to 64 MiB come from the heap and up to 256 MiB
+#: of freed heap stay mapped, so the arrays of each row (decoded image, cloud, BEV, mask, Parquet
+#: buffers: the same sizes every row) reuse memory instead of being mapped and page-faulted afresh.
+_MALLOPT = ((-3, 64 << 20), (-1, 256 << 20))  # M_MMAP_THRESHOLD, M_TRIM_THRESHOLD
+
+
 def _worker_init(parent_pid: int, counter: Any = None) -> None:
     # one process per core: keep OpenCV from starting its own thread pool in every worker
     import cv2
@@ -116,7 +130,25 @@ def _worker_init(parent_pid: int, counter: Any = None) -> None:
     global _NEXT
     cv2.setNumThreads(1)
     _NEXT = counter
+    reuse_freed_memory()
     _exit_with_parent(parent_pid)
+    _BORN.update(start=accounting.process_start(), ready=accounting.usage())
+
+
+def reuse_freed_memory() -> None:
+    """Apply :data:`_MALLOPT` to this process (glibc only; elsewhere a no-op). For processes that do
+    nothing but generate (the workers, the ``corruptkit generate`` command): it changes the
+    allocator of the whole process, so :func:`generate` never calls it on its caller's behalf."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None)
+        for param, value in _MALLOPT:
+            libc.mallopt(param, value)
+    except (OSError, AttributeError):  # not glibc (musl has no mallopt)
+        pass
 
 
 def _take(counter: Any, n: int) -> int | None:
@@ -129,12 +161,34 @@ def _take(counter: Any, n: int) -> int | None:
         return int(k)
 
 
-def _shard_loop(config: dict[str, Any], todo: list[int], out: str) -> list[dict[str, Any]]:
-    """A worker's share of a run: build the next unclaimed shard of ``todo`` until none is left."""
+def _shard_loop(config: dict[str, Any], todo: list[int], out: str) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """A worker's share of a run: build the next unclaimed shard of ``todo`` until none is left.
+
+    Returns:
+        The manifest entries of its shards, and its accounting (:func:`_process_stats`).
+    """
     entries = []
+    first = accounting.usage()
     while (k := _take(_NEXT, len(todo))) is not None:
         entries.append(build_shard(config, todo[k], out))
-    return entries
+    return entries, _process_stats("worker", first, accounting.usage(), entries)
+
+
+def _process_stats(role: str, first: dict[str, Any], last: dict[str, Any], entries: list[dict[str, Any]]) -> dict[str, Any]:
+    """One process's accounting of a run, from :func:`accounting.usage` snapshots ``first`` (before
+    its first shard) and ``last`` (after its last):
+
+    - ``startup_cpu_s``: CPU time from the process's start to ``first`` (interpreter and imports;
+      for the parent, everything it did before this run as well);
+    - ``work``: what happened between ``first`` and ``last`` (wall, CPU, page faults, ...);
+    - ``start`` / ``first`` / ``last``: wall-clock times (``time.time()``) of the process's start
+      (from /proc; None elsewhere) and of the two snapshots;
+    - ``rows``, ``shards``: what it built; ``threads``: its thread count at the end.
+    """
+    return {"role": role, "pid": os.getpid(), "rows": sum(e["rows"] for e in entries), "shards": len(entries),
+            "startup_cpu_s": round(first["cpu_s"], 4), "start": _BORN.get("start") or accounting.process_start(),
+            "first": first["wall"], "last": last["wall"], "threads": accounting.threads(),
+            "work": accounting.rounded(accounting.since(first, last))}
 
 
 def _exit_with_parent(parent_pid: int) -> None:
@@ -283,7 +337,39 @@ def generate(
         lock.close()
 
 
+#: Least seconds between two manifest rewrites while shards finish (each is a write and two
+#: fsyncs, tens of ms on a slow disk, paid by this process between its own shards). A shard renamed
+#: into place after the last rewrite is adopted by the next run (see :func:`_adopt`), so a kill
+#: loses nothing; the final manifest is always written.
+MANIFEST_INTERVAL_S = 1.0
+
+
+class _Recorder:
+    """The manifest of a run: :meth:`add` a finished shard, rewritten at most every
+    :data:`MANIFEST_INTERVAL_S` seconds, :meth:`flush` to write what is pending now."""
+
+    def __init__(self, out: Path, manifest: dict[str, Any], bar: Progress) -> None:
+        self.out, self.manifest, self.bar = out, manifest, bar
+        self.pending = False
+        self.last = time.perf_counter()
+
+    def add(self, entry: dict[str, Any], count_rows: bool) -> None:
+        self.manifest["shards"].append(entry)
+        self.pending = True
+        if time.perf_counter() - self.last >= MANIFEST_INTERVAL_S:
+            self.flush()
+        if count_rows:
+            self.bar.update(entry["rows"])
+
+    def flush(self) -> None:
+        if self.pending:
+            write_manifest(self.out, self.manifest)
+            self.pending = False
+            self.last = time.perf_counter()
+
+
 def _generate_locked(config: GenerateConfig, out: Path, workers: int, engine: str, progress: bool) -> dict[str, Any]:
+    t0 = accounting.usage()
     remove_stale_temporaries(out)
     if (out / MANIFEST).exists():
         manifest = read_manifest(out)
@@ -301,23 +387,27 @@ def _generate_locked(config: GenerateConfig, out: Path, workers: int, engine: st
     todo = [j for j in range(config.shard_count) if j not in done]
     bar = Progress(config.rows, f"generate {config.split}", enabled=progress)
     bar.skip(sum(e["rows"] for e in done.values()))
-
-    def record(entry: dict[str, Any], count_rows: bool) -> None:
-        manifest["shards"].append(entry)
-        write_manifest(out, manifest)
-        if count_rows:
-            bar.update(entry["rows"])
+    rec = _Recorder(out, manifest, bar)
+    stats: list[dict[str, Any]] = []  # the accounting of every local process of the run
 
     groups = row_groups(config, todo)
-    if engine == "ray":
-        _run_ray(config, todo, out, workers, lambda e: record(e, True))
-    elif workers == 1 or len(groups) <= 1:
-        for j in todo:
-            record(build_shard(config, j, str(out), on_row=bar.update), False)
-    elif len(todo) >= workers:  # every worker builds and writes whole shards
-        _run_shards(config, todo, out, workers, lambda e: record(e, False), bar.update)
-    else:  # fewer shards than workers: they share the row groups, this process writes
-        _run_groups(config, groups, out, min(workers, len(groups)), lambda e: record(e, False), bar.update)
+    try:
+        if engine == "ray":
+            _run_ray(config, todo, out, workers, lambda e: rec.add(e, True))
+        elif workers == 1 or len(groups) <= 1:
+            first, mine = accounting.usage(), []
+            for j in todo:
+                mine.append(build_shard(config, j, str(out), on_row=bar.update))
+                rec.add(mine[-1], False)
+            stats.append(_process_stats("parent", first, accounting.usage(), mine))
+        elif len(todo) >= workers:  # every worker builds and writes whole shards
+            _run_shards(config, todo, out, workers, lambda e: rec.add(e, False), bar.update, stats)
+        else:  # fewer shards than workers: they share the row groups, this process writes
+            _run_groups(config, groups, out, min(workers, len(groups)), lambda e: rec.add(e, False), bar.update, stats)
+    except BaseException:
+        with contextlib.suppress(OSError):  # what finished before the error stays listed
+            rec.flush()
+        raise
     rows = sum(s["rows"] for s in manifest["shards"])
     if rows != config.rows or len(manifest["shards"]) != config.shard_count:
         raise RuntimeError(f"{out}: {rows} rows in {len(manifest['shards'])} shards, expected {config.rows} in {config.shard_count}")
@@ -335,7 +425,30 @@ def _generate_locked(config: GenerateConfig, out: Path, workers: int, engine: st
         "samples_per_s": round(bar.rate(), 2),
         "engine": engine,
         "workers": workers,
+        "accounting": _run_accounting(t0, accounting.usage(), stats),
     }
+
+
+def _run_accounting(t0: dict[str, Any], t1: dict[str, Any], stats: list[dict[str, Any]]) -> dict[str, Any]:
+    """Where a run's time went: ``wall_s`` of the whole call; ``setup_s`` (call start to the first
+    process's first shard: manifest, resume checks) and ``finish_s`` (the last process's last shard
+    to the return: collecting results, final manifest); per process (``processes``, see
+    :func:`_process_stats`) its times made relative to the call's start, and ``idle_at_end_s``, how
+    long it waited for the last one to finish. Empty lists where the engine is Ray."""
+    procs = []
+    for p in stats:
+        q = dict(p)
+        for k in ("start", "first", "last"):
+            q[k] = None if q[k] is None else round(q[k] - t0["wall"], 4)
+        procs.append(q)
+    out: dict[str, Any] = {"wall_s": round(t1["wall"] - t0["wall"], 4), "processes": procs}
+    if procs:
+        end = max(p["last"] for p in procs)
+        out["setup_s"] = min(p["first"] for p in procs)
+        out["finish_s"] = round(out["wall_s"] - end, 4)
+        for p in procs:
+            p["idle_at_end_s"] = round(end - p["last"], 4)
+    return out
 
 
 def row_groups(config: GenerateConfig, shards: list[int]) -> list[tuple[int, int, int]]:
@@ -355,21 +468,46 @@ def _pool(workers: int, counter: Any = None) -> ProcessPoolExecutor:
                                initargs=(os.getpid(), counter))
 
 
+@contextlib.contextmanager
+def _worker_environment() -> Iterator[None]:
+    """While workers are spawned: :data:`_CHILD_ENV` in the environment they inherit (variables the
+    caller set are kept), and one OpenCV thread in this process, which computes beside them (each
+    process is one core's work; OpenCV's pool would put two threads on a core). Both restored after."""
+    import cv2
+
+    threads = cv2.getNumThreads()
+    added = {k: v for k, v in _CHILD_ENV.items() if k not in os.environ}
+    os.environ.update(added)
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+        cv2.setNumThreads(threads)
+
+
 def _run_shards(config: GenerateConfig, todo: list[int], out: Path, workers: int,
-                record: Callable[[dict[str, Any]], None], on_row: Callable[[int], None]) -> None:
+                record: Callable[[dict[str, Any]], None], on_row: Callable[[int], None], stats: list[dict[str, Any]]) -> None:
     """Whole shards built and written by ``workers`` processes: this one (which has its imports and
     source open already, so it starts at once) and ``workers - 1`` spawned ones, each claiming the
-    next unbuilt shard from a shared counter until none is left."""
+    next unbuilt shard from a shared counter until none is left. Their accounting goes to ``stats``."""
     counter = mp.get_context("spawn").Value("q", 0)
     ex = _pool(workers - 1, counter)
     try:
-        futures = [ex.submit(_shard_loop, config.to_dict(), todo, str(out)) for _ in range(workers - 1)]
-        while (k := _take(counter, len(todo))) is not None:
-            record(build_shard(config, todo[k], str(out), on_row=on_row))
-            for f in [f for f in futures if f.done() and f.exception() is not None]:
-                raise f.exception()  # type: ignore[misc]
+        with _worker_environment():
+            futures = [ex.submit(_shard_loop, config.to_dict(), todo, str(out)) for _ in range(workers - 1)]
+            first, mine = accounting.usage(), []
+            while (k := _take(counter, len(todo))) is not None:
+                mine.append(build_shard(config, todo[k], str(out), on_row=on_row))
+                record(mine[-1])
+                for f in [f for f in futures if f.done() and f.exception() is not None]:
+                    raise f.exception()  # type: ignore[misc]
+            stats.append(_process_stats("parent", first, accounting.usage(), mine))
         for f in futures:
-            for entry in f.result():
+            entries, worker_stats = f.result()
+            stats.append(worker_stats)
+            for entry in entries:
                 record(entry)
                 on_row(entry["rows"])
     except BaseException:
@@ -381,9 +519,10 @@ def _run_shards(config: GenerateConfig, todo: list[int], out: Path, workers: int
 
 
 def _run_groups(config: GenerateConfig, groups: list[tuple[int, int, int]], out: Path, workers: int,
-                record: Callable[[dict[str, Any]], None], on_row: Callable[[int], None]) -> None:
+                record: Callable[[dict[str, Any]], None], on_row: Callable[[int], None], stats: list[dict[str, Any]]) -> None:
     """Row groups computed by ``workers`` spawned processes; this process writes each shard's groups
-    in order (a window of 2 groups per worker in flight), so memory stays at a few row groups."""
+    in order (a window of 2 groups per worker in flight), so memory stays at a few row groups.
+    ``stats`` gets this process's accounting (it writes; the workers compute)."""
     cfg = config.to_dict()
     ex = _pool(workers)
     pending: deque[Future[Any]] = deque()
@@ -401,16 +540,20 @@ def _run_groups(config: GenerateConfig, groups: list[tuple[int, int, int]], out:
             yield table
 
     try:
-        top_up()
+        with _worker_environment():
+            top_up()
+        first, mine = accounting.usage(), []
         names = config.shard_names()
         for j in dict.fromkeys(g[0] for g in groups):
             path = out / names[j]
             count = sum(1 for g in groups if g[0] == j)
             try:
-                n = write_tables(path, shard_schema(config, j), tables(count), config.row_group_rows)
+                written = write_tables(path, shard_schema(config, j), tables(count), config.row_group_rows)
             except OSError as exc:
                 raise OSError(exc.errno, f"cannot write shard {path}: {exc.strerror or exc}") from None
-            record(_entry(j, names[j], n, path))
+            mine.append(_entry(j, names[j], written))
+            record(mine[-1])
+        stats.append(_process_stats("parent (writer)", first, accounting.usage(), mine))
     finally:
         ex.shutdown(wait=True, cancel_futures=True)
 

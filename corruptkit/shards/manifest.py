@@ -1,8 +1,9 @@
 """The manifest beside the shards (``_manifest.json``): config, versions, and each finished shard.
 
-It is rewritten atomically after every finished shard, so after a kill it lists exactly the shards
-that were complete when it was last written (a shard renamed into place after that is picked up
-again by checking the file itself, see :mod:`corruptkit.shards.generate`).
+It is rewritten atomically as shards finish (at most once a second, see
+:data:`corruptkit.shards.generate.MANIFEST_INTERVAL_S`, and always at the end), so after a kill it
+lists exactly the shards that were complete when it was last written (a shard renamed into place
+after that is picked up again by checking the file itself, see :mod:`corruptkit.shards.generate`).
 """
 
 from __future__ import annotations

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -13,7 +14,7 @@ import numpy as np
 
 from corruptkit.fileio import TMP_SUFFIX, atomic_write, remove_stale_temporaries
 
-__all__ = ["TMP_SUFFIX", "atomic_write", "write_shard", "write_tables", "rows_to_table", "sha256_of", "remove_stale_temporaries"]
+__all__ = ["TMP_SUFFIX", "Written", "atomic_write", "write_shard", "write_tables", "rows_to_table", "sha256_of", "remove_stale_temporaries"]
 
 #: Columns whose values repeat (dictionary-encode them); the binary payloads are never dictionary-encoded.
 _DICT_COLUMNS = ["split", "source", "modality", "mode", "scope"]
@@ -22,13 +23,51 @@ _STAT_COLUMNS = ["sample_id", "sample_index", "frame_index", "modality", "mode",
 ZSTD_LEVEL = 1
 
 
-def write_shard(final: str | Path, schema: Any, rows: Iterable[dict[str, Any]], row_group_rows: int) -> int:
+@dataclass(frozen=True)
+class Written:
+    """What a shard writer wrote: ``rows``, the file's ``bytes`` and its ``sha256`` (hex), the last
+    two hashed as the bytes went out, so the finished file is never read back."""
+
+    rows: int
+    bytes: int
+    sha256: str
+
+
+class _HashingFile:
+    """A write-only binary file that hashes (sha256) and counts what passes through to ``f``."""
+
+    def __init__(self, f: BinaryIO) -> None:
+        self._f = f
+        self.hash = hashlib.sha256()
+        self.size = 0
+
+    def write(self, data: Any) -> int:
+        self.hash.update(data)
+        n = self._f.write(data)
+        self.size += n
+        return n
+
+    def tell(self) -> int:
+        return self.size
+
+    def flush(self) -> None:
+        self._f.flush()
+
+    @property
+    def closed(self) -> bool:
+        return self._f.closed
+
+    def writable(self) -> bool:
+        return True
+
+
+def write_shard(final: str | Path, schema: Any, rows: Iterable[dict[str, Any]], row_group_rows: int) -> Written:
     """Write ``rows`` (dicts of column values) to the Parquet file ``final`` atomically.
 
     Rows are buffered one row group at a time, so memory stays at one row group.
 
     Returns:
-        the number of rows written.
+        the rows written, the file's size and sha256.
     """
     return write_tables(final, schema, _row_groups(rows, schema, row_group_rows), row_group_rows)
 
@@ -44,22 +83,24 @@ def _row_groups(rows: Iterable[dict[str, Any]], schema: Any, row_group_rows: int
         yield rows_to_table(batch, schema)
 
 
-def write_tables(final: str | Path, schema: Any, tables: Iterable[Any], row_group_rows: int) -> int:
+def write_tables(final: str | Path, schema: Any, tables: Iterable[Any], row_group_rows: int) -> Written:
     """Write Arrow tables of ``schema`` (one row group each, from :func:`rows_to_table`) to the Parquet
     file ``final`` atomically; the same bytes as :func:`write_shard` of their rows.
 
     Returns:
-        the number of rows written.
+        the rows written, the file's size and sha256.
     """
     import pyarrow.parquet as pq
 
     names = schema.names
     count = 0
+    out: _HashingFile | None = None
 
     def write(f: BinaryIO) -> None:
-        nonlocal count
+        nonlocal count, out
+        out = _HashingFile(f)
         with pq.ParquetWriter(
-            f,
+            out,
             schema,
             compression="zstd",
             compression_level=ZSTD_LEVEL,
@@ -71,7 +112,8 @@ def write_tables(final: str | Path, schema: Any, tables: Iterable[Any], row_grou
                 count += table.num_rows
 
     atomic_write(final, write)
-    return count
+    assert out is not None
+    return Written(count, out.size, out.hash.hexdigest())
 
 
 _NUMPY_TYPES = {"int64": np.int64, "int32": np.int32, "double": np.float64, "float": np.float32, "uint8": np.uint8}
