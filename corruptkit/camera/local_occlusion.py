@@ -36,7 +36,7 @@ import numpy as np
 
 from corruptkit._kernels import new_noise_seed, scratch
 from corruptkit.camera._blobs import _TINY, area_guess, blob_fields, blob_geometry, check_blobs, draw_blobs, frame_memo, solve_scale, value_noise
-from corruptkit.camera._ops import decode_lut, encode_srgb_into, gray3, srgb_eotf
+from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, encode_code16_into, gray3, srgb_eotf
 from corruptkit.params import Int, Num, Records, Seq
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
@@ -118,26 +118,46 @@ def mask_field(T: np.ndarray, g: float) -> np.ndarray:
     return 1.0 - T * (1.0 - np.float32(g) * (1.0 - T))
 
 
-def _scatter_blur(linear: np.ndarray, sigma: float) -> np.ndarray:
-    """(h, w, 3), the dtype of ``linear``: the box blurred by a Gaussian of ``sigma`` px (computed at
-    reduced size; then a per-thread scratch array, valid until the next call)."""
-    h, w = linear.shape[:2]
-    if sigma <= 0:
-        return linear.copy()
-    f = max(1, min(int(sigma // 2), h, w))
-    if f > 1:
-        # an exact integer reduction (the fast INTER_AREA path); the last h mod f rows and w mod f
-        # columns are left out of it and read from their neighbours on the way back up
-        small = cv2.resize(linear[: h // f * f, : w // f * f], (w // f, h // f), interpolation=cv2.INTER_AREA)
-    else:
-        small = linear
-    small = cv2.GaussianBlur(small, (0, 0), sigma / f, borderType=cv2.BORDER_REFLECT)
-    if f > 1:
-        small = cv2.warpAffine(
-            small, np.array([[1.0 / f, 0, 0.5 / f - 0.5], [0, 1.0 / f, 0.5 / f - 0.5]], np.float32), (w, h), dst=scratch("occ.blur", linear.shape, linear.dtype),
-            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE,
-        )
-    return small
+#: The scatter blur runs on the frame reduced f-fold, f chosen so that the Gaussian there has about
+#: this standard deviation in reduced pixels (a short kernel on few pixels).
+SMALL_SIGMA = 1.2
+#: ... and reads the scene this many standard deviations around each box (a splash scatters the
+#: light of the scene beside it, not a mirror image of its own box).
+HALO = 3.0
+
+
+def _scatter_blur(image: np.ndarray, box: tuple[int, int, int, int], sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """float32 (r1 - r0, c1 - c0, 3) twice: the scene in linear light over ``box`` (r0, r1, c0, c1)
+    of the uint8 frame, and the same blurred by a Gaussian of ``sigma`` px (per-thread scratch
+    arrays, or views into them, valid until the next call).
+
+    The frame around the box (HALO sigma, inside the frame) is decoded, averaged f x f
+    (``cv2.INTER_AREA``, an exact integer reduction), blurred there and interpolated back
+    bilinearly: the box average and the bilinear step add (f^2 / 12 + f^2 / 6) px^2 of variance,
+    which the reduced Gaussian leaves out, so the whole is a blur of variance sigma^2."""
+    H, W = image.shape[:2]
+    r0, r1, c0, c1 = box
+    h, w = r1 - r0, c1 - c0
+    pad = int(math.ceil(HALO * sigma))
+    R0, R1, C0, C1 = max(0, r0 - pad), min(H, r1 + pad), max(0, c0 - pad), min(W, c1 + pad)
+    region = image[R0:R1, C0:C1]
+    linear = cv2.LUT(region, decode_lut(), dst=scratch("occ.halo", region.shape, np.float32))
+    hh, ww = linear.shape[:2]
+    f = max(1, min(int(sigma / SMALL_SIGMA), hh, ww))
+    inner = linear[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]
+    if f == 1:
+        blurred = cv2.GaussianBlur(linear, (0, 0), max(sigma, 1e-3), borderType=cv2.BORDER_REFLECT)
+        return inner, np.ascontiguousarray(blurred[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0])
+    # (the last hh mod f rows and ww mod f columns are left out of the reduction and read from
+    # their neighbours on the way back up)
+    small = cv2.resize(linear[: hh // f * f, : ww // f * f], (ww // f, hh // f), interpolation=cv2.INTER_AREA)
+    small = cv2.GaussianBlur(small, (0, 0), math.sqrt(max(sigma * sigma - f * f / 4.0, 0.0)) / f, borderType=cv2.BORDER_REFLECT)
+    # box pixel (x, y) is region pixel (x + c0 - C0, y + r0 - R0), at reduced coordinate (u + 0.5) / f - 0.5
+    ox, oy = (c0 - C0 + 0.5) / f - 0.5, (r0 - R0 + 0.5) / f - 0.5
+    return inner, cv2.warpAffine(
+        small, np.array([[1.0 / f, 0, ox], [0, 1.0 / f, oy]], np.float32), (w, h), dst=scratch("occ.blur", (h, w, 3), np.float32),
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE,
+    )
 
 
 @register_mode("camera/local_occlusion")
@@ -192,46 +212,63 @@ class LocalOcclusion(Mode):
         field = mask_field(T, g)
         mask = lattice.upsample(field)
         out = image.copy()
-        box = lattice.support(field)
-        if box is None:
+        boxes = lattice.supports(field)
+        if not boxes:
             return out, mask
         # rendered transmittance: 1 exactly where there is no debris, and ramped to 0 as M nears
         # 1 - OPAQUE, so that where the mask calls the scene lost the film is opaque
         T[(1.0 - T < _TINY) | (field < _TINY)] = 1.0
-        r0, r1, c0, c1 = box
         # (frame-sized temporaries in per-thread scratch arrays: fresh ones cost more in page faults)
         Tfull = T if T.shape == (H, W) else cv2.resize(T, (W, H), dst=scratch("occ.Tfull", (H, W), np.float32), interpolation=cv2.INTER_LINEAR)
-        Tpx = scratch("occ.T", (r1 - r0, c1 - c0), np.float32)
-        np.copyto(Tpx, Tfull[r0:r1, c0:c1])
-        m = mask[r0:r1, c0:c1]
-        if float(field.max()) > 1.0 - OPAQUE - RAMP:
-            # the largest M within MARGIN px: every pixel near one the mask calls lost is opaque
-            # too, so no neighbourhood of a lost pixel holds scene light
-            near = cv2.dilate(m, np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8), dst=scratch("occ.near", m.shape, np.float32), borderType=cv2.BORDER_REPLICATE)
-            ramp = np.subtract(np.float32(1.0 - OPAQUE), near, out=near)
-            ramp *= np.float32(1.0 / RAMP)
-            np.clip(ramp, 0.0, 1.0, out=ramp)
-            ramp[m == 0] = 1.0  # (never where M == 0: those pixels stay untouched)
-            Tpx *= ramp
-        # per pixel: the sharp and the scattered scene weigh T (1 - beta) and T beta, beta = g (1 - T);
-        # the debris a (1 - 4 d a T), a = 1 - T: one mud colour, darker at the rim where the film
-        # is half opaque
-        alpha = np.subtract(np.float32(1.0), Tpx, out=scratch("occ.alpha", Tpx.shape, np.float32))
-        film = np.multiply(alpha, Tpx, out=scratch("occ.film", Tpx.shape, np.float32))  # a T
-        w_blur = np.multiply(film, np.float32(g), out=scratch("occ.wblur", Tpx.shape, np.float32))
-        w_sharp = np.subtract(Tpx, w_blur, out=Tpx)
-        film *= alpha
-        film *= np.float32(-4.0 * float(params["darkening"]))
-        shade = np.add(alpha, film, out=alpha)  # a - 4 d a^2 T
-        color = srgb_eotf(np.asarray(params["color"], np.float64) / 255.0)
-        sub = image[r0:r1, c0:c1]
-        linear = cv2.LUT(sub, decode_lut(), dst=scratch("occ.lin", sub.shape, np.float32))
-        blurred = _scatter_blur(linear, float(params["scatter_sigma"]) * math.hypot(H, W))
-        cv2.multiply(linear, gray3(w_sharp, slot="occ.ws"), dst=linear)
-        cv2.accumulateProduct(blurred, gray3(w_blur, slot="occ.wb"), linear)
-        # shade x colour per channel (cv2.transform with a 3 x 1 matrix takes 3x as long)
-        debris = cv2.multiply(gray3(shade, slot="occ.shade"), (*color.astype(np.float32).tolist(), 0.0), dst=blurred)
-        cv2.add(linear, debris, dst=linear)
-        # no debris: the weights are exactly (1, 0) and the shade 0, so encode(decode(I)) == I
-        encode_srgb_into(linear, out[r0:r1, c0:c1])
+        opaque = float(field.max()) > 1.0 - OPAQUE - RAMP
+        color = srgb_eotf(np.asarray(params["color"], np.float64) / 255.0).astype(np.float32).tolist()
+        sigma = float(params["scatter_sigma"]) * math.hypot(H, W)
+        # each group of splashes in its own box (the pixels between groups have M == 0)
+        for r0, r1, c0, c1 in boxes:
+            linear, blurred = _scatter_blur(image, (r0, r1, c0, c1), sigma)
+            _render(linear, blurred, Tfull[r0:r1, c0:c1], mask[r0:r1, c0:c1], out[r0:r1, c0:c1], g, float(params["darkening"]), color, opaque)
         return out, mask
+
+
+def _render(
+    scene: np.ndarray, blurred: np.ndarray, T: np.ndarray, m: np.ndarray, dst: np.ndarray, g: float, darkening: float, color: list[float], opaque: bool
+) -> None:
+    """Composite the debris over one box: ``scene`` and ``blurred`` (h, w, 3) float32 the box in
+    linear light, sharp and scatter-blurred (``blurred`` is overwritten), ``T`` (h, w) its
+    transmittance and ``m`` its mask, ``dst`` the uint8 output box (written); ``opaque``: some M
+    may reach 1 - OPAQUE - RAMP (then the ramp and margin apply)."""
+    Tpx = scratch("occ.T", T.shape, np.float32)
+    np.copyto(Tpx, T)
+    if opaque:
+        # the largest M within MARGIN px: every pixel near one the mask calls lost is opaque
+        # too, so no neighbourhood of a lost pixel holds scene light
+        near = cv2.dilate(m, np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8), dst=scratch("occ.near", m.shape, np.float32), borderType=cv2.BORDER_REPLICATE)
+        ramp = np.subtract(np.float32(1.0 - OPAQUE), near, out=near)
+        ramp *= np.float32(1.0 / RAMP)
+        np.maximum(ramp, 0.0, out=ramp)  # (the clip as two ufuncs: np.clip's Python wrapper costs more than the work)
+        np.minimum(ramp, 1.0, out=ramp)
+        ramp[m == 0] = 1.0  # (never where M == 0: those pixels stay untouched)
+        Tpx *= ramp
+    # per pixel: the sharp and the scattered scene weigh T (1 - beta) and T beta, beta = g (1 - T);
+    # the debris a (1 - 4 d a T), a = 1 - T: one mud colour, darker at the rim where the film
+    # is half opaque
+    alpha = np.subtract(np.float32(1.0), Tpx, out=scratch("occ.alpha", Tpx.shape, np.float32))
+    film = np.multiply(alpha, Tpx, out=scratch("occ.film", Tpx.shape, np.float32))  # a T
+    w_blur = np.multiply(film, np.float32(g), out=scratch("occ.wblur", Tpx.shape, np.float32))
+    w_sharp = np.subtract(Tpx, w_blur, out=Tpx)
+    film *= alpha
+    film *= np.float32(-4.0 * darkening)
+    shade = np.add(alpha, film, out=alpha)  # a - 4 d a^2 T
+    linear = cv2.multiply(scene, gray3(w_sharp, slot="occ.ws"), dst=scratch("occ.lin", scene.shape, np.float32))
+    cv2.accumulateProduct(blurred, gray3(w_blur, slot="occ.wb"), linear)
+    # shade x colour per channel (cv2.transform with a 3 x 1 matrix takes 3x as long)
+    debris = cv2.multiply(gray3(shade, slot="occ.shade"), (*color, 0.0), dst=blurred)
+    # the sum on the 16-bit linear code of corruptkit.camera._ops.encode_srgb, in one pass
+    # (cv2.addWeighted's float32 rounding is cv2.multiply's, at a fifth of its cost), then the
+    # table; no debris: the weights are exactly (1, 0) and the shade 0, so encode(decode(I)) == I
+    h, w = T.shape
+    code = cv2.addWeighted(
+        linear.reshape(h, 3 * w), float(LINEAR_LEVELS), debris.reshape(h, 3 * w), float(LINEAR_LEVELS), 0.0,
+        dst=scratch("occ.code", (h, 3 * w), np.uint16), dtype=cv2.CV_16U,
+    )
+    encode_code16_into(code.reshape(h, w, 3), dst)
