@@ -149,10 +149,41 @@ def _adjoint_blocks(cells: np.ndarray) -> np.ndarray:
     return _fold(rows.reshape(_NB, _NB, _BLOCK) @ _PHASE_W, axis=2)
 
 
+def _phase_sums(x0: np.ndarray, x1: np.ndarray, x2: np.ndarray, x3: np.ndarray, axis: int) -> np.ndarray:
+    """:func:`_fold` of the four phases of a 0/1 map in eighths, as integers (int16): block j gets
+    5, 7, 7, 5 of its own rows, 1, 3 of the last two of block j - 1, 3, 1 of the first two of j + 1."""
+    own = x0 + x3
+    own *= 5
+    mid = x1 + x2
+    mid *= 7
+    own += mid
+    down = x3 * 3  # to the block after
+    down += x2
+    up = x0 * 3  # to the block before
+    up += x1
+    a = (slice(None),) * axis
+    own[(*a, slice(1, None))] += down[(*a, slice(None, -1))]
+    own[(*a, slice(-1, None))] += down[(*a, slice(-1, None))]
+    own[(*a, slice(None, -1))] += up[(*a, slice(1, None))]
+    own[(*a, slice(0, 1))] += up[(*a, slice(0, 1))]
+    return own
+
+
+def _adjoint_blocks_of(occupied: np.ndarray) -> np.ndarray:
+    """:func:`_adjoint_blocks` of a bool (256, 256) map in integer arithmetic (the weights are
+    eighths, so every sum is a small integer in sixty-fourths): the same float32 values, exactly."""
+    rows = occupied.view(np.uint8).reshape(_NB, _BLOCK, GRID_SIZE).astype(np.int16)
+    rows = _phase_sums(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], axis=0)  # (64, 256)
+    cols = rows.reshape(_NB, _NB, _BLOCK)
+    blocks = _phase_sums(cols[..., 0], cols[..., 1], cols[..., 2], cols[..., 3], axis=1).astype(np.float32)
+    blocks *= np.float32(1.0 / 64.0)
+    return blocks
+
+
 def _adjoint(cells: np.ndarray) -> np.ndarray:
     """Polar lattice weights W with ``sum(up(L) * cells) == dot(W, L)``, float32 (N_RANGE * N_AZ,),
     for a (256, 256) weight map ``cells`` (the occupancy, or ones)."""
-    blocks = _adjoint_blocks(cells.astype(np.float32)).ravel()
+    blocks = (_adjoint_blocks_of(cells) if cells.dtype == np.bool_ else _adjoint_blocks(cells.astype(np.float32))).ravel()
     _, _, idx, w = _block_map()
     return np.bincount(idx.ravel(), weights=(w * blocks[:, None]).ravel(), minlength=N_RANGE * N_AZ).astype(np.float32)
 
@@ -522,8 +553,11 @@ def _apply_points(pts: np.ndarray, params: dict[str, Any], seed: int) -> tuple[n
     np.copyto(table, mask.reshape(-1))
     table[echo_cells] = -1.0
     table[hidden_cells] = -1.0
+    at = np.take(table, cells.flat, out=scratch("local_speckle.at", (cells.ins.size,), np.float32), mode="clip")
+    kept_in_grid = np.greater_equal(at, np.float32(0.0))
     damage = np.zeros(pts.shape[0], np.float32)
-    damage[cells.ins] = np.take(table, cells.flat, out=scratch("local_speckle.at", (cells.ins.size,), np.float32), mode="clip")
+    damage[cells.inside] = at  # a boolean scatter: faster than by the indices
     keep = np.greater_equal(damage, np.float32(0.0))
     fake = _dust_points(echo_cells, seed, g, pts.shape[1])
-    return _points.finish(pts, keep, damage, echo_cells, None, DUST, g, mask, cells=cells, fake=fake)
+    kept = _points.survivors_of(keep, cells, kept_in_grid)
+    return _points.finish(pts, keep, damage, echo_cells, None, DUST, g, mask, cells=cells, fake=fake, kept=kept)
