@@ -41,7 +41,7 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import scratch
-from corruptkit.camera._ops import decode_srgb, encode_srgb
+from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_srgb, encode_code16_into, encode_srgb
 from corruptkit.params import Num
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
@@ -74,6 +74,44 @@ def _tent_cdf(x: float) -> float:
     return 1.0
 
 
+def _line(length: float, angle: float) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """:func:`line_kernel` and the bounding box (r_lo, r_hi, c_lo, c_hi) of its non-zero taps.
+
+    The taps are worked out on Python floats (a few dozen) and written into the square at once."""
+    c, s = math.cos(angle), math.sin(angle)
+    major_is_x = abs(c) >= abs(s)
+    # project onto the major axis: extent Lm along it, offset `slope` across it per step (|slope| <= 1)
+    Lm = length * (abs(c) if major_is_x else abs(s))
+    slope = (s / c) if major_is_x else (c / s)
+    half = 0.5 * Lm
+    R = int(math.ceil(half)) + 1
+    major: list[int] = []
+    minor: list[int] = []
+    weight: list[float] = []
+    for u in range(-R, R + 1):
+        # mean of the tent centred on tap u over the segment [-half, half] (the tent itself at Lm = 0)
+        if Lm < 1e-6:
+            w = max(0.0, 1.0 - abs(u))
+        else:
+            w = (_tent_cdf(half - u) - _tent_cdf(-half - u)) / Lm
+        if w <= 1e-7:
+            continue
+        # split between the two nearest rows (columns) across the segment
+        v = u * slope
+        v0 = math.floor(v)
+        f = v - v0
+        for dv, wv in ((v0, 1.0 - f), (v0 + 1, f)):
+            if wv > 1e-7:
+                major.append(R + u)
+                minor.append(R + dv)
+                weight.append(w * wv)
+    rows, cols = (minor, major) if major_is_x else (major, minor)
+    k = np.zeros((2 * R + 1, 2 * R + 1), np.float64)
+    k[rows, cols] = weight  # distinct cells: one column (row) per tap u, two rows (columns) apart
+    k /= k.sum()
+    return k.astype(np.float32), (min(rows), max(rows), min(cols), max(cols))
+
+
 def line_kernel(length: float, angle: float) -> np.ndarray:
     """Anti-aliased normalised line kernel, float32 (2R+1, 2R+1), centred, sum 1.
 
@@ -85,87 +123,137 @@ def line_kernel(length: float, angle: float) -> np.ndarray:
         length: segment length in pixels (>= 0).
         angle: direction in radians (0 = horizontal, pi/2 = vertical).
     """
-    c, s = math.cos(angle), math.sin(angle)
-    major_is_x = abs(c) >= abs(s)
-    # project onto the major axis: extent Lm along it, offset `slope` across it per step (|slope| <= 1)
-    Lm = length * (abs(c) if major_is_x else abs(s))
-    slope = (s / c) if major_is_x else (c / s)
-    half = 0.5 * Lm
-    R = int(math.ceil(half)) + 1
-    k = np.zeros((2 * R + 1, 2 * R + 1), np.float64)
-    for u in range(-R, R + 1):
-        # mean of the tent centred on tap u over the segment [-half, half] (the tent itself at Lm = 0)
-        if Lm < 1e-6:
-            w = max(0.0, 1.0 - abs(u))
-        else:
-            w = (_tent_cdf(half - u) - _tent_cdf(-half - u)) / Lm
-        if w <= 1e-7:
-            continue
-        v = u * slope
-        v0 = math.floor(v)
-        f = v - v0
-        for dv, wv in ((v0, 1.0 - f), (v0 + 1, f)):
-            if wv > 1e-7:
-                if major_is_x:
-                    k[R + dv, R + u] += w * wv
-                else:
-                    k[R + u, R + dv] += w * wv
-    k /= k.sum()
-    return k.astype(np.float32)
+    return _line(length, angle)[0]
 
 
 def _pieces(kernel: np.ndarray) -> list[tuple[int, int, np.ndarray]]:
     """Split a kernel into (row, col, sub-kernel) rectangles of area < :data:`_DFT_AREA` covering
-    all its non-zero taps (greedy along whichever axis the taps spread over more)."""
-    rows, cols = np.nonzero(kernel)
-    along_cols = (cols.max() - cols.min()) >= (rows.max() - rows.min())
-    major, minor = (cols, rows) if along_cols else (rows, cols)
+    all its non-zero taps (greedy along whichever axis the taps spread over more: each piece takes
+    the next line of taps while its bounding box stays below the area)."""
+    nz = kernel != 0
+    rows, cols = np.flatnonzero(nz.any(axis=1)), np.flatnonzero(nz.any(axis=0))
+    along_cols = bool(cols[-1] - cols[0] >= rows[-1] - rows[0])
+    lines = nz.T if along_cols else nz  # lines[j]: the taps at major index j, along the minor axis
+    present = lines.any(axis=1).tolist()
+    first = np.argmax(lines, axis=1).tolist()
+    last = (lines.shape[1] - 1 - np.argmax(lines[:, ::-1], axis=1)).tolist()
+    j_max = int((cols if along_cols else rows)[-1])
     pieces = []
-    start = major.min()
-    while start <= major.max():
+    start = int((cols if along_cols else rows)[0])
+    while start <= j_max:
+        lo, hi = (first[start], last[start]) if present[start] else (kernel.size, -1)
         end = start
-        while end + 1 <= major.max():
-            sel = (major >= start) & (major <= end + 1)
-            if (end + 2 - start) * (minor[sel].max() - minor[sel].min() + 1) >= _DFT_AREA:
+        while end + 1 <= j_max:
+            nlo, nhi = (min(lo, first[end + 1]), max(hi, last[end + 1])) if present[end + 1] else (lo, hi)
+            if (end + 2 - start) * (nhi - nlo + 1) >= _DFT_AREA:
                 break
-            end += 1
-        sel = (major >= start) & (major <= end)
-        if sel.any():
-            lo, hi = minor[sel].min(), minor[sel].max()
+            lo, hi, end = nlo, nhi, end + 1
+        if lo <= hi:
             if along_cols:
-                pieces.append((int(lo), int(start), kernel[lo : hi + 1, start : end + 1]))
+                pieces.append((lo, start, kernel[lo : hi + 1, start : end + 1]))
             else:
-                pieces.append((int(start), int(lo), kernel[start : end + 1, lo : hi + 1]))
+                pieces.append((start, lo, kernel[start : end + 1, lo : hi + 1]))
         start = end + 1
     return pieces
+
+
+def _crop(kernel: np.ndarray, box: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """The kernel cropped to its non-zero taps (a line's bounding box, not the square) and the
+    margins (top, bottom, left, right) its taps reach beyond a pixel; ``box`` (r_lo, r_hi, c_lo,
+    c_hi), where the caller knows it (:func:`_line`), saves the search for the taps."""
+    if box is None:
+        rows, cols = np.nonzero(kernel)
+        box = (int(rows.min()), int(rows.max()), int(cols.min()), int(cols.max()))
+    r_lo, r_hi, c_lo, c_hi = box
+    R = kernel.shape[0] // 2
+    margins = (max(0, R - r_lo), max(0, r_hi - R), max(0, R - c_lo), max(0, c_hi - R))
+    return np.ascontiguousarray(kernel[r_lo : r_hi + 1, c_lo : c_hi + 1]), margins
+
+
+def _sum_pieces(padded: np.ndarray, crop: np.ndarray, shape: tuple[int, int, int], code16: np.ndarray | None = None) -> np.ndarray:
+    """Direct-tap convolution of a frame of ``shape`` from ``padded`` (the frame with the margins of
+    :func:`_crop` around it) with ``crop``, cut into :func:`_pieces` below the DFT size.
+
+    Each piece runs on the view of ``padded`` it reads (anchor (0, 0), so no border is ever
+    extrapolated) and the first piece's output is the accumulator: one ``filter2D`` per piece and
+    one add per piece after the first. Returns a float32 (H, W, 3) view into a scratch array; or,
+    with ``code16`` (uint16 (H, 3 W)), the last add writes the sum as 16-bit linear codes there
+    (scaled by :data:`LINEAR_LEVELS`, rounded and clipped in the same pass) and returns it."""
+    H, W, _ = shape
+    pieces = _pieces(crop)
+    acc = None
+    for i, (r0, c0, sub) in enumerate(pieces):
+        sh, sw = sub.shape
+        # tap (r0 + a, c0 + b) of the crop reads padded(p + (r0 + a, c0 + b)) for output pixel p
+        src = padded[r0 : r0 + H + sh - 1, c0 : c0 + W + sw - 1]
+        part = scratch("blur.acc" if i == 0 else "blur.part", src.shape, np.float32)
+        cv2.filter2D(src, -1, np.ascontiguousarray(sub), dst=part, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT)
+        if acc is None:
+            acc = part[:H, :W]
+        elif code16 is not None and i == len(pieces) - 1:
+            levels = float(LINEAR_LEVELS)
+            # (H, W, 3) views of wider rows merge to (H, 3 W) without a copy: one channel, so the scalars scale every value
+            cv2.addWeighted(acc.reshape(H, -1), levels, part[:H, :W].reshape(H, -1), levels, 0.0, dst=code16, dtype=cv2.CV_16U)
+            return code16
+        else:
+            cv2.add(acc, part[:H, :W], dst=acc)
+    assert acc is not None
+    return acc
 
 
 def directional_blur(linear: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     """Convolve a float32 (H, W, 3) frame with ``kernel`` (reflect-101 borders), as direct taps.
 
-    The kernel is cropped to its non-zero taps first (a line's bounding box, not the square), so most
-    kernels run as one ``cv2.filter2D`` call. Returns a float32 (H, W, 3) scratch array."""
-    rows, cols = np.nonzero(kernel)
-    r_lo, r_hi, c_lo, c_hi = rows.min(), rows.max(), cols.min(), cols.max()
-    R = kernel.shape[0] // 2
-    if (r_hi - r_lo + 1) * (c_hi - c_lo + 1) < _DFT_AREA:
-        crop = np.ascontiguousarray(kernel[r_lo : r_hi + 1, c_lo : c_hi + 1])
+    The kernel is cropped to its non-zero taps first, so most kernels run as one ``cv2.filter2D``
+    call; longer ones run piece by piece on the padded frame (:func:`_sum_pieces`). Returns a float32
+    (H, W, 3) scratch array (or a view into one)."""
+    crop, (top, bottom, left, right) = _crop(kernel)
+    if crop.size < _DFT_AREA:
         out = scratch("blur.acc", linear.shape, np.float32)
-        return cv2.filter2D(linear, -1, crop, dst=out, anchor=(int(R - c_lo), int(R - r_lo)), borderType=cv2.BORDER_REFLECT_101)
+        return cv2.filter2D(linear, -1, crop, dst=out, anchor=(left, top), borderType=cv2.BORDER_REFLECT_101)
     H, W, _ = linear.shape
-    padded = cv2.copyMakeBorder(linear, R, R, R, R, cv2.BORDER_REFLECT_101, dst=scratch("blur.pad", (H + 2 * R, W + 2 * R, 3), np.float32))
-    part = scratch("blur.part", padded.shape, np.float32)
-    acc = scratch("blur.acc", linear.shape, np.float32)
-    for i, (r0, c0, sub) in enumerate(_pieces(kernel)):
-        # anchor (0, 0): dst(p) = sum sub(i, j) * padded(p + (i, j)); kernel tap (r0 + i, c0 + j)
-        # reads image(p + (r0 + i - R, c0 + j - R)) = padded(p + (r0 + i, c0 + j))
-        cv2.filter2D(padded, -1, np.ascontiguousarray(sub), dst=part, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT)
-        view = part[r0 : r0 + H, c0 : c0 + W]
-        if i == 0:
-            np.copyto(acc, view)
-        else:
-            cv2.add(acc, view, dst=acc)
-    return acc
+    padded = cv2.copyMakeBorder(linear, top, bottom, left, right, cv2.BORDER_REFLECT_101,
+                                dst=scratch("blur.pad", (H + top + bottom, W + left + right, 3), np.float32))
+    return _sum_pieces(padded, crop, linear.shape)
+
+
+def _padded_linear(image: np.ndarray, margins: tuple[int, int, int, int]) -> np.ndarray:
+    """Linear light of a uint8 (H, W, 3) frame with reflect-101 ``margins`` (top, bottom, left,
+    right) around it, float32: padded while still 8-bit (a quarter of the bytes), then decoded,
+    since the decode commutes with the reflection. A scratch array."""
+    top, bottom, left, right = margins
+    H, W, _ = image.shape
+    shape = (H + top + bottom, W + left + right, 3)
+    padded8 = cv2.copyMakeBorder(image, top, bottom, left, right, cv2.BORDER_REFLECT_101, dst=scratch("blur.pad8", shape, np.uint8))
+    return cv2.LUT(padded8, decode_lut(), dst=scratch("blur.pad", shape, np.float32))
+
+
+def blur_srgb(image: np.ndarray, kernel: np.ndarray, box: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """:func:`directional_blur` of a uint8 sRGB (H, W, 3) frame's linear light, float32 (H, W, 3).
+
+    The same values as ``directional_blur(decode_srgb(image), kernel)``, the padding of long kernels
+    done on the 8-bit frame (:func:`_padded_linear`). ``box`` as for :func:`_crop`. Returns a
+    scratch array (or a view into one)."""
+    crop, margins = _crop(kernel, box)
+    if crop.size < _DFT_AREA:
+        out = scratch("blur.acc", image.shape, np.float32)
+        linear = decode_srgb(image, slot="blur.lin")
+        return cv2.filter2D(linear, -1, crop, dst=out, anchor=(margins[2], margins[0]), borderType=cv2.BORDER_REFLECT_101)
+    return _sum_pieces(_padded_linear(image, margins), crop, image.shape)
+
+
+def blur_encode(image: np.ndarray, kernel: np.ndarray, box: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """``encode_srgb(blur_srgb(image, kernel, box))``, uint8 (H, W, 3), a new array.
+
+    Where the kernel runs in pieces, the last sum is scaled to the 16-bit linear code in the same
+    pass (:func:`_sum_pieces`), one pass less; its float rounding differs from summing first and
+    scaling after, which moves about one 16-bit code in 10**4 by one (1.5e-5 in linear light)."""
+    crop, margins = _crop(kernel, box)
+    if crop.size < _DFT_AREA:
+        return encode_srgb(blur_srgb(image, kernel, box))
+    H, W, _ = image.shape
+    code = _sum_pieces(_padded_linear(image, margins), crop, image.shape, code16=scratch("blur.code16", (H, 3 * W), np.uint16))
+    return encode_code16_into(code, np.empty(image.shape, np.uint8).reshape(H, -1)).reshape(image.shape)
 
 
 def radial_blur(linear: np.ndarray, zoom: float, vp: tuple[float, float]) -> np.ndarray:
@@ -236,10 +324,10 @@ class MotionBlur(Mode):
         if s == 0.0:
             return image.copy(), mask
         L = s * max_length(W)
-        linear = directional_blur(decode_srgb(image, slot="blur.lin"), line_kernel(L, angle))
+        kernel, box = _line(L, angle)
         radial = float(params["radial"])
-        if radial > 0.0:
-            vp = (float(params["vp_x"]) * W, float(params["vp_y"]) * H)
-            r_max = max(math.hypot(x - vp[0], y - vp[1]) for x in (0, W) for y in (0, H))
-            linear = radial_blur(linear, radial * L / r_max, vp)
-        return encode_srgb(linear), mask
+        if radial == 0.0:
+            return blur_encode(image, kernel, box), mask
+        vp = (float(params["vp_x"]) * W, float(params["vp_y"]) * H)
+        r_max = max(math.hypot(x - vp[0], y - vp[1]) for x in (0, W) for y in (0, H))
+        return encode_srgb(radial_blur(blur_srgb(image, kernel, box), radial * L / r_max, vp)), mask

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import corruptkit as ck
-from corruptkit.camera._ops import decode_srgb
-from corruptkit.camera.motion_blur import directional_blur, line_kernel, max_length
+from corruptkit.camera._ops import decode_srgb, encode_srgb
+from corruptkit.camera.motion_blur import _DFT_AREA, _line, _pieces, blur_encode, blur_srgb, directional_blur, line_kernel, max_length
 
 from _frames import camera_frame
 
@@ -74,6 +74,30 @@ def test_kernel_pieces_match_a_plain_convolution(angle, length):
     assert k.sum() == pytest.approx(1.0, abs=1e-5) and k.min() >= 0
     ref = cv2.filter2D(x.astype(np.float64), -1, k.astype(np.float64), borderType=cv2.BORDER_REFLECT_101)
     assert np.abs(directional_blur(x, k) - ref).max() <= 1e-5
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.3, math.pi / 4, 1.2, 2.6])
+@pytest.mark.parametrize("length", [0.7, 6.5, 21.0, 40.0])
+def test_the_srgb_paths_match_decode_then_blur(angle, length):
+    # blur_srgb pads the 8-bit frame before decoding; blur_encode scales the last sum to 16-bit codes in one pass
+    x = camera_frame(4, 70, 150)
+    k, box = _line(length, angle)
+    rows, cols = np.nonzero(k)
+    assert box == (rows.min(), rows.max(), cols.min(), cols.max()) and np.array_equal(k, line_kernel(length, angle))
+    linear = blur_srgb(x, k, box).copy()  # a scratch array: blur_encode reuses it
+    assert np.array_equal(linear, directional_blur(decode_srgb(x), k))
+    diff = np.abs(blur_encode(x, k, box).astype(int) - encode_srgb(linear))
+    assert diff.max() <= 1 and diff.mean() < 1e-3
+
+
+@pytest.mark.parametrize("angle", [0.1, 0.5, math.pi / 4, 1.4])
+def test_pieces_are_below_the_dft_size_and_cover_every_tap_once(angle):
+    k = line_kernel(45.0, angle)
+    covered = np.zeros(k.shape)
+    for r0, c0, sub in _pieces(k):
+        assert sub.size < _DFT_AREA
+        covered[r0 : r0 + sub.shape[0], c0 : c0 + sub.shape[1]] += sub
+    assert np.array_equal(covered, k)
 
 
 def test_kernel_is_continuous_in_length_and_identity_at_zero():
