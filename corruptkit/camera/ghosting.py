@@ -14,8 +14,9 @@ reaches the sensor a second time, out of place. Two variants, recorded in ``para
   severity solver varies. The ghost light is
   added to the scene in linear light and tone-mapped with the soft shoulder of the flare mode.
   Drawn when the frame has highlights enough to reach the mode's K range (else the copies).
-- ``"copies"`` (the paper's reading): 2-3 copies of the frame shifted by d_i (sub-pixel,
-  ``cv2.warpAffine``) at opacity alpha_i, composited in linear light:
+- ``"copies"`` (the paper's reading): 2-3 sharp copies of the frame shifted by d_i (rounded to
+  whole pixels: views into one border-replicated padding of the frame) at opacity alpha_i,
+  composited in linear light (16-bit codes):
   ``out = (1 - sum alpha_i) I + sum alpha_i I(p - d_i)``; shifts and opacities grow together with s.
 
 Domain: linear light (inverse sRGB in, sRGB out). One unit of M is the whole of the pixel's signal
@@ -34,6 +35,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from typing import Any
 
 import cv2
@@ -41,7 +43,7 @@ import numpy as np
 
 from corruptkit._kernels import scratch
 from corruptkit.camera._blobs import _TINY, LUMA, Lattice, add_light, cell_mean, frame_memo, light_code, linear_luminance, scene_luminance, solve_lattice, upsample_code
-from corruptkit.camera._ops import decode_lut, encode_srgb_into
+from corruptkit.camera._ops import decode_lut, encode_code16_into
 from corruptkit.errors import SeverityError
 from corruptkit.params import Choice, Int, Num, Records, Seq
 from corruptkit.mode import Mode
@@ -111,20 +113,25 @@ def _apply_copies(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray
         betas.append(alpha / (1.0 - later) if later < 1.0 else 0.0)
         later += alpha
     betas.reverse()
-    # linear light as 16-bit codes (half the memory traffic of float32, 1.5e-5 steps)
-    linear = cv2.LUT(image, _decode16(), dst=scratch("ghost.lin16", image.shape, np.uint16))
-    moved = scratch("ghost.moved16", image.shape, np.uint16)
-    acc = scratch("ghost.acc", image.shape, np.float32)
-    for i, ((dx, dy, _), beta) in enumerate(zip(ghosts, betas)):
-        # dst(p) = I(p - d), interpolated in linear light; outside the frame the border is
-        # replicated (and marked invalid)
-        cv2.warpAffine(linear, np.array([[1, 0, dx], [0, 1, dy]], np.float32), (W, H), dst=moved, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        if i == 0:
-            cv2.addWeighted(linear, 1.0 - beta, moved, beta, 0.0, dst=acc, dtype=cv2.CV_32F)
-        else:
-            cv2.accumulateWeighted(moved, acc, beta)
-    acc *= np.float32(1.0 / 65535.0)
-    return encode_srgb_into(acc, np.empty(image.shape, np.uint8)), mask
+    # each copy shifted by whole pixels, dst(p) = I(p - d) with d rounded (a sharp copy: bilinear
+    # resampling would blur it by up to half a pixel, and its warp cost 3x the blend); outside the
+    # frame the border is replicated: the frame is padded once, every copy is a view into it
+    shifts = [(round(dx), round(dy)) for dx, dy, _ in ghosts]
+    left, right = max(0, *(sx for sx, _ in shifts)), max(0, *(-sx for sx, _ in shifts))
+    top, bottom = max(0, *(sy for _, sy in shifts)), max(0, *(-sy for _, sy in shifts))
+    left, right, top, bottom = min(left, W - 1), min(right, W - 1), min(top, H - 1), min(bottom, H - 1)
+    padded = cv2.copyMakeBorder(image, top, bottom, left, right, cv2.BORDER_REPLICATE, dst=scratch("ghost.pad", (H + top + bottom, W + left + right, 3), np.uint8))
+    # linear light as 16-bit codes (half the memory traffic of float32, 1.5e-5 steps); every blend
+    # is rounded back to the 16-bit code (an error of at most half a step each, 2.3e-6 of white at
+    # three copies), and the last one is the code the sRGB table encodes
+    linear = cv2.LUT(padded, _decode16(), dst=scratch("ghost.lin16", padded.shape, np.uint16))
+    clean = linear[top : top + H, left : left + W]
+    acc = scratch("ghost.acc16", image.shape, np.uint16)
+    for i, ((sx, sy), beta) in enumerate(zip(shifts, betas)):
+        # (a shift past the frame reads the replicated edge, as a clamped coordinate would)
+        y0, x0 = min(max(top - sy, 0), top + bottom), min(max(left - sx, 0), left + right)
+        cv2.addWeighted(clean if i == 0 else acc, 1.0 - beta, linear[y0 : y0 + H, x0 : x0 + W], beta, 0.0, dst=acc)
+    return encode_code16_into(acc, np.empty(image.shape, np.uint8)), mask
 
 
 @functools.cache
@@ -233,6 +240,24 @@ def ghost_light(source: np.ndarray, lattice: Lattice, surfaces: list[dict[str, A
     return total
 
 
+_LAST_LIGHT = threading.local()
+
+
+def surface_light(image: np.ndarray, lattice: Lattice, surfaces: list[dict[str, Any]]) -> np.ndarray:
+    """:func:`ghost_light` of the frame's highlights (read-only), remembered for the last (frame,
+    surfaces) on this thread: the sampler and the kernel of one corruption ask for the same."""
+    source = highlights(image, lattice)
+    key = tuple((f["magnification"], f["defocus"], f["blades"], f["rotation"], f["gain"], tuple(f["tint"])) for f in surfaces)
+    last = getattr(_LAST_LIGHT, "entry", None)
+    # (the entry holds the highlights array it was computed from, so an equal identity means the same frame)
+    if last is not None and last[0] is source and last[1] == key:
+        return last[2]
+    G = ghost_light(source, lattice, surfaces)
+    G.setflags(write=False)
+    _LAST_LIGHT.entry = (source, key, G)
+    return G
+
+
 def lens_strength(u: float) -> float:
     """The sources' radiance above white for strength u in [0, 1]."""
     return math.expm1(u * math.log1p(S_MAX))
@@ -272,7 +297,7 @@ def _apply_lens(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, 
     H, W, _ = image.shape
     u = unit_strength(params)
     lattice = Lattice.for_frame(H, W)
-    G = ghost_light(highlights(image, lattice), lattice, params["surfaces"])
+    G = surface_light(image, lattice, params["surfaces"])
     field = lens_field(G, scene_luminance(image, lattice.shape), u)
     mask = lattice.upsample(field)
     out = image.copy()
@@ -315,7 +340,7 @@ class Ghosting(Mode):
             # the lens variant only where its ceiling covers the mode's whole K range on this frame
             # (a property of the frame, not of the target: the same seed draws the same variant at every K)
             lattice = Lattice.for_frame(H, W)
-            G = ghost_light(highlights(image, lattice), lattice, surfaces)
+            G = surface_light(image, lattice, surfaces)
             scene = scene_luminance(image, lattice.shape)
             if lattice.K(lens_field(G, scene, 1.0)) >= max(spec.train_K[1], spec.eval_K) + 1.0:
                 u = solve_lattice(Ghosting, lattice, lambda v: lens_field(G, scene, v), rng=rng, K_target=K_target, scale_max=1.0, why="the frame's highlights at their brightest")
