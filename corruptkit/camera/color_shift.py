@@ -143,10 +143,12 @@ class ColorShift(Mode):
 
     @staticmethod
     def sample(image: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
-        # rng.random() is the double rng.uniform() draws (uniform(lo, hi) = lo + (hi - lo) * it)
-        warm = 1.0 if rng.random() < 0.5 else -1.0
-        mired, tint, contrast = rng.random(3).tolist()
-        log_gamma = [-GAMMA + 2.0 * GAMMA * v for v in rng.random(3).tolist()]
+        # rng.random() is the double rng.uniform() draws (uniform(lo, hi) = lo + (hi - lo) * it): the
+        # cast's sign, mired, tint, contrast and the three gammas as seven consecutive doubles in one call
+        u = rng.random(7).tolist()
+        warm = 1.0 if u[0] < 0.5 else -1.0
+        mired, tint, contrast = u[1:4]
+        log_gamma = [-GAMMA + 2.0 * GAMMA * v for v in u[4:7]]
         K = draw_target(ColorShift.spec.train_K, rng, K_target)
         return {
             "mired": warm * (MIRED[0] + mired * (MIRED[1] - MIRED[0])),

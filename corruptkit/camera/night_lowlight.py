@@ -152,12 +152,13 @@ class NightLowlight(Mode):
 
     @staticmethod
     def sample(image: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
-        # rng.random() is the double rng.uniform() draws; lo + (hi - lo) * it is rng.uniform(lo, hi)
-        u = rng.random(len(_NAMES)).tolist()
+        # rng.random() is the double rng.uniform() draws, lo + (hi - lo) * it is rng.uniform(lo, hi):
+        # the seven ranges, then log max_gain and log electrons, as nine consecutive doubles in one call
+        u = rng.random(len(_NAMES) + 2).tolist()
         params: dict[str, Any] = {n: lo + v * (hi - lo) for n, (lo, hi), v in zip(_NAMES, _RANGES, u)}
-        for name, (lo, hi) in (("max_gain", MAX_GAIN), ("electrons", ELECTRONS)):
+        for (name, (lo, hi)), v in zip((("max_gain", MAX_GAIN), ("electrons", ELECTRONS)), u[len(_NAMES):]):
             log_lo = math.log(lo)
-            params[name] = math.exp(log_lo + (math.log(hi) - log_lo) * rng.random())
+            params[name] = math.exp(log_lo + (math.log(hi) - log_lo) * v)
         params["read_offset"] = min(max(rng.normal(0.0, READ_SPREAD), -3 * READ_SPREAD), 3 * READ_SPREAD)
         params["noise_seed"] = new_noise_seed(rng)
         params["strength"] = draw_target(NightLowlight.spec.train_K, rng, K_target) / 100.0
