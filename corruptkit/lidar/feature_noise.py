@@ -243,7 +243,8 @@ def _bev_form(x: np.ndarray, s: float, noise_seed: int, returns_10m: float) -> n
     rel *= f
     shape = px.shape
     z_r, d_az, d_el = (v.reshape(shape) for v in _normals(px.size, noise_seed, (1.0, s * ANGLE, s * ANGLE)))
-    k = z_r * np.repeat(rel, N_SUB_MAX).reshape(shape)  # per-cell values repeated: see _bev_returns
+    # per-cell values repeated to the slots, then flat products: a broadcast over rows of 3 costs ~3x
+    k = z_r * np.repeat(rel, N_SUB_MAX).reshape(shape)
     k += np.float32(1.0)
     mx = px * k
     mx -= d_az * py
