@@ -36,7 +36,7 @@ import numpy as np
 
 from corruptkit._kernels import new_noise_seed, scratch
 from corruptkit.camera._blobs import _TINY, area_guess, blob_fields, blob_geometry, check_blobs, draw_blobs, frame_memo, solve_scale, value_noise
-from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, encode_code16_into, gray3, srgb_eotf
+from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, encode_code16_into, srgb_eotf
 from corruptkit.params import Int, Num, Records, Seq
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
@@ -126,38 +126,45 @@ SMALL_SIGMA = 1.2
 HALO = 3.0
 
 
-def _scatter_blur(image: np.ndarray, box: tuple[int, int, int, int], sigma: float) -> tuple[np.ndarray, np.ndarray]:
-    """float32 (r1 - r0, c1 - c0, 3) twice: the scene in linear light over ``box`` (r0, r1, c0, c1)
-    of the uint8 frame, and the same blurred by a Gaussian of ``sigma`` px (per-thread scratch
-    arrays, or views into them, valid until the next call).
+def _scatter_blur(image: np.ndarray, box: tuple[int, int, int, int], sigma: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The scene in linear light over ``box`` (r0, r1, c0, c1) of the uint8 frame, sharp and blurred
+    by a Gaussian of ``sigma`` px: two lists of three float32 (r1 - r0, c1 - c0) planes (R, G, B;
+    per-thread scratch arrays, valid until the next call).
 
     The frame around the box (HALO sigma, inside the frame) is decoded, averaged f x f
     (``cv2.INTER_AREA``, an exact integer reduction), blurred there and interpolated back
     bilinearly: the box average and the bilinear step add (f^2 / 12 + f^2 / 6) px^2 of variance,
-    which the reduced Gaussian leaves out, so the whole is a blur of variance sigma^2."""
+    which the reduced Gaussian leaves out, so the whole is a blur of variance sigma^2. Planes, not
+    interleaved pixels: the per-pixel weights of :func:`_render` then apply without a 3-channel copy."""
     H, W = image.shape[:2]
     r0, r1, c0, c1 = box
     h, w = r1 - r0, c1 - c0
+    lut = decode_lut()
+    # (every temporary in one per-thread scratch block: fresh arrays cost more in page faults
+    # than the arithmetic on them, cv2.split's included)
+    codes8 = cv2.split(image[r0:r1, c0:c1], list(scratch("occ.u8", (3, h, w), np.uint8)))
+    planes = scratch("occ.planes", (6, h, w), np.float32)
+    sharp = [cv2.LUT(code, lut, dst=planes[c]) for c, code in enumerate(codes8)]
     pad = int(math.ceil(HALO * sigma))
     R0, R1, C0, C1 = max(0, r0 - pad), min(H, r1 + pad), max(0, c0 - pad), min(W, c1 + pad)
     region = image[R0:R1, C0:C1]
-    linear = cv2.LUT(region, decode_lut(), dst=scratch("occ.halo", region.shape, np.float32))
+    linear = cv2.LUT(region, lut, dst=scratch("occ.halo", region.shape, np.float32))
     hh, ww = linear.shape[:2]
     f = max(1, min(int(sigma / SMALL_SIGMA), hh, ww))
-    inner = linear[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]
     if f == 1:
         blurred = cv2.GaussianBlur(linear, (0, 0), max(sigma, 1e-3), borderType=cv2.BORDER_REFLECT)
-        return inner, np.ascontiguousarray(blurred[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0])
+        return sharp, list(cv2.split(blurred[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0], list(planes[3:])))
     # (the last hh mod f rows and ww mod f columns are left out of the reduction and read from
     # their neighbours on the way back up)
     small = cv2.resize(linear[: hh // f * f, : ww // f * f], (ww // f, hh // f), interpolation=cv2.INTER_AREA)
     small = cv2.GaussianBlur(small, (0, 0), math.sqrt(max(sigma * sigma - f * f / 4.0, 0.0)) / f, borderType=cv2.BORDER_REFLECT)
     # box pixel (x, y) is region pixel (x + c0 - C0, y + r0 - R0), at reduced coordinate (u + 0.5) / f - 0.5
-    ox, oy = (c0 - C0 + 0.5) / f - 0.5, (r0 - R0 + 0.5) / f - 0.5
-    return inner, cv2.warpAffine(
-        small, np.array([[1.0 / f, 0, ox], [0, 1.0 / f, oy]], np.float32), (w, h), dst=scratch("occ.blur", (h, w, 3), np.float32),
-        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE,
-    )
+    back = np.array([[1.0 / f, 0, (c0 - C0 + 0.5) / f - 0.5], [0, 1.0 / f, (r0 - R0 + 0.5) / f - 0.5]], np.float32)
+    blurred = [
+        cv2.warpAffine(plane, back, (w, h), dst=planes[3 + c], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+        for c, plane in enumerate(cv2.split(small, list(scratch("occ.small", (3, *small.shape[:2]), np.float32))))
+    ]
+    return sharp, blurred
 
 
 @register_mode("camera/local_occlusion")
@@ -225,24 +232,24 @@ class LocalOcclusion(Mode):
         sigma = float(params["scatter_sigma"]) * math.hypot(H, W)
         # each group of splashes in its own box (the pixels between groups have M == 0)
         for r0, r1, c0, c1 in boxes:
-            linear, blurred = _scatter_blur(image, (r0, r1, c0, c1), sigma)
-            _render(linear, blurred, Tfull[r0:r1, c0:c1], mask[r0:r1, c0:c1], out[r0:r1, c0:c1], g, float(params["darkening"]), color, opaque)
+            sharp, blurred = _scatter_blur(image, (r0, r1, c0, c1), sigma)
+            _render(sharp, blurred, Tfull[r0:r1, c0:c1], mask[r0:r1, c0:c1], out[r0:r1, c0:c1], g, float(params["darkening"]), color, opaque)
         return out, mask
 
 
 def _render(
-    scene: np.ndarray, blurred: np.ndarray, T: np.ndarray, m: np.ndarray, dst: np.ndarray, g: float, darkening: float, color: list[float], opaque: bool
+    sharp: list[np.ndarray], blurred: list[np.ndarray], T: np.ndarray, m: np.ndarray, dst: np.ndarray, g: float, darkening: float, color: list[float], opaque: bool
 ) -> None:
-    """Composite the debris over one box: ``scene`` and ``blurred`` (h, w, 3) float32 the box in
-    linear light, sharp and scatter-blurred (``blurred`` is overwritten), ``T`` (h, w) its
-    transmittance and ``m`` its mask, ``dst`` the uint8 output box (written); ``opaque``: some M
-    may reach 1 - OPAQUE - RAMP (then the ramp and margin apply)."""
-    Tpx = scratch("occ.T", T.shape, np.float32)
+    """Composite the debris over one box: ``sharp`` and ``blurred`` the box in linear light (three
+    float32 (h, w) planes each, from :func:`_scatter_blur`; ``sharp`` is overwritten), ``T`` (h, w)
+    its transmittance and ``m`` its mask, ``dst`` the uint8 (h, w, 3) output box (written);
+    ``opaque``: some M may reach 1 - OPAQUE - RAMP (then the ramp and margin apply)."""
+    Tpx, near, alpha, film, w_blur = scratch("occ.weights", (5, *T.shape), np.float32)
     np.copyto(Tpx, T)
     if opaque:
         # the largest M within MARGIN px: every pixel near one the mask calls lost is opaque
         # too, so no neighbourhood of a lost pixel holds scene light
-        near = cv2.dilate(m, np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8), dst=scratch("occ.near", m.shape, np.float32), borderType=cv2.BORDER_REPLICATE)
+        cv2.dilate(m, np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8), dst=near, borderType=cv2.BORDER_REPLICATE)
         ramp = np.subtract(np.float32(1.0 - OPAQUE), near, out=near)
         ramp *= np.float32(1.0 / RAMP)
         np.maximum(ramp, 0.0, out=ramp)  # (the clip as two ufuncs: np.clip's Python wrapper costs more than the work)
@@ -252,23 +259,19 @@ def _render(
     # per pixel: the sharp and the scattered scene weigh T (1 - beta) and T beta, beta = g (1 - T);
     # the debris a (1 - 4 d a T), a = 1 - T: one mud colour, darker at the rim where the film
     # is half opaque
-    alpha = np.subtract(np.float32(1.0), Tpx, out=scratch("occ.alpha", Tpx.shape, np.float32))
-    film = np.multiply(alpha, Tpx, out=scratch("occ.film", Tpx.shape, np.float32))  # a T
-    w_blur = np.multiply(film, np.float32(g), out=scratch("occ.wblur", Tpx.shape, np.float32))
+    np.subtract(np.float32(1.0), Tpx, out=alpha)
+    np.multiply(alpha, Tpx, out=film)  # a T
+    np.multiply(film, np.float32(g), out=w_blur)
     w_sharp = np.subtract(Tpx, w_blur, out=Tpx)
     film *= alpha
     film *= np.float32(-4.0 * darkening)
     shade = np.add(alpha, film, out=alpha)  # a - 4 d a^2 T
-    linear = cv2.multiply(scene, gray3(w_sharp, slot="occ.ws"), dst=scratch("occ.lin", scene.shape, np.float32))
-    cv2.accumulateProduct(blurred, gray3(w_blur, slot="occ.wb"), linear)
-    # shade x colour per channel (cv2.transform with a 3 x 1 matrix takes 3x as long)
-    debris = cv2.multiply(gray3(shade, slot="occ.shade"), (*color, 0.0), dst=blurred)
-    # the sum on the 16-bit linear code of corruptkit.camera._ops.encode_srgb, in one pass
-    # (cv2.addWeighted's float32 rounding is cv2.multiply's, at a fifth of its cost), then the
-    # table; no debris: the weights are exactly (1, 0) and the shade 0, so encode(decode(I)) == I
-    h, w = T.shape
-    code = cv2.addWeighted(
-        linear.reshape(h, 3 * w), float(LINEAR_LEVELS), debris.reshape(h, 3 * w), float(LINEAR_LEVELS), 0.0,
-        dst=scratch("occ.code", (h, 3 * w), np.uint16), dtype=cv2.CV_16U,
-    )
-    encode_code16_into(code.reshape(h, w, 3), dst)
+    # per channel, on the 16-bit linear code of corruptkit.camera._ops.encode_srgb: sharp and
+    # scattered scene, then the debris added and the code rounded in one cv2.addWeighted; no
+    # debris: the weights are exactly (1, 0) and the shade 0, so encode(decode(I)) == I
+    codes = scratch("occ.codes", (3, *T.shape), np.uint16)
+    for c in range(3):
+        lin = cv2.multiply(sharp[c], w_sharp, dst=sharp[c])
+        cv2.accumulateProduct(blurred[c], w_blur, lin)
+        cv2.addWeighted(lin, float(LINEAR_LEVELS), shade, float(LINEAR_LEVELS) * color[c], 0.0, dst=codes[c], dtype=cv2.CV_16U)
+    encode_code16_into(cv2.merge(list(codes), dst=scratch("occ.code", (*T.shape, 3), np.uint16)), dst)
