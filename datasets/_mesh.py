@@ -80,6 +80,30 @@ def _unit_sphere() -> tuple[np.ndarray, np.ndarray]:
     return np.array(verts), np.array(faces, np.int64)
 
 
+@functools.cache
+def _prism_ring(sides: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """cos and sin of the ``sides`` ring angles, and the triangles (side quads, then the top cap) of a
+    prism whose vertices are the bottom ring then the top ring. Cached: read-only."""
+    a = np.arange(sides) * (2 * np.pi / sides)
+    i = np.arange(sides)
+    j = (i + 1) % sides
+    side = np.vstack([np.column_stack([i, j, i + sides]), np.column_stack([j, j + sides, i + sides])])
+    cap = np.column_stack([np.full(sides - 2, sides), sides + np.arange(1, sides - 1), sides + np.arange(2, sides)])
+    out = np.cos(a), np.sin(a), np.vstack([side, cap])
+    for arr in out:
+        arr.flags.writeable = False
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def _strip_triangles(k: int) -> np.ndarray:
+    """The triangles of a ribbon between two polylines of ``k`` stations each (left, then right). Cached: read-only."""
+    i = np.arange(k - 1)
+    tris = np.vstack([np.column_stack([i, i + k, i + 1]), np.column_stack([i + 1, i + k, i + k + 1])])
+    tris.flags.writeable = False
+    return tris
+
+
 class MeshBuilder:
     """Accumulates primitives (world coordinates, z up) and their materials."""
 
@@ -122,14 +146,14 @@ class MeshBuilder:
 
     def prism(self, centre_xy: tuple[float, float], z0: float, radius: float, height: float, mat: Material, sides: int = 8) -> None:
         """A vertical n-sided prism (poles, trunks)."""
-        a = np.arange(sides) * (2 * np.pi / sides)
-        ring = np.column_stack([centre_xy[0] + radius * np.cos(a), centre_xy[1] + radius * np.sin(a)])
-        verts = np.vstack([np.column_stack([ring, np.full(sides, z0)]), np.column_stack([ring, np.full(sides, z0 + height)])])
-        i = np.arange(sides)
-        j = (i + 1) % sides
-        side = np.vstack([np.column_stack([i, j, i + sides]), np.column_stack([j, j + sides, i + sides])])
-        cap = np.column_stack([np.full(sides - 2, sides), sides + np.arange(1, sides - 1), sides + np.arange(2, sides)])
-        self._add(verts, np.vstack([side, cap]), mat)
+        cos_a, sin_a, tris = _prism_ring(sides)
+        verts = np.empty((2 * sides, 3))
+        verts[:sides, 0] = centre_xy[0] + radius * cos_a
+        verts[:sides, 1] = centre_xy[1] + radius * sin_a
+        verts[sides:, :2] = verts[:sides, :2]
+        verts[:sides, 2] = z0
+        verts[sides:, 2] = z0 + height
+        self._add(verts, tris, mat)
 
     def sphere(self, centre: tuple[float, float, float], radii: tuple[float, float, float], mat: Material) -> None:
         """An ellipsoid (tree canopies, heads)."""
@@ -138,11 +162,7 @@ class MeshBuilder:
 
     def strip(self, left: np.ndarray, right: np.ndarray, mat: Material) -> None:
         """A ribbon of quads between two polylines (K, 3) sampled at the same stations (road, lanes)."""
-        k = left.shape[0]
-        verts = np.vstack([left, right])
-        i = np.arange(k - 1)
-        tris = np.vstack([np.column_stack([i, i + k, i + 1]), np.column_stack([i + 1, i + k, i + k + 1])])
-        self._add(verts, tris, mat)
+        self._add(np.vstack([left, right]), _strip_triangles(left.shape[0]), mat)
 
     def build(self) -> Mesh:
         self._box_corners()

@@ -129,6 +129,14 @@ def _hash(x: np.ndarray, y: np.ndarray, z: np.ndarray, scale: float) -> np.ndarr
     return h
 
 
+def _frac(v: np.ndarray) -> np.ndarray:
+    """``v % 1.0`` as ``v - floor(v)``: the same values (both the exact fraction, or for -1 < v < 0 the
+    same rounding of v + 1) at SIMD speed (numpy's float remainder goes element by element)."""
+    f = np.floor(v)
+    np.subtract(v, f, out=f)
+    return f
+
+
 def _shade(mesh: Mesh, prim: np.ndarray, p: np.ndarray, n: np.ndarray, cos_sun: np.ndarray) -> np.ndarray:
     """Linear RGB radiance (3, N) float32 of the hit points ``p`` (3, N) with normals ``n`` (3, N) facing
     the camera, on triangles ``prim`` (N,): albedo x (sky + sun) x texture + emission.
@@ -148,8 +156,8 @@ def _shade(mesh: Mesh, prim: np.ndarray, p: np.ndarray, n: np.ndarray, cos_sun: 
     if facade.size:
         zf = z[facade]
         u = x[facade] * n[1, facade] - y[facade] * n[0, facade]  # along the facade
-        fu = (u / 2.8) % 1.0
-        win = (fu > 0.25) & (fu < 0.75) & ((zf / 3.1) % 1.0 > 0.35) & (zf > 1.5)
+        fu, fz = _frac(u / 2.8), _frac(zf / 3.1)
+        win = (fu > 0.25) & (fu < 0.75) & (fz > 0.35) & (zf > 1.5)
         tex[facade[win]] = np.float32(0.3)
     light = 0.35 + 0.25 * np.clip(n[2], 0, 1) + 0.9 * cos_sun
     light *= tex
@@ -373,7 +381,12 @@ def render(seed: int, *, frame: int = 0, step_m: float = 2.0, camera_size: tuple
     lit = np.ones(nc, np.float32)
     if shadows:  # only surfaces facing the sun can be shadowed
         front = np.flatnonzero(cos_sun > 0)
-        lit[front[_occluded(scene, pts[:, front] + n[:, front] * np.float32(0.02), sun, threads)]] = 0.0
+        start = np.empty((3, front.shape[0]), np.float32)  # 2 cm off the surface, along its normal
+        for j in range(3):
+            start[j] = np.take(n[j], front)
+            start[j] *= np.float32(0.02)
+            start[j] += np.take(pts[j], front)
+        lit[front[_occluded(scene, start, sun, threads)]] = 0.0
     cos_sun = np.clip(cos_sun, 0.0, None) * lit
     rgb = _shade(mesh, prim, pts, n, cos_sun)
     horizon = lay.sky_horizon.astype(np.float32)
