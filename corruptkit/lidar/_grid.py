@@ -14,7 +14,7 @@ import numpy as np
 
 from corruptkit.datasets.bev import GRID_SIZE, PX_PER_M, cell_centres, normalised_range
 
-__all__ = ["Grid", "grid", "near_cells", "N_CELLS", "GRID_SIZE", "PX_PER_M"]
+__all__ = ["Grid", "grid", "near_cells", "radial_values", "N_CELLS", "GRID_SIZE", "PX_PER_M"]
 
 N_CELLS = GRID_SIZE * GRID_SIZE
 _RADIAL_BINS = 1024
@@ -83,3 +83,16 @@ def near_cells(radius_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     for a in (idx, r, dist):
         a.setflags(write=False)
     return idx, r, dist
+
+
+@functools.cache
+def radial_values() -> tuple[np.ndarray, np.ndarray]:
+    """The distinct normalised ranges of the cell centres (float32, ascending: 15,393 of 65,536, the
+    grid is symmetric about its centre line and many cells share a distance) and the index of each
+    cell's among them, intp (65536,), read-only: ``f(values)[index]`` is ``f(grid().r_flat)`` for
+    any elementwise ``f`` at a quarter of the cost."""
+    values, index = np.unique(grid().r_flat, return_inverse=True)
+    index = index.ravel().astype(np.intp)
+    for a in (values, index):
+        a.setflags(write=False)
+    return values, index

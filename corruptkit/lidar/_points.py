@@ -23,6 +23,7 @@ per-cell uniform (``u_c < P_c``), so on the same params they lose nearly the sam
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -182,15 +183,16 @@ def _encode(
     if counts is None:
         counts = np.bincount(flat, minlength=_N_CELLS)
     sums = np.bincount(flat, weights=w, minlength=_N_CELLS)
+    total = counts.copy()  # the divisor, made >= 1 below; ``counts`` may be the caller's
     if extra is not None and extra[0].size:
         sums = sums.astype(np.float64, copy=False)  # bincount of no points is int64 whatever the weights
         e_flat, e_h, e_i = extra
         np.maximum.at(bev[0], e_flat, np.maximum(e_h, np.float32(0.0)))
-        counts = counts.copy()
-        np.add.at(counts, e_flat, 1)
+        np.add.at(total, e_flat, 1)
         np.add.at(sums, e_flat, e_i.astype(np.float64))  # sequential float64 adds, as bincount's
-    np.divide(sums, np.maximum(counts, 1), out=bev[1], casting="unsafe")
-    return bev.reshape(2, GRID_SIZE, GRID_SIZE), (counts > 0).reshape(GRID_SIZE, GRID_SIZE)
+    occupied = total > 0
+    np.divide(sums, np.maximum(total, 1, out=total), out=bev[1], casting="unsafe")
+    return bev.reshape(2, GRID_SIZE, GRID_SIZE), occupied.reshape(GRID_SIZE, GRID_SIZE)
 
 
 def encode_cells(points: np.ndarray, cells: Cells, ground_z: float) -> tuple[np.ndarray, np.ndarray]:
@@ -314,7 +316,8 @@ def survivors(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed: A
     # rescue: a surviving cell whose returns all fell by chance keeps its strongest one
     rescue = counts == 0
     rescue &= ~cell_lost
-    cand = np.flatnonzero(np.take(rescue, f, mode="clip"))
+    rescue &= prod < np.float32(1.0)  # cells without returns have P = 1 (and those whose returns all have p = 0 lose none)
+    cand = np.flatnonzero(np.take(rescue, f, mode="clip")) if rescue.any() else np.zeros(0, np.intp)
     if cand.size:
         key = np.zeros(cand.size, np.float32) if pin is None else pin[cand]
         order = np.lexsort((cand, key, f[cand]))
@@ -356,13 +359,26 @@ def lose_cells(bev: np.ndarray, occ: np.ndarray, p: float | np.ndarray, returns_
     """
     out = bev.copy()
     p_occ = np.full(occ.size, p, np.float32) if np.ndim(p) == 0 else np.asarray(p, np.float32)
-    n = expected_returns(grid().r_flat[occ], returns_10m)
+    n = np.divide(np.float32(10.0 * returns_10m), np.take(_cell_distance(), occ))  # expected_returns
+    np.maximum(n, np.float32(1.0), out=n)
     n *= np.float32(1.0) - p_occ
-    n += p_occ
-    P = np.divide(p_occ, n, out=np.zeros_like(p_occ), where=n > 0)
-    u = uniform16(_N_CELLS, seed)[occ]
-    out.reshape(2, -1)[:, occ[u < P * np.float32(65536.0)]] = 0.0
+    n += p_occ  # >= 1: n(r) >= 1
+    P = np.divide(p_occ, n, out=n)
+    P *= np.float32(65536.0)
+    lost = occ[np.take(uniform16(_N_CELLS, seed), occ) < P]
+    flat = out.reshape(2, -1)
+    flat[0, lost] = 0.0
+    flat[1, lost] = 0.0
     return out
+
+
+@functools.cache
+def _cell_distance() -> np.ndarray:
+    """float32 (65536,): the planar distance of each cell centre, metres, as :func:`expected_returns`
+    computes it (read-only)."""
+    dist = np.maximum(grid().r_flat * np.float32(MAX_RANGE_M), np.float32(1e-3))
+    dist.setflags(write=False)
+    return dist
 
 
 def beam_heights(fake: np.ndarray, points: np.ndarray, lost: np.ndarray, bins: int = 1024) -> np.ndarray:
@@ -380,7 +396,7 @@ def beam_heights(fake: np.ndarray, points: np.ndarray, lost: np.ndarray, bins: i
     idx = np.flatnonzero(lost[::step]) * step
     if idx.size == 0:
         return fake
-    src = points[idx, :3]
+    src = np.take(points, idx, axis=0, mode="clip")[:, :3]  # a row gather: ~5x faster than points[idx, :3]
     two_pi = np.float32(2.0 * np.pi)
     b_src = ((np.arctan2(src[:, 1], src[:, 0]) + np.float32(np.pi)) / two_pi * bins).astype(np.intp) % bins
     pick = np.full(bins, -1, np.intp)
@@ -410,6 +426,7 @@ def finish(
     scale: tuple[np.ndarray, np.ndarray] | None = None,
     kept: Survivors | None = None,
     cols: np.ndarray | None = None,
+    fake_in_cells: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """Assemble a point-level result.
 
@@ -433,6 +450,9 @@ def finish(
         kept: the :class:`Survivors` of ``keep`` where the mode has them (:func:`survivors`,
             :func:`survivors_of`); the encoding then reuses their cells and counts.
         cols: the cloud's :func:`columns` where the mode has them (read instead of strided columns).
+        fake_in_cells: ``fake`` holds one return in each of ``false_cells``, in that order (as
+            :func:`corruptkit.lidar._returns.false_points` builds them, whatever their z): their
+            cells are then known without binning them (always so when ``fake`` is None).
 
     The BEV is encoded from the kept in-grid returns' known cells (``kept``) and the false returns
     after them, in the order :func:`corruptkit.datasets.bev.encode_bev` would read the output
@@ -451,6 +471,7 @@ def finish(
     k = kept_idx.size
     if fake is None:
         fake = false_points(false_cells, look_seed, look, ground_z, points.shape[1])
+        fake_in_cells = True
     data = np.empty((k + fake.shape[0], points.shape[1]), np.float32)
     # np.take with out= is buffered (slow) in its default mode="raise"; the indices are in range
     np.take(points, kept_idx, axis=0, out=data[:k], mode="clip")
@@ -475,7 +496,11 @@ def finish(
     h = np.take(points[:, 2] if cols is None else cols[2], ins_k, out=scratch("points.h", (ins_k.size,), np.float32), mode="clip")
     h -= np.float32(ground_z)
     i = np.take(intensity, ins_k, out=scratch("points.i", (ins_k.size,), np.float32), mode="clip")
-    fc = cells_of(fake)
-    h_fake = fake[fc.ins, 2] - np.float32(ground_z)
-    bev, occupancy = _encode(kept.flat, h, i, kept.counts, (fc.flat, h_fake, fake[fc.ins, 3]))
+    if fake_in_cells:  # false_points puts each inside its cell, 0.05 cell or more from its edges
+        fake_flat, fake_rows = np.asarray(false_cells, np.intp), fake
+    else:
+        fc = cells_of(fake)
+        fake_flat, fake_rows = fc.flat, np.take(fake, fc.ins, axis=0, mode="clip")
+    h_fake = fake_rows[:, 2] - np.float32(ground_z)
+    bev, occupancy = _encode(kept.flat, h, i, kept.counts, (fake_flat, h_fake, fake_rows[:, 3]))
     return data, mask, {"bev": bev, "occupancy": occupancy, "point_damage": dmg, "kept": keep}

@@ -185,7 +185,7 @@ class FrustumOcclusion(Mode):
             fake = _returns.false_points(cells, look_seed, _returns.MUD, ground_z, pts.shape[1])
             _points.beam_heights(fake, pts, ~keep)
             damage = functools.partial(_ramp_damage, mask, ~blocked.ravel(), cells_pts)
-            return _points.finish(pts, keep, damage, cells, look_seed, _returns.MUD, ground_z, mask, cells=cells_pts, fake=fake, kept=kept, cols=cols)
+            return _points.finish(pts, keep, damage, cells, look_seed, _returns.MUD, ground_z, mask, cells=cells_pts, fake=fake, fake_in_cells=True, kept=kept, cols=cols)
         out_bev = x * ~blocked  # exact copy outside the wedge (x * 1), zeros inside
         _returns.write_cells(out_bev, cells, look_seed, _returns.MUD)
         return out_bev, mask

@@ -54,7 +54,7 @@ from corruptkit._kernels import new_noise_seed, scratch
 from corruptkit.datasets.bev import MAX_RANGE_M, occupancy_of
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
-from corruptkit.lidar._grid import grid, near_cells
+from corruptkit.lidar._grid import GRID_SIZE, grid, near_cells, radial_values
 from corruptkit.mode import ApplyResult, Mode
 from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
@@ -185,6 +185,13 @@ def _cell_table_size() -> int:
     return int(_cell_index().max()) + 1
 
 
+def _drop_mask(beta: float, gamma: float) -> np.ndarray:
+    """``drop_probability`` of every cell centre, float32 (256, 256), computed once per distinct
+    range (:func:`corruptkit.lidar._grid.radial_values`)."""
+    values, index = radial_values()
+    return np.take(drop_probability(values, beta, gamma), index).reshape(GRID_SIZE, GRID_SIZE)
+
+
 def _K_of(beta: float, gamma: float) -> float:
     # mean of p(r) over the grid from a fine radial histogram (~10 us; error << 0.01 pp)
     g = grid()
@@ -254,8 +261,7 @@ class RangeDropout(Mode):
     def apply(x: np.ndarray, params: dict[str, Any]) -> ApplyResult:
         beta, gamma = float(params["beta"]), float(params["gamma"])
         seed = int(params["noise_seed"])
-        g = grid()
-        mask = drop_probability(g.r, beta, gamma)
+        mask = _drop_mask(beta, gamma)
         cells = _backscatter_cells(params, beta, gamma, mask)
         look_seed = [seed, _LOOK]
         if is_points(x):
@@ -281,7 +287,7 @@ class RangeDropout(Mode):
             _points.beam_heights(fake, pts, ~kept.keep)
             return _points.finish(
                 pts, kept.keep, p, cells, look_seed, _returns.BACKSCATTER, ground_z, mask,
-                cells=cells_pts, fake=fake, scale=(fade_table, index), kept=kept, cols=cols,
+                cells=cells_pts, fake=fake, fake_in_cells=True, scale=(fade_table, index), kept=kept, cols=cols,
             )
         if beta == 0.0:
             return x.copy(), mask
@@ -291,10 +297,13 @@ class RangeDropout(Mode):
         at = _cell_index()[occ]
         p_occ = a_table[at] - rank[b]
         np.clip(p_occ, 0.0, 1.0, out=p_occ)
-        p_occ[mask.ravel()[occ] == 0] = 0.0  # where M underflowed to 0 nothing is lost
-        out = _points.lose_cells(x, occ, p_occ, float(params["returns_10m"]), [seed, _DROP])
         fade = fade_table[at]
-        fade[mask.ravel()[occ] == 0] = 1.0
-        out[1].ravel()[occ] *= fade
+        zero = np.take(mask.ravel(), occ) == 0
+        if zero.any():  # where M underflowed to 0 nothing is lost or dimmed
+            p_occ[zero] = 0.0
+            fade[zero] = 1.0
+        out = _points.lose_cells(x, occ, p_occ, float(params["returns_10m"]), [seed, _DROP])
+        intensity = out[1].ravel()
+        intensity[occ] *= fade
         _returns.write_cells(out, cells, look_seed, _returns.BACKSCATTER)
         return out, mask
