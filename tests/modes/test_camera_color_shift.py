@@ -71,3 +71,22 @@ def test_the_fault_is_a_per_channel_gain_in_linear_light_without_cross_talk():
 def test_uniform_mask():
     r = ck.corrupt(camera_frame(1), MODE, K=5.0, seed=3)
     assert np.all(r.mask == np.float32(0.05))
+
+
+def test_shift_lut_is_the_textbook_pipeline_bit_for_bit():
+    # the in-place table (oetf written out, cv2's saturating round) against the formula on whole arrays
+    import math
+
+    from corruptkit.camera._ops import srgb_oetf
+
+    rng = np.random.default_rng(3)
+    lin = srgb_eotf(np.arange(256) / 255.0)[:, None]
+    for _ in range(200):
+        s = float(rng.choice([rng.uniform(0, 0.12), rng.uniform(0, 1)]))
+        p = {"mired": float(rng.uniform(-5000, 5000)), "tint": float(rng.uniform(-1, 1)),
+             "log_gamma": rng.uniform(-10, 10, 3).tolist(), "log_contrast": float(rng.uniform(0, 20))}
+        e = srgb_oetf(lin * wb_gains(s, p["mired"], p["tint"])[None, :])
+        e = e ** np.exp(s * np.asarray(p["log_gamma"]))[None, :]
+        e = 0.5 + (e - 0.5) * math.exp(-s * p["log_contrast"])
+        ref = np.clip(np.rint(255.0 * e), 0, 255).astype(np.uint8).reshape(1, 256, 3)
+        assert np.array_equal(shift_lut(s, p), ref)
