@@ -36,6 +36,7 @@ from __future__ import annotations
 import functools
 import math
 import threading
+from collections.abc import Callable
 from typing import Any
 
 import cv2
@@ -223,7 +224,7 @@ def ghost_light(source: np.ndarray, lattice: Lattice, surfaces: list[dict[str, A
     stride = math.sqrt((lattice.H / gh) * (lattice.W / gw))
     diag = math.hypot(lattice.H, lattice.W)
     ci, cj = (gw - 1) / 2.0, (gh - 1) / 2.0  # the optical centre in lattice indices
-    total = np.zeros((gh, gw, 3), np.float32)
+    planes = np.zeros((3, gh, gw), np.float32)  # (the channels apart: numpy's broadcast over a trailing 3 is slow)
     for f in surfaces:
         m = float(f["magnification"])
         # dst(p) = src(c + (p - c) / m): the sources imaged again through the centre, scaled by m;
@@ -235,7 +236,9 @@ def ghost_light(source: np.ndarray, lattice: Lattice, surfaces: list[dict[str, A
         if k.size > 1:
             ghost = cv2.filter2D(ghost, -1, k, borderType=cv2.BORDER_CONSTANT)
         gain = np.asarray(f["tint"], np.float32) * np.float32(float(f["gain"]) / (m * m))
-        total += ghost[..., None] * gain
+        for c in range(3):
+            planes[c] += ghost * gain[c]
+    total = cv2.merge(list(planes))
     np.maximum(total, 0.0, out=total)
     return total
 
@@ -243,19 +246,21 @@ def ghost_light(source: np.ndarray, lattice: Lattice, surfaces: list[dict[str, A
 _LAST_LIGHT = threading.local()
 
 
-def surface_light(image: np.ndarray, lattice: Lattice, surfaces: list[dict[str, Any]]) -> np.ndarray:
-    """:func:`ghost_light` of the frame's highlights (read-only), remembered for the last (frame,
-    surfaces) on this thread: the sampler and the kernel of one corruption ask for the same."""
-    source = highlights(image, lattice)
+def lens_inputs(image: np.ndarray, lattice: Lattice, surfaces: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
+    """(G, scene), read-only: :func:`ghost_light` of the frame's highlights and the frame's
+    :func:`scene_luminance` on the lattice. Both frame fields come from one :func:`frame_memo`
+    entry (one check of the frame's content), and G is remembered for the last (frame, surfaces)
+    on this thread: the sampler and the kernel of one corruption ask for the same."""
+    source, scene = frame_memo(image, ("ghost.sources", lattice.shape), lambda: (highlights(image, lattice), scene_luminance(image, lattice.shape)))
     key = tuple((f["magnification"], f["defocus"], f["blades"], f["rotation"], f["gain"], tuple(f["tint"])) for f in surfaces)
     last = getattr(_LAST_LIGHT, "entry", None)
     # (the entry holds the highlights array it was computed from, so an equal identity means the same frame)
     if last is not None and last[0] is source and last[1] == key:
-        return last[2]
+        return last[2], scene
     G = ghost_light(source, lattice, surfaces)
     G.setflags(write=False)
     _LAST_LIGHT.entry = (source, key, G)
-    return G
+    return G, scene
 
 
 def lens_strength(u: float) -> float:
@@ -265,10 +270,21 @@ def lens_strength(u: float) -> float:
 
 def lens_field(G: np.ndarray, scene: np.ndarray, u: float) -> np.ndarray:
     """(gh, gw) M = s G_Y / (s G_Y + S + FLOOR) at strength u."""
-    A = (G @ LUMA) * np.float32(lens_strength(u))
-    m = np.zeros_like(A)
-    np.divide(A, A + scene + np.float32(FLOOR), out=m, where=A > 0)
-    return m
+    return lens_fields(G, scene)(u)
+
+
+def lens_fields(G: np.ndarray, scene: np.ndarray) -> Callable[[float], np.ndarray]:
+    """:func:`lens_field` as a function of u (for the severity solver): G_Y computed once."""
+    GY = G @ LUMA
+
+    def at(u: float) -> np.ndarray:
+        A = GY * np.float32(lens_strength(u))
+        m = A + scene
+        m += np.float32(FLOOR)
+        # (G_Y >= 0 and the denominator >= FLOOR: 0 wherever no ghost light lands)
+        return np.divide(A, m, out=m)
+
+    return at
 
 
 def _draw_surfaces(rng: np.random.Generator) -> list[dict[str, Any]]:
@@ -297,8 +313,8 @@ def _apply_lens(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, 
     H, W, _ = image.shape
     u = unit_strength(params)
     lattice = Lattice.for_frame(H, W)
-    G = surface_light(image, lattice, params["surfaces"])
-    field = lens_field(G, scene_luminance(image, lattice.shape), u)
+    G, scene = lens_inputs(image, lattice, params["surfaces"])
+    field = lens_field(G, scene, u)
     mask = lattice.upsample(field)
     out = image.copy()
     box = lattice.support(field)
@@ -340,10 +356,10 @@ class Ghosting(Mode):
             # the lens variant only where its ceiling covers the mode's whole K range on this frame
             # (a property of the frame, not of the target: the same seed draws the same variant at every K)
             lattice = Lattice.for_frame(H, W)
-            G = surface_light(image, lattice, surfaces)
-            scene = scene_luminance(image, lattice.shape)
-            if lattice.K(lens_field(G, scene, 1.0)) >= max(spec.train_K[1], spec.eval_K) + 1.0:
-                u = solve_lattice(Ghosting, lattice, lambda v: lens_field(G, scene, v), rng=rng, K_target=K_target, scale_max=1.0, why="the frame's highlights at their brightest")
+            G, scene = lens_inputs(image, lattice, surfaces)
+            field_at = lens_fields(G, scene)
+            if lattice.K(field_at(1.0)) >= max(spec.train_K[1], spec.eval_K) + 1.0:
+                u = solve_lattice(Ghosting, lattice, field_at, rng=rng, K_target=K_target, scale_max=1.0, why="the frame's highlights at their brightest")
                 return {"variant": "lens", "ghosts": [], "surfaces": surfaces, "strength": u}
         params: dict[str, Any] = {"variant": "copies", "ghosts": ghosts, "surfaces": []}
         # M = the copies' total opacity A = s * sum of their opacities, uniform: K = 100 A, solved in closed form
