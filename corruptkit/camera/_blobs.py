@@ -87,6 +87,22 @@ class Lattice:
             return None
         return (*self._span(rows[0], rows[-1], self.H, field.shape[0]), *self._span(cols[0], cols[-1], self.W, field.shape[1]))
 
+    def above(self, field: np.ndarray, threshold: float, margin: int = 0) -> tuple[int, int, int, int] | None:
+        """A (r0, r1, c0, c1) pixel box holding every pixel where ``upsample(field) >= threshold``
+        and ``margin`` px around each (clipped to the frame), or None where there is none.
+
+        A bilinear value reaches the threshold only where one of its lattice neighbours does (a
+        1e-5 allowance covers the float32 weights), so the box is found on the lattice, like
+        :meth:`support`: kernels that treat the pixels near saturation specially (dilations)
+        need look only there."""
+        live = field >= np.float32(threshold - 1e-5)
+        rows, cols = np.flatnonzero(live.any(axis=1)), np.flatnonzero(live.any(axis=0))
+        if rows.size == 0:
+            return None
+        r0, r1 = self._span(rows[0], rows[-1], self.H, field.shape[0])
+        c0, c1 = self._span(cols[0], cols[-1], self.W, field.shape[1])
+        return max(0, r0 - margin), min(self.H, r1 + margin), max(0, c0 - margin), min(self.W, c1 + margin)
+
     def supports(self, field: np.ndarray) -> list[tuple[int, int, int, int]]:
         """Disjoint (r0, r1, c0, c1) pixel boxes that hold every non-zero of ``upsample(field)``.
 
@@ -569,12 +585,19 @@ def light_code(added: np.ndarray, zero: np.ndarray | None = None) -> np.ndarray:
     return np.rint(q).astype(np.uint8)
 
 
-def upsample_code(code: np.ndarray, H: int, W: int, box: tuple[int, int, int, int]) -> np.ndarray:
+def upsample_code(code: np.ndarray, H: int, W: int, box: tuple[int, int, int, int], slot: str | None = None) -> np.ndarray:
     """uint8 (r1 - r0, c1 - c0, 3): a lattice light code upsampled bilinearly (in 8 bits, rounded) to
-    the frame, cropped to ``box``; a pixel whose lattice neighbours are all 0 stays exactly 0."""
+    the frame, cropped to ``box``; a pixel whose lattice neighbours are all 0 stays exactly 0.
+
+    With ``slot`` the frame-sized upsampling lands in that per-thread :func:`scratch` array and
+    the result may be a view of it (valid until the next call with that slot): no fresh
+    frame-sized array, whose page faults cost more than the resize at 375 x 1242."""
     r0, r1, c0, c1 = box
     if code.shape[:2] != (H, W):
-        code = cv2.resize(code, (W, H), interpolation=cv2.INTER_LINEAR)
+        dst = None if slot is None else _scratch(slot, (H, W, code.shape[2]), np.uint8)
+        code = cv2.resize(code, (W, H), dst=dst, interpolation=cv2.INTER_LINEAR)
+    if slot is not None:
+        return code[r0:r1, c0:c1]  # (a view: add_light reads its rows as they are)
     return np.ascontiguousarray(code[r0:r1, c0:c1])
 
 
@@ -605,7 +628,8 @@ def add_light(sub: np.ndarray, code: np.ndarray, out: np.ndarray | None = None) 
     the light table (:func:`light_code`, :func:`upsample_code`); code 0 leaves the pixel untouched.
     With ``out`` (uint8 (h, w, 3), e.g. the box of the output frame) the result lands there."""
     h, w, _ = sub.shape
-    pair = cv2.merge([np.ascontiguousarray(sub).reshape(h, 3 * w), code.reshape(h, 3 * w)], dst=_scratch("light.pair", (h, 3 * w, 2), np.uint8))
+    # (a box of a frame reshapes to (h, 3 w) rows without a copy; cv2.merge reads strided rows)
+    pair = cv2.merge([sub.reshape(h, 3 * w), code.reshape(h, 3 * w)], dst=_scratch("light.pair", (h, 3 * w, 2), np.uint8))
     # (every uint16 is a row of the 65536-entry table: 'clip' only skips numpy's bounds check)
     from corruptkit.camera._ops import gather
 

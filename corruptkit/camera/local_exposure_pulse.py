@@ -214,21 +214,26 @@ class LocalExposurePulse(Mode):
         A = glare(rho2, scale, peaks, tails)
         field = share(A, scene_luminance(image, lattice.shape))
         mask = lattice.upsample(field)
-        out = image.copy()
         box = lattice.support(field)
         if box is None:
-            return out, mask
+            return image.copy(), mask
         r0, r1, c0, c1 = box
+        # (add_light writes the whole box: the frame is copied only where the box leaves some of it)
+        out = np.empty_like(image) if box == (0, H, 0, W) else image.copy()
         # the flare's light per channel (luminance A, tint normalised to unit luminance), coded on
         # the lattice and upsampled: a smooth field, so bilinear interpolation of the code is exact enough
         t = np.asarray(tint, np.float32)
         t /= np.float32(t @ LUMA)
-        code = upsample_code(light_code(A[..., None] * t, zero=field < 1e-6), H, W, box)
+        code = upsample_code(light_code(A[..., None] * t, zero=field < 1e-6), H, W, box, slot="flare.code")
         # where the mask calls the scene lost the flare has saturated the pixel; so it has within
-        # MARGIN px of it (the shoulder is within ~1 % of white there already)
-        if float(field.max()) >= 1.0 - LOST_SHARE:
-            m = mask[r0:r1, c0:c1]
+        # MARGIN px of it (the shoulder is within ~1 % of white there already). Looked for only
+        # in the box of lattice cells near saturation, MARGIN px wider (every lost pixel and its
+        # neighbourhood lie inside it, so the dilation there is the dilation of the whole box)
+        lost = lattice.above(field, 1.0 - LOST_SHARE, MARGIN)
+        if lost is not None:
+            l0, l1, k0, k1 = max(lost[0], r0), min(lost[1], r1), max(lost[2], c0), min(lost[3], c1)
+            m = mask[l0:l1, k0:k1]
             near = cv2.dilate(m, np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
-            code[(near >= np.float32(1.0 - LOST_SHARE)) & (m > 0)] = 255
+            code[l0 - r0 : l1 - r0, k0 - c0 : k1 - c0][(near >= np.float32(1.0 - LOST_SHARE)) & (m > 0)] = 255
         add_light(image[r0:r1, c0:c1], code, out=out[r0:r1, c0:c1])
         return out, mask
