@@ -1,9 +1,13 @@
 """Benchmarks of the scene sources: BEV encoding of a 120k-point scan and one synthetic frame.
 
-Run: ``.venv/bin/python benchmarks/bench_scene.py [--repeat N] [--json]``. Single-threaded numpy work;
-every figure is the median (and minimum) wall time over ``--repeat`` runs after one warm-up.
-Targets (issue 3): encode_bev <= 3 ms for a 120k-point scan; camera + LiDAR of one synthetic frame
-<= 100 ms on one core.
+Run: ``.venv/bin/python benchmarks/bench_scene.py [--repeat N] [--clock cpu|wall] [--json PATH]``.
+Single-threaded work; every figure is the median (and minimum) over ``--repeat`` runs after one
+warm-up, in process CPU time (``--clock cpu``, the default: robust to other processes' load; the
+renderer's BVH build runs on Embree's own threads, which CPU time counts) or wall time.
+Targets: encode_bev <= 3 ms for a 120k-point scan (issue 3); a 160 x 704 camera + 64-beam LiDAR
+frame <= 25 ms on one core (issue 14). The synthetic figures include the share spent inside open3d
+(scene set-up, Embree's BVH build, the camera + LiDAR ``cast_rays`` and the shadow rays'
+``test_occlusions``): the floor of any renderer that keeps those hits, and so the frame's bytes.
 """
 
 from __future__ import annotations
@@ -22,14 +26,24 @@ from corruptkit.datasets import bev
 KITTI_BIN = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "kitti" / "000000" / "velodyne.bin"
 
 
+#: The clock of every timing: process CPU time (what a single-threaded call costs, robust to the
+#: machine's load) or wall time (``--clock wall``, what it takes on an idle machine).
+CLOCK: dict[str, Callable[[], float]] = {"cpu": time.process_time, "wall": time.perf_counter}
+_clock = CLOCK["cpu"]
+
+
+def _summary(ts: list[float]) -> dict[str, float]:
+    return {"median_ms": 1e3 * float(np.median(ts)), "min_ms": 1e3 * float(np.min(ts)), "runs": len(ts)}
+
+
 def _time(fn: Callable[[], Any], repeat: int) -> dict[str, float]:
     fn()
     ts = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = _clock()
         fn()
-        ts.append(time.perf_counter() - t0)
-    return {"median_ms": 1e3 * float(np.median(ts)), "min_ms": 1e3 * float(np.min(ts)), "runs": repeat}
+        ts.append(_clock() - t0)
+    return _summary(ts)
 
 
 def scan_120k() -> tuple[np.ndarray, str]:
@@ -90,16 +104,42 @@ def bench_bev(repeat: int = 200) -> dict[str, Any]:
 def bench_synthetic(repeat: int = 10) -> dict[str, Any]:
     from corruptkit.datasets import synthetic
 
-    synthetic.render(0)  # builds and caches the scene of seed 0
+    synthetic.render(0)  # imports open3d, builds and caches the street of seed 0
 
-    def frame() -> None:
-        synthetic.render(0, with_labels=False)
+    res: dict[str, Any] = {}
+    frames, inside = [], []
+    calls = {name: getattr(synthetic, name) for name in ("_build_scene", "_cast", "_occluded")}
+    spent = [0.0]
 
-    res = {"camera_plus_lidar_160x704_64beams": _time(frame, repeat)}
+    def timed(fn: Callable[..., Any]) -> Callable[..., Any]:
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            t0 = _clock()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[0] += _clock() - t0
+        return wrapper
+
+    for name, fn in calls.items():
+        setattr(synthetic, name, timed(fn))
+    try:
+        synthetic.render(0, frame=1, with_labels=False)
+        for k in range(repeat):  # frames 0-3 of the street: moving agents, so a new scene each frame
+            spent[0] = 0.0
+            t0 = _clock()
+            synthetic.render(0, frame=k % 4, with_labels=False)
+            frames.append(_clock() - t0)
+            inside.append(spent[0])
+    finally:
+        for name, fn in calls.items():
+            setattr(synthetic, name, fn)
+    res["camera_plus_lidar_160x704_64beams"] = _summary(frames)
+    res["of_which_open3d"] = _summary(inside)
+    res["outside_open3d"] = _summary([f - i for f, i in zip(frames, inside)])
     res["full_frame_with_labels"] = _time(lambda: synthetic.render(0), repeat)
-    t0 = time.perf_counter()
-    synthetic.render(12345)  # a fresh seed: scene construction included
-    res["first_frame_of_new_seed_ms"] = 1e3 * (time.perf_counter() - t0)
+    t0 = _clock()
+    synthetic.render(12345)  # a fresh seed: the street's construction included
+    res["first_frame_of_new_seed_ms"] = 1e3 * (_clock() - t0)
     return res
 
 
@@ -108,8 +148,11 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=200, help="timed runs of the BEV encoders")
     ap.add_argument("--json", dest="json_path", default=None, help="also write the results to this JSON file")
     ap.add_argument("--skip-synthetic", action="store_true")
+    ap.add_argument("--clock", choices=sorted(CLOCK), default="cpu", help="process CPU time (default) or wall time")
     args = ap.parse_args()
-    res: dict[str, Any] = {"bev": bench_bev(args.repeat)}
+    global _clock
+    _clock = CLOCK[args.clock]
+    res: dict[str, Any] = {"clock": {"name": args.clock}, "bev": bench_bev(args.repeat)}
     if not args.skip_synthetic:
         res["synthetic"] = bench_synthetic(max(5, args.repeat // 20))
     if args.json_path:

@@ -42,6 +42,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from corruptkit._kernels import normal_field8, scratch
@@ -96,6 +97,15 @@ def _lidar_dirs(beams: int, fov_up: float, fov_down: float, h_res_deg: float) ->
     return cols
 
 
+def _transpose(a: np.ndarray, dst: np.ndarray | None = None) -> np.ndarray:
+    """``a.T`` (2-D) as a C-contiguous array (``dst`` if given): cv2.transpose, which interleaves
+    rows into columns several times faster than numpy's strided copy; numpy for an empty array."""
+    if not a.size:
+        out = np.empty(a.shape[::-1], a.dtype) if dst is None else dst
+        return out
+    return cv2.transpose(a, dst) if dst is not None else cv2.transpose(a)
+
+
 def _rays_into(rays: np.ndarray, origin: np.ndarray, cols: np.ndarray, R: np.ndarray, slot: str) -> np.ndarray:
     """Fill ``rays`` (N, 6) float32 with ``origin`` and the directions ``cols`` (3, N) rotated by R
     (sensor -> world); returns the world directions as float32 columns (3, N), in the scratch array
@@ -103,17 +113,18 @@ def _rays_into(rays: np.ndarray, origin: np.ndarray, cols: np.ndarray, R: np.nda
 
     Row j of the result is ``d_x R[j, 0] + d_y R[j, 1] + d_z R[j, 2]``, each product rounded to
     float32 and summed left to right (on whole columns: (N, 3) x (3,) broadcasting runs numpy's
-    inner loops 3 elements long, and a BLAS matmul would spawn threads)."""
+    inner loops 3 elements long, and a BLAS matmul would spawn threads). The six columns are built
+    as rows of a (6, N) array and interleaved by one ``cv2.transpose``."""
     R = R.astype(np.float32)
-    world = scratch(slot, cols.shape, np.float32)
+    planar = scratch(slot, (6, cols.shape[1]), np.float32)
     tmp = scratch("synthetic.tmp", (cols.shape[1],), np.float32)
-    rays[:, :3] = origin
+    planar[:3] = origin[:, None]
     for j in range(3):
-        wj = np.multiply(cols[0], R[j, 0], out=world[j])
+        wj = np.multiply(cols[0], R[j, 0], out=planar[3 + j])
         wj += np.multiply(cols[1], R[j, 1], out=tmp)
         wj += np.multiply(cols[2], R[j, 2], out=tmp)
-        rays[:, 3 + j] = wj
-    return world
+    _transpose(planar, rays)
+    return planar[3:]
 
 
 def _hash(x: np.ndarray, y: np.ndarray, z: np.ndarray, scale: float) -> np.ndarray:
@@ -239,9 +250,10 @@ def _cast(scene: Any, rays: np.ndarray, threads: int) -> tuple[np.ndarray, np.nd
 def _occluded(scene: Any, origins: np.ndarray, direction: np.ndarray, threads: int) -> np.ndarray:
     """Whether each ray from ``origins`` (3, N) along ``direction`` hits anything (any hit, not the
     nearest: Embree stops at the first triangle, so shadow rays cost about half a nearest-hit cast)."""
-    rays = scratch("synthetic.rays", (origins.shape[1], 6), np.float32)
-    rays[:, :3] = origins.T
-    rays[:, 3:] = direction
+    planar = scratch("synthetic.shadow_rays", (6, origins.shape[1]), np.float32)
+    planar[:3] = origins
+    planar[3:] = direction[:, None]
+    rays = _transpose(planar, scratch("synthetic.rays", (origins.shape[1], 6), np.float32))
     return scene.test_occlusions(_open3d().core.Tensor.from_numpy(rays), nthreads=threads).numpy().astype(bool)
 
 
@@ -370,7 +382,8 @@ def render(seed: int, *, frame: int = 0, step_m: float = 2.0, camera_size: tuple
     sky = np.isinf(depth)
     prim = prims[:nc].astype(np.intp)
     prim[sky] = 0
-    n = np.ascontiguousarray(normals[:nc].T)  # (3, N)
+    normals = _transpose(normals)  # (3, N) columns of the camera rays, then of the LiDAR rays
+    n = normals[:, :nc]
     n[:, sky] = 0.0
     n *= -np.sign(n[0] * wd[0] + n[1] * wd[1] + n[2] * wd[2])  # face the camera
     dist = np.where(sky, np.float32(0.0), depth)
@@ -392,14 +405,14 @@ def render(seed: int, *, frame: int = 0, step_m: float = 2.0, camera_size: tuple
     horizon = lay.sky_horizon.astype(np.float32)
     zenith = (lay.sky_top - lay.sky_horizon).astype(np.float32)
     k_sky = sky_k[sky]
-    img = np.empty((nc, 3), np.float32)
+    level = scratch("synthetic.level", (3, nc), np.int16)
     for j in range(3):
         c = rgb[j]
         c[sky] = horizon[j] + zenith[j] * k_sky
         c *= np.float32(1023.0)
         np.clip(c, 0, 1023, out=c)
-        img[:, j] = _GAMMA.take(c.astype(np.int16))
-    pix = img.reshape(h, w, 3)
+        level[j] = c  # truncated, as astype(np.int16)
+    pix = _transpose(_GAMMA.take(level)).reshape(h, w, 3)
     noise = normal_field8((h, w, 3), int(rng.integers(2**62)))
     noise *= np.float32(2.0)
     pix += noise
@@ -410,18 +423,19 @@ def render(seed: int, *, frame: int = 0, step_m: float = 2.0, camera_size: tuple
     depth_map = dist.reshape(h, w)
 
     # LiDAR: one 360-degree sweep
-    rng_l, lprim, lnrm = t_hit[nc:], prims[nc:], normals[nc:]
+    rng_l, lprim, lnrm = t_hit[nc:], prims[nc:], normals[:, nc:]
     ok = np.isfinite(rng_l) & (rng_l <= max_range_m) & (rng.random(rng_l.shape[0], np.float32) >= 0.01)
     ok = np.flatnonzero(ok)
     r = rng_l[ok] + rng.normal(0.0, 0.015, ok.shape[0]).astype(np.float32)
-    cos_inc = np.abs((lnrm[:, 0] * wl[0] + lnrm[:, 1] * wl[1] + lnrm[:, 2] * wl[2])[ok])
+    cos_inc = np.abs((lnrm[0] * wl[0] + lnrm[1] * wl[1] + lnrm[2] * wl[2])[ok])
     refl = mesh.reflectivity[lprim[ok]]
     inten = refl * (0.3 + 0.7 * cos_inc) * np.exp(-r / np.float32(200.0))
     inten += rng.normal(0.0, 0.01, r.shape[0]).astype(np.float32)
-    points = np.empty((ok.shape[0], 4), np.float32)
+    planar = np.empty((4, ok.shape[0]), np.float32)
     for j in range(3):
-        points[:, j] = ldirs[j, ok] * r
-    points[:, 3] = np.clip(inten, 0.0, 1.0)
+        np.multiply(ldirs[j].take(ok), r, out=planar[j])
+    np.clip(inten, 0.0, 1.0, out=planar[3])
+    points = _transpose(planar)
 
     T_cam = np.eye(4)
     T_cam[:3, 3] = CAMERA_OFFSET
