@@ -25,12 +25,16 @@ def _parse_size(ctx: click.Context, param: click.Parameter, value: str | None) -
 @click.option("--epoch", type=click.FloatRange(min=1), default=None, help="Curriculum epoch, mapped to its phase (train split).")
 @click.option("--seed", type=click.IntRange(min=0), required=True, help="Dataset seed.")
 @click.option("--out", "out", type=click.Path(file_okay=False), required=True, help="Output folder.")
-@click.option("--rows-per-shard", type=click.IntRange(min=1), default=256, show_default=True)
+@click.option("--rows-per-shard", type=click.IntRange(min=1), default=256, show_default=True,
+              help="Rows per Parquet file. With --workers N, aim for at least 8 x N shards: while the last shards "
+                   "finish the other workers are idle (up to one shard's time), which on average costs under "
+                   "1 / (2 x shards per worker) of the run's time (8 shards per worker: < 6 %; 16: < 3 %).")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Worker processes in all, this one included (or Ray CPUs). Each builds and writes whole shards, so size "
-                   "--rows-per-shard to give every worker several (rows / shards >= 2 x workers keeps the last "
-                   "shards from running alone); with fewer shards than workers they share the row groups (32 rows) "
-                   "and this process writes, so a one-shard run uses them too.")
+              help="Processes in all, this one included (or Ray CPUs). Each builds and writes whole shards, claiming "
+                   "the next one as it finishes, so size --rows-per-shard to give every worker several (see there); "
+                   "with fewer shards than workers they share the row groups (32 rows) and this process writes, so "
+                   "a one-shard run uses them too. Workers fork from a fork server that has the imports done "
+                   "(spawned where the platform has none), one thread each.")
 @click.option("--lidar-form", "lidar_form", type=click.Choice(["bev", "points", "both"]), default="bev", show_default=True,
               help="LiDAR rows: the BEV in data; the corrupted point cloud (N', 4) in data; or both (BEV in data, cloud in points).")
 @click.option("--size", "size", default=None, metavar="HxW", callback=_parse_size,

@@ -55,6 +55,19 @@ def test_many_shards_with_two_workers_write_the_bytes_of_one_worker(tmp_path):
     assert worker["pid"] != os.getpid() and worker["start"] is not None and worker["start"] <= worker["first"]
 
 
+def test_spawned_workers_where_there_is_no_fork_server_write_the_same_bytes(tmp_path, monkeypatch):
+    import multiprocessing as mp
+
+    gen = sys.modules["corruptkit.shards.generate"]
+    cfg = GenerateConfig(source="synthetic", split="train", n=3, seed=4, phase=3, rows_per_shard=2, modalities=("lidar",))
+    one = generate(cfg, tmp_path / "one", workers=1, progress=False)
+    assert gen._context(cfg).get_start_method() == ("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+    monkeypatch.setattr(mp, "get_all_start_methods", lambda: ["spawn"])  # as on Windows
+    assert gen._context(cfg).get_start_method() == "spawn"
+    two = generate(cfg, tmp_path / "two", workers=2, progress=False)
+    assert one["rows"] == two["rows"] == 3 and _shas(tmp_path / "one") == _shas(tmp_path / "two")
+
+
 def test_the_manifest_is_rewritten_at_most_once_a_second_and_lists_what_finished_before_an_error(tmp_path, monkeypatch):
     gen = sys.modules["corruptkit.shards.generate"]
     cfg = GenerateConfig(source="synthetic", split="train", n=6, seed=2, phase=3, rows_per_shard=2, modalities=("lidar",))
@@ -111,32 +124,58 @@ def _alive(pid: int) -> bool:
     return state not in ("Z", "X")  # a zombie has exited (nothing reaps orphans in some containers)
 
 
+def _descendants(pid: int) -> list[int]:
+    kids = _children(pid)
+    return kids + [d for k in kids for d in _descendants(k)]
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")
+    except OSError:
+        return b""
+
+
+def _workers(pid: int) -> list[int]:
+    """The worker processes of generate ``pid``: spawned children, or children of its fork server."""
+    out = []
+    for k in _children(pid):
+        if b"spawn_main" in _cmdline(k):
+            out.append(k)
+        elif b"multiprocessing.forkserver" in _cmdline(k):
+            out += _children(k)
+    return out
+
+
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to find the worker processes")
 def test_kill_9_of_the_parent_ends_its_workers_within_seconds(tmp_path):
-    # --workers 3 on 4 shards: this process and two spawned workers share the shards
+    # --workers 3 on 4 shards: this process and two worker processes share the shards
     cmd = [sys.executable, "-c", "from corruptkit.cli.main import main; main()", "generate", "--source", "synthetic",
            "--split", "train", "--n", "400", "--phase", "3", "--seed", "5", "--workers", "3", "--no-progress",
            "--out", str(tmp_path / "out")]
     proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    family: list[int] = []
     try:
         deadline = time.time() + 120
         workers: list[int] = []
         while time.time() < deadline and proc.poll() is None:
-            workers = [k for k in _children(proc.pid)
-                       if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes().replace(b"\0", b" ")]
+            workers = _workers(proc.pid)
             if len(workers) == 2:
                 break
             time.sleep(0.05)
-        assert proc.poll() is None and len(workers) == 2, "the two spawned workers never started"
+        assert proc.poll() is None and len(workers) == 2, "the two worker processes never started"
+        family = _descendants(proc.pid)  # the workers, and the fork server and resource tracker with them
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
         deadline = time.time() + 10
-        while time.time() < deadline and any(_alive(w) for w in workers):
+        while time.time() < deadline and any(_alive(w) for w in family):
             time.sleep(0.05)
         assert not [w for w in workers if _alive(w)], "workers outlived their killed parent"
+        assert not [w for w in family if _alive(w)], "helper processes outlived their killed parent"
     finally:
-        for w in _children(proc.pid) if proc.poll() is None else []:
-            os.kill(w, signal.SIGKILL)
+        for w in family + (_descendants(proc.pid) if proc.poll() is None else []):
+            if _alive(w):
+                os.kill(w, signal.SIGKILL)
         if proc.poll() is None:
             proc.kill()
 

@@ -1,6 +1,6 @@
 """Generate a dataset: plan the shards, skip what a previous run finished, build the rest.
 
-:func:`build_shard` is the one shard function every engine runs (in this process, in spawned worker
+:func:`build_shard` is the one shard function every engine runs (in this process, in local worker
 processes, or as Ray tasks): it computes the rows of shard ``j`` from the config alone and writes
 the file atomically. :func:`generate` owns the manifest and the resume logic:
 
@@ -114,7 +114,7 @@ _NEXT: Any = None
 
 #: What the OS started this worker process at, and a usage snapshot once its imports were done.
 _BORN: dict[str, Any] = {}
-#: Environment a spawned worker starts with (unless the caller set them): one BLAS / OpenMP thread,
+#: Environment a worker (and the fork server) starts with, unless the caller set them: one BLAS / OpenMP thread,
 #: as a worker is one process per core.
 _CHILD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 #: glibc ``mallopt`` settings of a worker: blocks up to 64 MiB come from the heap and up to 256 MiB
@@ -307,8 +307,8 @@ def generate(
         config: the dataset recipe.
         out: output folder (created if missing).
         workers: processes in all, this one included (local engine: it builds shards beside
-            ``workers - 1`` spawned ones), or Ray CPUs (ray engine, when this call starts Ray).
-        engine: ``"local"`` (this process for 1 worker, spawned processes otherwise) or ``"ray"``.
+            ``workers - 1`` worker processes, see :func:`_context`), or Ray CPUs (ray engine, when this call starts Ray).
+        engine: ``"local"`` (this process for 1 worker, local worker processes beside it otherwise) or ``"ray"``.
         progress: draw a progress bar on stderr.
 
     Returns:
@@ -462,15 +462,30 @@ def row_groups(config: GenerateConfig, shards: list[int]) -> list[tuple[int, int
     return out
 
 
-def _pool(workers: int, counter: Any = None) -> ProcessPoolExecutor:
-    ctx = mp.get_context("spawn")
+def _context(config: GenerateConfig) -> Any:
+    """How local workers start: forked from multiprocessing's fork server where the platform has
+    one (Linux, macOS), else spawned. The server is a fresh interpreter started once per process
+    (the first run with workers pays its start-up; its environment is :data:`_CHILD_ENV`, so it
+    holds a single thread and forks safely) that imports :mod:`corruptkit.shards._preload` and the
+    source's reader; every worker of every later run forks from it with all of that loaded, so a
+    worker's first row comes milliseconds after its start instead of after a spawn's imports."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    reader = {"kitti": "corruptkit.datasets.kitti", "nuscenes": "corruptkit.datasets.nuscenes",
+              "transfuser": "corruptkit.datasets.transfuser", "synthetic": "corruptkit.datasets.synthetic"}
+    ctx.set_forkserver_preload(["__main__", "corruptkit.shards._preload", reader.get(config.source.split(":")[0], "corruptkit.datasets.generic")])
+    return ctx
+
+
+def _pool(ctx: Any, workers: int, counter: Any = None) -> ProcessPoolExecutor:
     return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
                                initargs=(os.getpid(), counter))
 
 
 @contextlib.contextmanager
 def _worker_environment() -> Iterator[None]:
-    """While workers are spawned: :data:`_CHILD_ENV` in the environment they inherit (variables the
+    """While workers start: :data:`_CHILD_ENV` in the environment they inherit (variables the
     caller set are kept), and one OpenCV thread in this process, which computes beside them (each
     process is one core's work; OpenCV's pool would put two threads on a core). Both restored after."""
     import cv2
@@ -490,20 +505,26 @@ def _worker_environment() -> Iterator[None]:
 def _run_shards(config: GenerateConfig, todo: list[int], out: Path, workers: int,
                 record: Callable[[dict[str, Any]], None], on_row: Callable[[int], None], stats: list[dict[str, Any]]) -> None:
     """Whole shards built and written by ``workers`` processes: this one (which has its imports and
-    source open already, so it starts at once) and ``workers - 1`` spawned ones, each claiming the
-    next unbuilt shard from a shared counter until none is left. Their accounting goes to ``stats``."""
-    counter = mp.get_context("spawn").Value("q", 0)
-    ex = _pool(workers - 1, counter)
+    source open already, so it starts at once, while a background thread starts the others) and
+    ``workers - 1`` worker processes, each claiming the next unbuilt shard from a shared counter
+    until none is left. Their accounting goes to ``stats``."""
+    ctx = _context(config)
+    counter = ctx.Value("q", 0)
+    ex = _pool(ctx, workers - 1, counter)
+    cfg = config.to_dict()
+    # starting a worker can wait for the fork server's own start-up: this process builds meanwhile
+    starting = _in_background(lambda: [ex.submit(_shard_loop, cfg, todo, str(out)) for _ in range(workers - 1)])
     try:
         with _worker_environment():
-            futures = [ex.submit(_shard_loop, config.to_dict(), todo, str(out)) for _ in range(workers - 1)]
             first, mine = accounting.usage(), []
             while (k := _take(counter, len(todo))) is not None:
                 mine.append(build_shard(config, todo[k], str(out), on_row=on_row))
                 record(mine[-1])
-                for f in [f for f in futures if f.done() and f.exception() is not None]:
-                    raise f.exception()  # type: ignore[misc]
+                failed = [f for f in (starting.result() if starting.done() else []) if f.done() and f.exception() is not None]
+                if failed:
+                    raise failed[0].exception()  # type: ignore[misc]
             stats.append(_process_stats("parent", first, accounting.usage(), mine))
+            futures = starting.result()  # within the environment the workers are started in
         for f in futures:
             entries, worker_stats = f.result()
             stats.append(worker_stats)
@@ -515,16 +536,32 @@ def _run_shards(config: GenerateConfig, todo: list[int], out: Path, workers: int
             counter.value = len(todo)
         raise
     finally:
+        with contextlib.suppress(BaseException):
+            starting.result()  # no submit left in flight when the pool shuts down
         ex.shutdown(wait=True, cancel_futures=True)
+
+
+def _in_background(fn: Callable[[], Any]) -> Future[Any]:
+    """``fn()`` run in a daemon thread; its result (or exception) in the returned future."""
+    fut: Future[Any] = Future()
+
+    def run() -> None:
+        try:
+            fut.set_result(fn())
+        except BaseException as exc:  # noqa: BLE001 - handed to whoever waits on the future
+            fut.set_exception(exc)
+
+    threading.Thread(target=run, name="corruptkit-start-workers", daemon=True).start()
+    return fut
 
 
 def _run_groups(config: GenerateConfig, groups: list[tuple[int, int, int]], out: Path, workers: int,
                 record: Callable[[dict[str, Any]], None], on_row: Callable[[int], None], stats: list[dict[str, Any]]) -> None:
-    """Row groups computed by ``workers`` spawned processes; this process writes each shard's groups
+    """Row groups computed by ``workers`` worker processes; this process writes each shard's groups
     in order (a window of 2 groups per worker in flight), so memory stays at a few row groups.
     ``stats`` gets this process's accounting (it writes; the workers compute)."""
     cfg = config.to_dict()
-    ex = _pool(workers)
+    ex = _pool(_context(config), workers)
     pending: deque[Future[Any]] = deque()
     queue = iter(groups)
 
