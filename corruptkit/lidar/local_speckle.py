@@ -492,20 +492,26 @@ class LocalSpeckle(Mode):
     @staticmethod
     def sample(x: np.ndarray, *, rng: np.random.Generator, K_target: float | None, ground_z: float | None = None) -> dict[str, Any]:
         n = int(rng.integers(N_BLOBS[0], N_BLOBS[1] + 1))
+        # per blob six doubles, then beta's, from one call: rng.uniform(lo, hi) is lo + (hi - lo) * the
+        # double rng.random() draws, so these are the values n * 6 + 1 uniform calls gave (at a third
+        # of the cost)
+        u = rng.random(6 * n + 1).tolist()
+        uniform = lambda v, lo, hi: lo + (hi - lo) * v  # noqa: E731
         blobs = []
-        for _ in range(n):
-            a_major = float(rng.uniform(0.6, 1.4))
+        for k in range(n):
+            a_major, row, col, minor, angle, amp = u[6 * k : 6 * k + 6]
+            a_major = uniform(a_major, 0.6, 1.4)
             blobs.append(
                 [
-                    float(rng.uniform(24.0, GRID_SIZE - 24.0)),  # row
-                    float(rng.uniform(24.0, GRID_SIZE - 24.0)),  # col
+                    uniform(row, 24.0, GRID_SIZE - 24.0),
+                    uniform(col, 24.0, GRID_SIZE - 24.0),
                     a_major,
-                    a_major * float(rng.uniform(0.5, 1.0)),  # minor axis
-                    float(rng.uniform(0.0, math.pi)),  # orientation
-                    float(rng.uniform(0.6, 1.0)),  # peak dust density
+                    a_major * uniform(minor, 0.5, 1.0),  # minor axis
+                    uniform(angle, 0.0, math.pi),  # orientation
+                    uniform(amp, 0.6, 1.0),  # peak dust density
                 ]
             )
-        beta = float(rng.uniform(*BETA_RANGE))
+        beta = uniform(u[-1], *BETA_RANGE)
         noise_seed = new_noise_seed(rng)
         K = draw_target(LocalSpeckle.spec.train_K, rng, K_target)
         _LAST.cells = None
