@@ -7,6 +7,7 @@ JSON while a replay still reproduces every byte (the noise is a pure function of
 from __future__ import annotations
 
 import functools
+import math
 import statistics
 import threading
 
@@ -28,7 +29,7 @@ def scratch(slot: str, shape: tuple[int, ...], dtype: type | np.dtype) -> np.nda
     intermediates into these and allocate only what they return. Never return a scratch array.
     """
     dtype = np.dtype(dtype)
-    n = int(np.prod(shape)) * dtype.itemsize
+    n = int(math.prod(shape)) * dtype.itemsize  # (math.prod: np.prod costs ~7 us a call here)
     pool = _SCRATCH.__dict__
     buf = pool.get(slot)
     if buf is None or buf.size < n:
