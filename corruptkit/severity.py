@@ -34,7 +34,7 @@ def uniform_mask(shape: tuple[int, int], value: float) -> np.ndarray:
     """A mask holding one value everywhere (a global mode's uniform strength), as a read-only
     zero-stride view of one float32: no memory, and its K is known without reading it
     (:func:`settle_mask`). Built straight on the one-element buffer (what ``np.broadcast_to`` makes,
-    without its Python-level argument handling: 0.5 against 3 us)."""
+    without its Python-level argument handling: 1.2 against 3.0 us)."""
     shape = tuple(shape)
     one = np.array((value,), np.float32)
     one.flags.writeable = False
