@@ -243,19 +243,23 @@ def unit_rho2(blobs: list[dict[str, float]], lattice: Lattice, H: int, W: int) -
     At scale s the squared radius is this divided by s**2 (every semi-axis is multiplied by s).
     """
     diag = math.hypot(H, W)
-    out = np.empty((len(blobs), *lattice.shape), np.float32)
-    for i, b in enumerate(blobs):
+    P, Q, R, X, Y = [], [], [], [], []
+    for b in blobs:
         A, B = b["a"] * diag, b["b"] * diag
         c, s = math.cos(b["angle"]), math.sin(b["angle"])
-        P = c * c / (A * A) + s * s / (B * B)
-        R = s * s / (A * A) + c * c / (B * B)
-        Q = 2.0 * c * s * (1.0 / (A * A) - 1.0 / (B * B))
-        dx = lattice.xs - np.float32(b["x"] * W)
-        dy = lattice.ys - np.float32(b["y"] * H)
-        # rho^2 = P dx^2 + Q dx dy + R dy^2, built from two 1-D terms and one outer product
-        np.multiply.outer(np.float32(Q) * dy, dx, out=out[i])
-        out[i] += np.float32(P) * dx * dx
-        out[i] += (np.float32(R) * dy * dy)[:, None]
+        P.append(c * c / (A * A) + s * s / (B * B))
+        R.append(s * s / (A * A) + c * c / (B * B))
+        Q.append(2.0 * c * s * (1.0 / (A * A) - 1.0 / (B * B)))
+        X.append(b["x"] * W)
+        Y.append(b["y"] * H)
+    P32, Q32, R32 = (np.array(v, np.float32)[:, None] for v in (P, Q, R))
+    dx = lattice.xs - np.array(X, np.float32)[:, None]  # (n, gw)
+    dy = lattice.ys - np.array(Y, np.float32)[:, None]  # (n, gh)
+    # rho^2 = P dx^2 + Q dx dy + R dy^2, built from two 1-D terms and one outer product per blob
+    # (all blobs in one broadcast each: the same float32 operations as blob by blob)
+    out = (Q32 * dy)[:, :, None] * dx[:, None, :]
+    out += (P32 * dx * dx)[:, None, :]
+    out += (R32 * dy * dy)[:, :, None]
     return out
 
 
