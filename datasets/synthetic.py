@@ -439,7 +439,7 @@ def render(seed: int, *, frame: int = 0, step_m: float = 2.0, camera_size: tuple
 
     T_cam = np.eye(4)
     T_cam[:3, 3] = CAMERA_OFFSET
-    calib = {"K": K, "T_lidar_from_camera": T_cam, "camera_axes": "x forward, y left, z up (rays of the sensor frame)",
+    calib = {"K": K.copy(), "T_lidar_from_camera": T_cam, "camera_axes": "x forward, y left, z up (rays of the sensor frame)",
              "lidar_height_m": LIDAR_HEIGHT_M, "beams": int(beams), "vfov_deg": tuple(vfov_deg), "h_res_deg": h_res_deg,
              "hfov_deg": float(hfov_deg),
              "ego_pose_world": (float(o[0]), float(o[1]), float(np.arctan2(R[1, 0], R[0, 0]))),
