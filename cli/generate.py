@@ -63,7 +63,7 @@ def generate(source, split, n, phase, epoch, seed, out, rows_per_shard, workers,
     kept, nothing is lost or duplicated. A different command on a non-empty folder is refused.
     """
     from corruptkit.shards.generate import generate as run
-    from corruptkit.shards.generate import reuse_freed_memory
+    from corruptkit.shards.generate import reuse_freed_memory, start_fork_server
     from corruptkit.shards.plan import GenerateConfig
 
     if split == "train" and (phase is None) == (epoch is None):
@@ -80,6 +80,8 @@ def generate(source, split, n, phase, epoch, seed, out, rows_per_shard, workers,
         frames_per_route=frames_per_route, corruptions_per_frame=corruptions_per_frame,
         hard_weight=hard_weight, eval_K=eval_K, size=size, lidar_form=lidar_form,
     )
+    if workers > 1 and engine == "local":
+        start_fork_server(config)  # the workers' server imports while this process opens the source
     reuse_freed_memory()  # this process only generates: the same allocator settings as its workers
     summary = run(config, out, workers=workers, engine=engine, progress=not no_progress)
     if as_json:

@@ -84,7 +84,7 @@ def test_the_manifest_is_rewritten_at_most_once_a_second_and_lists_what_finished
     monkeypatch.setattr(gen, "build_shard", third_fails)
     with pytest.raises(OSError, match="No space"):
         generate(cfg, tmp_path / "o", workers=1, progress=False)
-    assert writes == [0, 0, 2]  # created, resumed (nothing), then the two finished shards once, at the error
+    assert writes == [0, 2]  # created, then the two finished shards once, at the error
     listed = json.loads((tmp_path / "o" / "_manifest.json").read_text())["shards"]
     assert [s["index"] for s in listed] == [0, 1]
     monkeypatch.setattr(gen, "build_shard", real_build)

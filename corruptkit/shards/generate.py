@@ -371,6 +371,7 @@ class _Recorder:
 def _generate_locked(config: GenerateConfig, out: Path, workers: int, engine: str, progress: bool) -> dict[str, Any]:
     t0 = accounting.usage()
     remove_stale_temporaries(out)
+    fresh = False
     if (out / MANIFEST).exists():
         manifest = read_manifest(out)
         diff = _differences(manifest, config)
@@ -380,10 +381,12 @@ def _generate_locked(config: GenerateConfig, out: Path, workers: int, engine: st
         _refuse_foreign(out)
         manifest = new_manifest(config.to_dict(), config.shard_names(), config.rows, list(shard_schema(config, 0).names))
         write_manifest(out, manifest)
+        fresh = True
     done = _adopt(out, config, manifest)
-    manifest["shards"] = list(done.values())
-    manifest["status"] = "in_progress"
-    write_manifest(out, manifest)
+    if not (fresh and not done):  # a fresh folder's manifest was written just now
+        manifest["shards"] = list(done.values())
+        manifest["status"] = "in_progress"
+        write_manifest(out, manifest)
     todo = [j for j in range(config.shard_count) if j not in done]
     bar = Progress(config.rows, f"generate {config.split}", enabled=progress)
     bar.skip(sum(e["rows"] for e in done.values()))
@@ -483,22 +486,45 @@ def _pool(ctx: Any, workers: int, counter: Any = None) -> ProcessPoolExecutor:
                                initargs=(os.getpid(), counter))
 
 
-@contextlib.contextmanager
-def _worker_environment() -> Iterator[None]:
-    """While workers start: :data:`_CHILD_ENV` in the environment they inherit (variables the
-    caller set are kept), and one OpenCV thread in this process, which computes beside them (each
-    process is one core's work; OpenCV's pool would put two threads on a core). Both restored after."""
-    import cv2
+def start_fork_server(config: GenerateConfig) -> None:
+    """Start the fork server the local workers of ``config`` fork from (:func:`_context`) now, so
+    its start-up runs beside this process's own instead of delaying the first worker; a no-op where
+    workers are spawned or the server runs already. The ``corruptkit generate`` command calls it
+    first thing when it has ``--workers`` above 1."""
+    if _context(config).get_start_method() != "forkserver":
+        return
+    from multiprocessing import forkserver
 
-    threads = cv2.getNumThreads()
+    with _child_environment():
+        forkserver.ensure_running()  # starts the server process and returns; it imports in the background
+
+
+@contextlib.contextmanager
+def _child_environment() -> Iterator[None]:
+    """:data:`_CHILD_ENV` in the environment that processes started meanwhile inherit (variables the
+    caller set are kept); restored after."""
     added = {k: v for k, v in _CHILD_ENV.items() if k not in os.environ}
     os.environ.update(added)
-    cv2.setNumThreads(1)
     try:
         yield
     finally:
         for k in added:
             os.environ.pop(k, None)
+
+
+@contextlib.contextmanager
+def _worker_environment() -> Iterator[None]:
+    """While workers start and run: :func:`_child_environment`, and one OpenCV thread in this
+    process, which computes beside them (each process is one core's work; OpenCV's pool would put
+    two threads on a core). Restored after."""
+    import cv2
+
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with _child_environment():
+            yield
+    finally:
         cv2.setNumThreads(threads)
 
 
