@@ -139,17 +139,16 @@ def _scatter_blur(image: np.ndarray, box: tuple[int, int, int, int], sigma: floa
     H, W = image.shape[:2]
     r0, r1, c0, c1 = box
     h, w = r1 - r0, c1 - c0
-    lut = decode_lut()
-    # (every temporary in one per-thread scratch block: fresh arrays cost more in page faults
-    # than the arithmetic on them, cv2.split's included)
-    codes8 = cv2.split(image[r0:r1, c0:c1], list(scratch("occ.u8", (3, h, w), np.uint8)))
-    planes = scratch("occ.planes", (6, h, w), np.float32)
-    sharp = [cv2.LUT(code, lut, dst=planes[c]) for c, code in enumerate(codes8)]
     pad = int(math.ceil(HALO * sigma))
     R0, R1, C0, C1 = max(0, r0 - pad), min(H, r1 + pad), max(0, c0 - pad), min(W, c1 + pad)
     region = image[R0:R1, C0:C1]
-    linear = cv2.LUT(region, lut, dst=scratch("occ.halo", region.shape, np.float32))
+    linear = cv2.LUT(region, decode_lut(), dst=scratch("occ.halo", region.shape, np.float32))
     hh, ww = linear.shape[:2]
+    # (every temporary in one per-thread scratch block: fresh arrays cost more in page faults
+    # than the arithmetic on them; cv2.mixChannels fills given planes, cv2.split allocates)
+    planes = scratch("occ.planes", (6, h, w), np.float32)
+    sharp = list(planes[:3])
+    cv2.mixChannels([linear[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]], sharp, [0, 0, 1, 1, 2, 2])
     f = max(1, min(int(sigma / SMALL_SIGMA), hh, ww))
     if f == 1:
         blurred = cv2.GaussianBlur(linear, (0, 0), max(sigma, 1e-3), borderType=cv2.BORDER_REFLECT)
@@ -227,35 +226,44 @@ class LocalOcclusion(Mode):
         T[(1.0 - T < _TINY) | (field < _TINY)] = 1.0
         # (frame-sized temporaries in per-thread scratch arrays: fresh ones cost more in page faults)
         Tfull = T if T.shape == (H, W) else cv2.resize(T, (W, H), dst=scratch("occ.Tfull", (H, W), np.float32), interpolation=cv2.INTER_LINEAR)
-        opaque = float(field.max()) > 1.0 - OPAQUE - RAMP
+        # the pixels the ramp can touch: M above 1 - OPAQUE - RAMP, and MARGIN px around them
+        near = lattice.above(field, 1.0 - OPAQUE - RAMP, MARGIN)
         color = srgb_eotf(np.asarray(params["color"], np.float64) / 255.0).astype(np.float32).tolist()
         sigma = float(params["scatter_sigma"]) * math.hypot(H, W)
         # each group of splashes in its own box (the pixels between groups have M == 0)
         for r0, r1, c0, c1 in boxes:
+            ramp = None
+            if near is not None and near[0] < r1 and r0 < near[1] and near[2] < c1 and c0 < near[3]:
+                ramp = (max(near[0], r0) - r0, min(near[1], r1) - r0, max(near[2], c0) - c0, min(near[3], c1) - c0)
             sharp, blurred = _scatter_blur(image, (r0, r1, c0, c1), sigma)
-            _render(sharp, blurred, Tfull[r0:r1, c0:c1], mask[r0:r1, c0:c1], out[r0:r1, c0:c1], g, float(params["darkening"]), color, opaque)
+            _render(sharp, blurred, Tfull[r0:r1, c0:c1], mask[r0:r1, c0:c1], out[r0:r1, c0:c1], g, float(params["darkening"]), color, ramp)
         return out, mask
 
 
 def _render(
-    sharp: list[np.ndarray], blurred: list[np.ndarray], T: np.ndarray, m: np.ndarray, dst: np.ndarray, g: float, darkening: float, color: list[float], opaque: bool
+    sharp: list[np.ndarray], blurred: list[np.ndarray], T: np.ndarray, m: np.ndarray, dst: np.ndarray, g: float, darkening: float, color: list[float],
+    ramp_box: tuple[int, int, int, int] | None,
 ) -> None:
     """Composite the debris over one box: ``sharp`` and ``blurred`` the box in linear light (three
     float32 (h, w) planes each, from :func:`_scatter_blur`; ``sharp`` is overwritten), ``T`` (h, w)
     its transmittance and ``m`` its mask, ``dst`` the uint8 (h, w, 3) output box (written);
-    ``opaque``: some M may reach 1 - OPAQUE - RAMP (then the ramp and margin apply)."""
-    Tpx, near, alpha, film, w_blur = scratch("occ.weights", (5, *T.shape), np.float32)
+    ``ramp_box`` (r0, r1, c0, c1) within the box: where M may exceed 1 - OPAQUE - RAMP, with
+    MARGIN px around (there the ramp and margin apply; None: nowhere)."""
+    Tpx, alpha, film, w_blur = scratch("occ.weights", (4, *T.shape), np.float32)
     np.copyto(Tpx, T)
-    if opaque:
-        # the largest M within MARGIN px: every pixel near one the mask calls lost is opaque
-        # too, so no neighbourhood of a lost pixel holds scene light
-        cv2.dilate(m, np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8), dst=near, borderType=cv2.BORDER_REPLICATE)
+    if ramp_box is not None:
+        # the largest M within MARGIN px: every pixel near one the mask calls lost is opaque too,
+        # so no neighbourhood of a lost pixel holds scene light (every pixel above the ramp's
+        # start and its MARGIN neighbourhood lie in ramp_box: the dilation there is the box's)
+        a0, a1, b0, b1 = ramp_box
+        mr = m[a0:a1, b0:b1]
+        near = cv2.dilate(mr, np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8), dst=scratch("occ.near", mr.shape, np.float32), borderType=cv2.BORDER_REPLICATE)
         ramp = np.subtract(np.float32(1.0 - OPAQUE), near, out=near)
         ramp *= np.float32(1.0 / RAMP)
         np.maximum(ramp, 0.0, out=ramp)  # (the clip as two ufuncs: np.clip's Python wrapper costs more than the work)
         np.minimum(ramp, 1.0, out=ramp)
-        ramp[m == 0] = 1.0  # (never where M == 0: those pixels stay untouched)
-        Tpx *= ramp
+        ramp[mr == 0] = 1.0  # (never where M == 0: those pixels stay untouched)
+        Tpx[a0:a1, b0:b1] *= ramp
     # per pixel: the sharp and the scattered scene weigh T (1 - beta) and T beta, beta = g (1 - T);
     # the debris a (1 - 4 d a T), a = 1 - T: one mud colour, darker at the rim where the film
     # is half opaque
