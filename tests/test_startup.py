@@ -56,6 +56,27 @@ def test_rows_to_table_equals_from_pylist_and_writes_the_same_parquet_bytes():
         assert a.getvalue() == b.getvalue()
 
 
+def test_array_cells_write_the_bytes_of_encoded_arrays():
+    # the shard writer copies arrays straight into the column buffer: same table, same Parquet bytes
+    from corruptkit.shards.schema import array_cells
+
+    schema = arrow_schema(recipe_only=False, with_clean=True, metadata={"corruptkit": "{}"})
+    encoded = _rows(5)
+    as_arrays = []
+    for i, row in enumerate(encoded):
+        a = np.arange(i * 7, dtype=np.float32).reshape(i, 7) if i else np.zeros((0, 4), np.float32)
+        strided = np.asfortranarray(a.astype(np.uint8))  # a non-C-order array is written in C order
+        as_arrays.append(row | array_cells("mask", a) | array_cells("data", strided) | array_cells("clean", a[:1]))
+        assert as_arrays[-1]["data"].flags.c_contiguous and as_arrays[-1]["data_shape"] == row["data_shape"]
+    ours, ref = rows_to_table(as_arrays, schema), rows_to_table(encoded, schema)
+    ours.validate(full=True)
+    assert ours.equals(ref, check_metadata=True)
+    a, b = io.BytesIO(), io.BytesIO()
+    pq.write_table(ours, a, compression="zstd")
+    pq.write_table(ref, b, compression="zstd")
+    assert a.getvalue() == b.getvalue()
+
+
 def test_rows_to_table_refuses_none_in_a_required_column():
     rows = _rows(2)
     rows[1]["mode"] = None

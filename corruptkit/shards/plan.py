@@ -20,7 +20,7 @@ import numpy as np
 
 from corruptkit.catalog import MODALITIES
 from corruptkit.protocol import SPLITS, HeldoutProtocol, SeedPool, replay
-from corruptkit.shards.schema import array_columns, encode_array, labels_json
+from corruptkit.shards.schema import array_cells, array_columns, labels_json
 
 __all__ = ["GenerateConfig", "shard_name", "frame_input", "open_frames", "RowMaker"]
 
@@ -275,7 +275,8 @@ class RowMaker:
         return f"{self.config.split}-{self.config.seed}-{i:09d}-{modality}"
 
     def row(self, r: int) -> dict[str, Any]:
-        """Row ``r`` of the dataset as a dict of column values (arrays encoded)."""
+        """Row ``r`` of the dataset as a dict of column values (array columns as :func:`array_cells`:
+        the arrays themselves, which the shard writer copies into the column)."""
         i, modality = self.position(r)
         frame = self.frame(i)
         x = frame_input(frame, modality, self.config.lidar_form)
@@ -300,13 +301,13 @@ class RowMaker:
         }
         cols = self.config.array_columns()
         if "points" in cols and modality == "lidar":  # --lidar-form both: the BEV in data, the cloud beside
-            row |= encode_array("mask", c.mask) | encode_array("data", lidar_bev_of(c, frame)) | encode_array("points", c.data)
+            row |= array_cells("mask", c.mask) | array_cells("data", lidar_bev_of(c, frame)) | array_cells("points", c.data)
         elif "mask" in cols:
-            row |= encode_array("mask", c.mask) | encode_array("data", c.data)
+            row |= array_cells("mask", c.mask) | array_cells("data", c.data)
             if "points" in cols:  # camera rows of a --lidar-form both dataset: no cloud
-                row |= encode_array("points", np.zeros((0, 4), np.float32))
+                row |= array_cells("points", np.zeros((0, 4), np.float32))
         if "clean" in cols:
-            row |= encode_array("clean", x)
+            row |= array_cells("clean", x)
         return row
 
     def rows(self, rows: range, on_row: Callable[[], None] | None = None) -> Iterator[dict[str, Any]]:

@@ -22,6 +22,7 @@ __all__ = [
     "ARRAY_COLUMNS",
     "arrow_schema",
     "encode_array",
+    "array_cells",
     "decode_array",
     "decode_row",
     "labels_json",
@@ -82,6 +83,13 @@ def encode_array(name: str, a: np.ndarray) -> dict[str, Any]:
     """The three cells of an array column: raw bytes, shape, dtype string."""
     a = np.ascontiguousarray(a)
     return {name: a.tobytes(), f"{name}_shape": list(a.shape), f"{name}_dtype": a.dtype.str}
+
+
+def array_cells(name: str, a: np.ndarray) -> dict[str, Any]:
+    """:func:`encode_array` with the array itself (C-contiguous) in place of its bytes: the shard
+    writer copies it once, straight into the column's buffer (same Parquet bytes, one copy fewer)."""
+    a = np.ascontiguousarray(a)
+    return {name: a, f"{name}_shape": list(a.shape), f"{name}_dtype": a.dtype.str}
 
 
 def decode_array(buf: bytes, shape: list[int], dtype: str) -> np.ndarray:

@@ -140,12 +140,19 @@ def _column(values: list[Any], field: Any) -> Any:
     elif any(v is None for v in values):
         raise ValueError(f"column {field.name!r} is not nullable but a row holds None")
     if pa.types.is_string(t) or pa.types.is_binary(t):
-        cells = [b"" if v is None else v.encode() if isinstance(v, str) else bytes(v) for v in values]
+        arrays = any(isinstance(v, np.ndarray) for v in values)  # payloads of schema.array_cells
+        if arrays:
+            views = [_byte_view(v) for v in values]
+            lengths = np.fromiter((v.size for v in views), np.int64, n)
+        else:
+            cells = [b"" if v is None else v.encode() if isinstance(v, str) else bytes(v) for v in values]
+            lengths = np.fromiter(map(len, cells), np.int64, n)
         offsets = np.zeros(n + 1, np.int64)
-        np.cumsum(np.fromiter(map(len, cells), np.int64, n), out=offsets[1:])
+        np.cumsum(lengths, out=offsets[1:])
         if offsets[-1] > np.iinfo(np.int32).max:
             raise ValueError(f"column {field.name!r}: {offsets[-1]} bytes in one row group; use fewer rows per group")
-        return pa.Array.from_buffers(t, n, [validity, pa.py_buffer(offsets.astype(np.int32)), pa.py_buffer(b"".join(cells))], nulls)
+        data = np.concatenate(views) if arrays else b"".join(cells)  # the one copy of an array payload
+        return pa.Array.from_buffers(t, n, [validity, pa.py_buffer(offsets.astype(np.int32)), pa.py_buffer(data)], nulls)
     if pa.types.is_list(t):
         lens = np.fromiter(map(len, values), np.int64, n)
         offsets = np.zeros(n + 1, np.int32)
@@ -158,6 +165,15 @@ def _column(values: list[Any], field: Any) -> Any:
         raise TypeError(f"column {field.name!r}: no buffer encoding for Arrow type {t}")
     data = np.array([0 if v is None else v for v in values], dtype)
     return pa.Array.from_buffers(t, n, [validity, pa.py_buffer(data)], nulls)
+
+
+def _byte_view(v: Any) -> np.ndarray:
+    """A binary cell as a flat uint8 array: an array's C-order bytes (a view, no copy), or the bytes given."""
+    if v is None:
+        return np.zeros(0, np.uint8)
+    if isinstance(v, np.ndarray):
+        return np.ascontiguousarray(v).reshape(-1).view(np.uint8)
+    return np.frombuffer(v.encode() if isinstance(v, str) else v, np.uint8)
 
 
 def rows_to_table(rows: list[dict[str, Any]], schema: Any) -> Any:
