@@ -244,3 +244,11 @@ print(open3d.t.geometry.RaycastingScene is sys.modules["open3d.pybind"].t.geomet
     res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     assert res.stdout.split("\n")[:2] == ["[]", "True True"]
+
+
+def test_tiny_sensors_and_no_returns():
+    f = S.render(2, camera_size=(1, 1), beams=1, h_res_deg=90.0, max_range_m=0.01)
+    assert f.image.shape == (1, 1, 3) and f.labels["depth"].shape == (1, 1) and f.labels["semantics"].shape == (1, 1)
+    assert f.points.shape == (0, 4) and f.points.dtype == np.float32
+    f.calib["K"][0, 0] = 0.0  # a copy: the next frame's intrinsics are untouched
+    assert S.render(2, camera_size=(1, 1), beams=1, h_res_deg=90.0).calib["K"][0, 0] > 0
