@@ -178,6 +178,12 @@ def _add_noise(sub: np.ndarray, z: np.ndarray, m: np.ndarray, table: np.ndarray,
     ``sub`` uint8 (h, w, 3) clean codes, ``z`` int16 (h, w, 3) the noise (:func:`sensor_noise`),
     ``m`` float32 (h, w) the mask, ``out`` uint8 (h, w, 3) (a view into the output frame)."""
     h, w, _ = sub.shape
+    if h * w <= 4:
+        # (cv2 reads arrays of at most 4 elements as scalars): the same arithmetic in numpy
+        m16 = np.rint(m * np.float32(M_ONE)).astype(np.int16)
+        k = np.rint(z * (m16[..., None] * np.float32(1.0 / (Z_SUB * M_ONE)))).astype(np.int8)
+        out[...] = table[k.view(np.uint8).astype(np.intp) * 256 + sub]
+        return
     # the noise amplitude M z in units of the sensor noise, as one of 255 levels k / Q, k a signed
     # byte (a step of 1/Q ~ 0.037 sigma; |M z| never exceeds the largest level, so nothing clips):
     # int16 M z products rounded straight to int8
@@ -231,20 +237,19 @@ class LocalNoise(Mode):
         field = noise_mask_field(rho2, scale, peaks)
         mask = lattice.upsample(field)
         out = image.copy()
-        box = lattice.support(field)
-        if box is None:
-            return out, mask
-        # noise only where the patches are: the bounding box of the support
-        r0, r1, c0, c1 = box
-        sub = image[r0:r1, c0:c1]
-        shape = sub.shape
         demosaic = bool(params["demosaic"])
-        z = sensor_noise((H, W), box, int(params["noise_seed"]), demosaic)
-        table = noise_table(shot, read, amplitude_steps(demosaic))
-        h, w, _ = shape
-        # in strips of rows, so the temporaries stay in cache (the frame's box is streamed once)
-        rows = max(1, STRIP // (3 * w))
-        for a in range(0, h, rows):
-            b = min(h, a + rows)
-            _add_noise(sub[a:b], z[a:b], mask[r0 + a : r0 + b, c0:c1], table, out[r0 + a : r0 + b, c0:c1])
+        table = None
+        # noise only where the patches are: disjoint boxes that hold the support (one per group of
+        # patches that touch)
+        for r0, r1, c0, c1 in lattice.supports(field):
+            if table is None:
+                table = noise_table(shot, read, amplitude_steps(demosaic))
+            sub = image[r0:r1, c0:c1]
+            z = sensor_noise((H, W), (r0, r1, c0, c1), int(params["noise_seed"]), demosaic)
+            h, w, _ = sub.shape
+            # in strips of rows, so the temporaries stay in cache (the frame's box is streamed once)
+            rows = max(1, STRIP // (3 * w))
+            for a in range(0, h, rows):
+                b = min(h, a + rows)
+                _add_noise(sub[a:b], z[a:b], mask[r0 + a : r0 + b, c0:c1], table, out[r0 + a : r0 + b, c0:c1])
         return out, mask
