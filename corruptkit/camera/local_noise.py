@@ -113,7 +113,9 @@ def noise_table(shot: float, read: float, Q: float) -> np.ndarray:
     the identity."""
     level = (np.arange(256, dtype=np.uint8).view(np.int8).astype(np.float32) * np.float32(1.0 / Q))[:, None]
     sigma = (sigma_lut(shot, read) * np.float32(LINEAR_LEVELS)).reshape(1, 256)
-    code = cv2.add(_clean_codes(), level * sigma, dtype=cv2.CV_16U, dst=scratch("noise.tcode", (256, 256), np.uint16))
+    # (the outer product as a rank-1 matmul: the same float32 products as the broadcast, half the time)
+    step = np.dot(level, sigma, out=scratch("noise.tstep", (256, 256), np.float32))
+    code = cv2.add(_clean_codes(), step, dtype=cv2.CV_16U, dst=scratch("noise.tcode", (256, 256), np.uint16))
     return encode_code16_into(code.ravel(), np.empty(65536, np.uint8))
 
 
