@@ -24,6 +24,7 @@ per-cell uniform (``u_c < P_c``), so on the same params they lose nearly the sam
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -284,17 +285,23 @@ def survivors(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed: A
     scalar = np.ndim(p) == 0
     u = uniform16(n, point_seed)
     # outside the grid: plain independent loss
-    lost = u < (np.float32(p) * np.float32(65536.0) if scalar else np.multiply(p, np.float32(65536.0), out=scratch("points.t", (n,), np.float32)))
+    if scalar:  # u < t for integer u is u < ceil(t): one 16-bit comparison instead of a cast per return
+        threshold = math.ceil(float(np.float32(p) * np.float32(65536.0)))
+        lost = u < np.uint16(threshold) if threshold < 65536 else np.ones(n, bool)
+    else:
+        lost = u < np.multiply(p, np.float32(65536.0), out=scratch("points.t", (n,), np.float32))
     ins, f = cells.ins, cells.flat
     m = ins.size
     if m == 0:
         empty = np.zeros(0, np.intp)
         return Survivors(~lost, empty, empty, np.zeros(_N_CELLS, np.int64))
-    if scalar:  # one probability: P_c = p ** count, the conditional one per cell
-        prod = np.power(np.float32(p), np.bincount(f, minlength=_N_CELLS).astype(np.float32))
-        cond_cell = (np.float32(p) - prod) / np.maximum(np.float32(1.0) - prod, np.float32(1e-30))
-        cond_cell *= np.float32(65536.0)
-        cond = np.take(cond_cell, f, out=scratch("points.cond", (m,), np.float32), mode="clip")
+    if scalar:  # one probability: P_c = p ** count, the conditional one per cell, tabled by count
+        counts_in = np.bincount(f, minlength=_N_CELLS)
+        power = np.power(np.float32(p), np.arange(int(counts_in.max()) + 1, dtype=np.float32))
+        cond_of = (np.float32(p) - power) / np.maximum(np.float32(1.0) - power, np.float32(1e-30))
+        cond_of *= np.float32(65536.0)
+        prod = np.take(power, counts_in, mode="clip")
+        cond = np.take(np.take(cond_of, counts_in, mode="clip"), f, out=scratch("points.cond", (m,), np.float32), mode="clip")
         pin = None
     else:
         pin = np.take(p, ins, out=scratch("points.pin", (m,), np.float32), mode="clip")
