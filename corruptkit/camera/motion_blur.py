@@ -25,11 +25,17 @@ not the local texture shows it), so K = 100 * s exactly.
 
 The kernel is anti-aliased: the segment is integrated against linear interpolation (exactly along its
 major axis, by splitting between the two nearest rows across it), so the kernel, and the output,
-vary continuously with L and theta and tend to the identity as L -> 0. It is run as direct taps:
-``cv2.filter2D`` switches to a DFT for kernels of 130 taps or more, which costs more than the direct
-sum at every length this cap allows (3.5 ms at 160 x 704 against 0.3 ms for 20 taps), so the kernel
-is cut into pieces under that size, each run directly (its cost grows with the non-zero taps only,
-about two per pixel of length) and summed in float32.
+vary continuously with L and theta and tend to the identity as L -> 0. It is run as direct taps
+(``cv2.filter2D`` iterates only the non-zero taps, about two per pixel of length), on the linear
+light of the 8-bit frame padded once: a DFT (what ``filter2D`` switches to from 130 taps of kernel
+area, and what ``A.MotionBlur`` pays for its longer kernels) costs more than the direct sum at
+every length this cap allows (a 900 x 1600 frame: 14.5 ms per channel against 20-30 ms for all
+three as taps), so a longer kernel is cut into pieces under that size, each run on the view of the
+padded frame it reads, and summed in float32. On frames of 250 000 pixels or more a long line is
+chosen per call, by an estimate of taps and calls, to run as a line of L / n followed by n copies
+of it end to end (two passes, about half the taps; :func:`_plan`), which keeps its length, weight
+and centroid and adds at most 0.27 px**2 of spread across it. The last sum is scaled to the 16-bit
+linear code that the sRGB encode looks up, in the same pass.
 """
 
 from __future__ import annotations
@@ -55,6 +61,14 @@ RADIAL_SHARE, RADIAL, VP_X, VP_Y = 0.3, (0.3, 1.0), (0.4, 0.6), (0.35, 0.55)
 _DFT_AREA = 130
 #: Most magnified copies of the radial blur (2 ** 4).
 _RADIAL_STEPS = 4
+#: Cost of one ``filter2D`` call and of one accumulating add, in taps (a tap costs 0.03-0.05 ns per
+#: value, a call's own pass over the frame about 9 taps' worth, an add about 6; CPU time, 160 x 704 to
+#: 900 x 1600), and the most segments a long kernel is factored into (:func:`_plan`).
+_CALL_TAPS, _ADD_TAPS, _MAX_SEGMENTS = 9, 6, 6
+#: Frames below this many pixels keep the line kernel: the second stage's own costs eat the saving
+#: there (160 x 704: 1.00x of the line kernel at the Table II K, against 0.73-0.93x at 375 x 1242
+#: and 900 x 1600; CPU time, A/B in one process).
+_FACTOR_MIN_PIXELS = 250_000
 
 
 def max_length(width: int) -> float:
@@ -126,6 +140,84 @@ def line_kernel(length: float, angle: float) -> np.ndarray:
     return _line(length, angle)[0]
 
 
+def _comb(length: float, angle: float, n: int) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """n points spaced ``length / n`` along the line through the centre (centred), each spread over
+    the grid as the line kernel spreads its own points (a tent along the major axis, a split between
+    the two nearest rows across it); float32 (2R+1, 2R+1) summing to 1, and its tap box as in
+    :func:`_line`. ``_line(length / n) * _comb(length, n)`` (a convolution) is the line of ``length``
+    up to the grid spreading of the points: :func:`_plan`."""
+    c, s = math.cos(angle), math.sin(angle)
+    major_is_x = abs(c) >= abs(s)
+    Lm = length * (abs(c) if major_is_x else abs(s))
+    slope = (s / c) if major_is_x else (c / s)
+    R = int(math.ceil(0.5 * Lm)) + 2
+    taps: dict[tuple[int, int], float] = {}
+    for j in range(n):
+        t = (j - 0.5 * (n - 1)) * Lm / n  # along the major axis, the centre of the j-th segment
+        u0 = math.floor(t)
+        g = t - u0
+        for u, wu in ((u0, 1.0 - g), (u0 + 1, g)):
+            if wu <= 1e-7:
+                continue
+            v = u * slope
+            v0 = math.floor(v)
+            f = v - v0
+            for dv, wv in ((v0, 1.0 - f), (v0 + 1, f)):
+                if wv > 1e-7:
+                    cell = (R + dv, R + u) if major_is_x else (R + u, R + dv)
+                    taps[cell] = taps.get(cell, 0.0) + wu * wv
+    rows, cols = [r for r, _ in taps], [c_ for _, c_ in taps]
+    k = np.zeros((2 * R + 1, 2 * R + 1), np.float64)
+    k[rows, cols] = list(taps.values())
+    k /= k.sum()
+    return k.astype(np.float32), (min(rows), max(rows), min(cols), max(cols))
+
+
+def _calls(major: float, slope: float) -> int:
+    """``filter2D`` calls that :func:`_pieces` makes of a line's taps spanning ``major`` pixels along
+    its major axis at ``slope`` across (an estimate from the greedy rule, without building it)."""
+    width, height = math.ceil(major) + 2, math.ceil(major * abs(slope)) + 2
+    if width * height < _DFT_AREA:
+        return 1
+    p = 1  # columns per piece: the most whose box stays below the DFT size
+    while (p + 2) * (math.ceil((p + 1) * abs(slope)) + 2) < _DFT_AREA:
+        p += 1
+    return math.ceil(width / p)
+
+
+def _plan(length: float, angle: float, pixels: int = _FACTOR_MIN_PIXELS) -> list[tuple[np.ndarray, tuple[int, int, int, int]]]:
+    """The stages (kernel, tap box) that blur along a line of ``length`` at ``angle``, chosen per call:
+    the line kernel alone, or, for long lines where it costs less (fewer taps and ``filter2D``
+    calls, estimated in taps: :data:`_CALL_TAPS`) on frames of at least :data:`_FACTOR_MIN_PIXELS`
+    ``pixels``, the line of ``length / n`` followed by :func:`_comb` of n copies end to end.
+
+    The factored blur has the line's length, weight and centroid; where the copies fall between
+    pixels their spreading adds up to 0.27 px**2 of variance across the streak (0.42 px**2 in all, a
+    0.65 px std, where the line's own anti-aliasing has up to 0.25 px**2; nothing at 0 and 45
+    degrees) and up to 0.51 px**2 along it (against the line's L**2 / 12): the extremes over lengths
+    20-53 px at every degree."""
+    c, s = math.cos(angle), math.sin(angle)
+    Lm, slope = (length * abs(c), s / c) if abs(c) >= abs(s) else (length * abs(s), c / s)
+
+    def cost(major: float, taps: float) -> float:
+        calls = _calls(major, slope)
+        return _CALL_TAPS * calls + _ADD_TAPS * (calls - 1) + taps
+
+    line = _line(length, angle)
+    r_lo, r_hi, c_lo, c_hi = line[1]
+    if (r_hi - r_lo + 1) * (c_hi - c_lo + 1) < _DFT_AREA or pixels < _FACTOR_MIN_PIXELS:
+        return [line]  # one call, or a small frame: nothing to gain
+    best_n, best = 1, cost(Lm + 1, 2 * (Lm + 1))
+    for n in range(2, _MAX_SEGMENTS + 1):
+        # the short line's taps, then n points of (up to) four taps spanning (n - 1) / n of the line
+        total = cost(Lm / n + 1, 2 * (Lm / n + 1)) + cost(Lm * (n - 1) / n + 1, 4 * n)
+        if total < best:
+            best_n, best = n, total
+    if best_n == 1:
+        return [line]
+    return [_line(length / best_n, angle), _comb(length, angle, best_n)]
+
+
 def _pieces(kernel: np.ndarray) -> list[tuple[int, int, np.ndarray]]:
     """Split a kernel into (row, col, sub-kernel) rectangles of area < :data:`_DFT_AREA` covering
     all its non-zero taps (greedy along whichever axis the taps spread over more: each piece takes
@@ -170,7 +262,7 @@ def _crop(kernel: np.ndarray, box: tuple[int, int, int, int] | None = None) -> t
     return np.ascontiguousarray(kernel[r_lo : r_hi + 1, c_lo : c_hi + 1]), margins
 
 
-def _sum_pieces(padded: np.ndarray, crop: np.ndarray, shape: tuple[int, int, int], code16: np.ndarray | None = None) -> np.ndarray:
+def _sum_pieces(padded: np.ndarray, crop: np.ndarray, shape: tuple[int, int, int], code16: np.ndarray | None = None, slot: str = "blur") -> np.ndarray:
     """Direct-tap convolution of a frame of ``shape`` from ``padded`` (the frame with the margins of
     :func:`_crop` around it) with ``crop``, cut into :func:`_pieces` below the DFT size.
 
@@ -178,7 +270,8 @@ def _sum_pieces(padded: np.ndarray, crop: np.ndarray, shape: tuple[int, int, int
     extrapolated) and the first piece's output is the accumulator: one ``filter2D`` per piece and
     one add per piece after the first. Returns a float32 (H, W, 3) view into a scratch array; or,
     with ``code16`` (uint16 (H, 3 W)), the last add writes the sum as 16-bit linear codes there
-    (scaled by :data:`LINEAR_LEVELS`, rounded and clipped in the same pass) and returns it."""
+    (scaled by :data:`LINEAR_LEVELS`, rounded and clipped in the same pass) and returns it (a
+    single piece returns its float32 sum even then). ``slot`` names the scratch arrays."""
     H, W, _ = shape
     pieces = _pieces(crop)
     acc = None
@@ -186,7 +279,7 @@ def _sum_pieces(padded: np.ndarray, crop: np.ndarray, shape: tuple[int, int, int
         sh, sw = sub.shape
         # tap (r0 + a, c0 + b) of the crop reads padded(p + (r0 + a, c0 + b)) for output pixel p
         src = padded[r0 : r0 + H + sh - 1, c0 : c0 + W + sw - 1]
-        part = scratch("blur.acc" if i == 0 else "blur.part", src.shape, np.float32)
+        part = scratch(f"{slot}.acc" if i == 0 else f"{slot}.part", src.shape, np.float32)
         cv2.filter2D(src, -1, np.ascontiguousarray(sub), dst=part, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT)
         if acc is None:
             acc = part[:H, :W]
@@ -254,6 +347,34 @@ def blur_encode(image: np.ndarray, kernel: np.ndarray, box: tuple[int, int, int,
     H, W, _ = image.shape
     code = _sum_pieces(_padded_linear(image, margins), crop, image.shape, code16=scratch("blur.code16", (H, 3 * W), np.uint16))
     return encode_code16_into(code, np.empty(image.shape, np.uint8).reshape(H, -1)).reshape(image.shape)
+
+
+def streak(image: np.ndarray, length: float, angle: float, encode: bool = True) -> np.ndarray:
+    """Blur a uint8 sRGB (H, W, 3) frame along a line of ``length`` px at ``angle``, in linear light.
+
+    Runs the stages of :func:`_plan` as direct taps on one frame padded (as 8-bit) by all their
+    margins, each stage on the region the next one reads. Returns uint8 (H, W, 3) (a new array), or
+    with ``encode=False`` the float32 linear light (a scratch array or a view into one)."""
+    plan = _plan(length, angle, image.shape[0] * image.shape[1])
+    if len(plan) == 1:
+        return blur_encode(image, *plan[0]) if encode else blur_srgb(image, *plan[0])
+    stages = [_crop(*stage) for stage in plan]
+    H, W, _ = image.shape
+    margins = [tuple(sum(m[i] for _, m in stages[j:]) for i in range(4)) for j in range(len(stages))]
+    region = _padded_linear(image, margins[0])
+    for j, (crop, _) in enumerate(stages):
+        last = j == len(stages) - 1
+        rest = (0, 0, 0, 0) if last else margins[j + 1]
+        shape = (H + rest[0] + rest[1], W + rest[2] + rest[3], 3)
+        code16 = scratch("blur.code16", (H, 3 * W), np.uint16) if last and encode else None
+        region = _sum_pieces(region, crop, shape, code16=code16, slot=f"blur.stage{j % 2}")
+    if not encode:
+        return region
+    out = np.empty(image.shape, np.uint8)
+    if region.dtype == np.uint16:
+        encode_code16_into(region, out.reshape(H, -1))
+        return out
+    return encode_srgb(region)
 
 
 def radial_blur(linear: np.ndarray, zoom: float, vp: tuple[float, float]) -> np.ndarray:
@@ -324,10 +445,9 @@ class MotionBlur(Mode):
         if s == 0.0:
             return image.copy(), mask
         L = s * max_length(W)
-        kernel, box = _line(L, angle)
         radial = float(params["radial"])
         if radial == 0.0:
-            return blur_encode(image, kernel, box), mask
+            return streak(image, L, angle), mask
         vp = (float(params["vp_x"]) * W, float(params["vp_y"]) * H)
         r_max = max(math.hypot(x - vp[0], y - vp[1]) for x in (0, W) for y in (0, H))
-        return encode_srgb(radial_blur(blur_srgb(image, kernel, box), radial * L / r_max, vp)), mask
+        return encode_srgb(radial_blur(streak(image, L, angle, encode=False), radial * L / r_max, vp)), mask

@@ -8,7 +8,8 @@ import pytest
 
 import corruptkit as ck
 from corruptkit.camera._ops import decode_srgb, encode_srgb
-from corruptkit.camera.motion_blur import _DFT_AREA, _line, _pieces, blur_encode, blur_srgb, directional_blur, line_kernel, max_length
+from corruptkit.camera import motion_blur
+from corruptkit.camera.motion_blur import _DFT_AREA, _line, _pieces, _plan, blur_encode, blur_srgb, directional_blur, line_kernel, max_length, streak
 
 from _frames import camera_frame
 
@@ -98,6 +99,42 @@ def test_pieces_are_below_the_dft_size_and_cover_every_tap_once(angle):
         assert sub.size < _DFT_AREA
         covered[r0 : r0 + sub.shape[0], c0 : c0 + sub.shape[1]] += sub
     assert np.array_equal(covered, k)
+
+
+def _moments(k, angle):
+    """Weight, centroid (along, across) and variances (along, across) of a centred kernel."""
+    r = k.shape[0] // 2
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    along, across = xx * math.cos(angle) + yy * math.sin(angle), -xx * math.sin(angle) + yy * math.cos(angle)
+    w = k.sum()
+    ma, mc = (k * along).sum() / w, (k * across).sum() / w
+    return w, ma, mc, (k * (along - ma) ** 2).sum() / w, (k * (across - mc) ** 2).sum() / w
+
+
+@pytest.mark.parametrize("angle", [0.05, 0.2, 0.6, math.pi / 4, 1.3, 2.5])
+def test_long_lines_factor_into_a_short_line_and_its_copies(angle, monkeypatch):
+    from scipy.signal import convolve2d
+
+    L = 45.0
+    assert len(_plan(L, angle, pixels=100_000)) == 1  # small frames keep the line kernel
+    assert len(_plan(L, 0.0, pixels=1_000_000)) == 1  # as do lines that fit one filter2D call
+    stages = _plan(L, angle, pixels=1_000_000)
+    assert len(stages) == 2
+    composite = convolve2d(stages[0][0].astype(np.float64), stages[1][0].astype(np.float64))
+    w, ma, mc, va, vc = _moments(composite, angle)
+    w0, _, _, va0, vc0 = _moments(line_kernel(L, angle).astype(np.float64), angle)
+    # the line's weight, centroid and length; across it at most 0.27 px**2 more spread, along it 0.51 (of 169)
+    assert w == pytest.approx(1.0, abs=1e-5) and abs(ma) < 1e-5 and abs(mc) < 1e-5
+    assert va0 - 1e-3 <= va <= va0 + 0.52 and vc <= min(vc0 + 0.27, 0.42)
+    if angle == math.pi / 4:
+        assert vc == pytest.approx(vc0, abs=1e-6)  # the copies land on the line's own pixels
+    # and the two stages run that composite kernel exactly, borders included
+    monkeypatch.setattr(motion_blur, "_FACTOR_MIN_PIXELS", 0)
+    x = camera_frame(5, 70, 150)
+    ref = cv2.filter2D(decode_srgb(x).astype(np.float64), -1, composite, borderType=cv2.BORDER_REFLECT_101)
+    assert np.abs(streak(x, L, angle, encode=False) - ref).max() <= 1e-5
+    diff = np.abs(streak(x, L, angle).astype(int) - encode_srgb(ref.astype(np.float32)))
+    assert diff.max() <= 1 and diff.mean() < 1e-3
 
 
 def test_kernel_is_continuous_in_length_and_identity_at_zero():
