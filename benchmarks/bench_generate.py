@@ -2,9 +2,11 @@
 with the accounting of where the time goes.
 
 One sample is one row: a camera frame brought to 160 x 704 (``--size 160x704``) or a 2 x 256 x 256
-LiDAR BEV (each frame gives one of each), corrupted once, written to zstd Parquet, in 16 shards
-(rows / 16 per shard: 8 per worker of the 2-worker run, so the last shard leaves the other process
-idle for at most a sixteenth of the run). Reported per source:
+LiDAR BEV (each frame gives one of each), corrupted once, written to zstd Parquet, in shards sized
+so both workers have work: KITTI 16 shards (rows / 16, 8 per worker of the 2-worker run, so the last
+shard leaves the other process idle for at most a sixteenth of the run), synthetic one street (8
+frames, 16 rows) per shard, 20 shards (a shard that split a street between two workers would have
+them both build it). Reported per source:
 
 - wall-clock samples/s of ``generate()`` called in this process with 1 and 2 workers (the runs
   alternate 1, 2, 1, 2, ... and the medians are kept; a warm-up run of each came first, so imports
@@ -45,8 +47,10 @@ from typing import Any
 
 REAL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "kitti" / "000000"
 SIZE = (160, 704)
-#: Shards per dataset: 8 per worker of the 2-worker run.
+#: Shards per dataset (KITTI): 8 per worker of the 2-worker run.
 SHARDS = 16
+#: Rows per synthetic shard: one street (8 frames of camera + LiDAR), so no street is split between workers.
+SYNTHETIC_ROWS_PER_SHARD = 16
 
 
 def kitti_layout(folder: Path, frames: int) -> str:
@@ -68,14 +72,18 @@ def _own_cpu() -> float:
 def _config(source: str, n: int, phase: int, per_frame: int = 1, shards: int = SHARDS) -> Any:
     from corruptkit.shards import GenerateConfig
 
-    return GenerateConfig(source=source, split="train", n=n, seed=123, phase=phase, rows_per_shard=max(1, -(-2 * n // shards)),
+    rows = SYNTHETIC_ROWS_PER_SHARD if source == "synthetic" and shards == SHARDS else max(1, -(-2 * n // shards))
+    return GenerateConfig(source=source, split="train", n=n, seed=123, phase=phase, rows_per_shard=rows,
                           corruptions_per_frame=per_frame, size=SIZE)
 
 
 def _run(cfg: Any, workers: int) -> dict[str, Any]:
-    """One in-process ``generate()``: wall, rows, bytes, CPU of every process, its accounting."""
+    """One in-process ``generate()``: wall, rows, bytes, CPU of every process, its accounting. The
+    synthetic street cache is emptied first: this process starts each run as cold as a new worker."""
     from corruptkit.shards import generate
 
+    if "corruptkit.datasets._layout" in sys.modules:
+        sys.modules["corruptkit.datasets._layout"].layout.cache_clear()
     with tempfile.TemporaryDirectory() as d:
         c, t = _own_cpu(), time.perf_counter()
         s = generate(cfg, Path(d) / "out", workers=workers, progress=False)
@@ -265,7 +273,8 @@ def main() -> None:
     if args.json_path:
         Path(args.json_path).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json_path).write_text(json.dumps(result, indent=2))
-    print(f"Generation at --size {SIZE[0]}x{SIZE[1]}, one corruption per sample, {SHARDS} shards "
+    shards = ", ".join(f"{s['source']}: {s['shards']} of {s['rows_per_shard']} rows" for s in result["sources"])
+    print(f"Generation at --size {SIZE[0]}x{SIZE[1]}, one corruption per sample, shards ({shards}) "
           f"[{result['cpus']} CPUs, load average {result['loadavg_1min_at_start']:.1f} at start, {result['loadavg_1min_at_end']:.1f} at end]\n")
     print("| source | samples | 1 worker, samples/s | 2 workers, samples/s | speed-up | CLI speed-up (fresh process) | "
           "CPU ms/sample (1w / 2w) | kB/sample | one core: read or render / corrupt / write, ms | fresh process to first sample, s |")

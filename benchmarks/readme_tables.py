@@ -117,8 +117,8 @@ def scene(res: dict[str, Any]) -> list[str]:
 
 
 def generate(res: dict[str, Any]) -> list[str]:
-    shards = "/".join(sorted({str(s["shards"]) for s in res["sources"]})) or "-"
-    out = [f"Generation at `--size 160x704`, one corruption per sample, shards of rows / {shards} [{res['cpus']} CPUs, load average "
+    shards = ", ".join(f"{s['source']} {s['shards']} x {s['rows_per_shard']} rows" for s in res["sources"])
+    out = [f"Generation at `--size 160x704`, one corruption per sample, shards: {shards} [{res['cpus']} CPUs, load average "
            f"{res['loadavg_1min_at_start']:.1f} at start, {res['loadavg_1min_at_end']:.1f} at end]:", "",
            "| source | samples | 1 worker (samples/s) | 2 workers (samples/s) | speed-up | CPU ms per sample, 1w / 2w | "
            "samples per CPU-second | kB per sample | worker start to first sample (s) |",

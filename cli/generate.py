@@ -28,7 +28,10 @@ def _parse_size(ctx: click.Context, param: click.Parameter, value: str | None) -
 @click.option("--rows-per-shard", type=click.IntRange(min=1), default=256, show_default=True,
               help="Rows per Parquet file. With --workers N, aim for at least 8 x N shards: while the last shards "
                    "finish the other workers are idle (up to one shard's time), which on average costs under "
-                   "1 / (2 x shards per worker) of the run's time (8 shards per worker: < 6 %; 16: < 3 %).")
+                   "1 / (2 x shards per worker) of the run's time (8 shards per worker: < 6 %; 16: < 3 %). On the "
+                   "synthetic source and the eval split a multiple of frames-per-route x modalities (16 by default) "
+                   "keeps each route in one shard: a route split between workers has its street built (its first "
+                   "frame read, eval) by each.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Processes in all, this one included (or Ray CPUs). Each builds and writes whole shards, claiming "
                    "the next one as it finishes, so size --rows-per-shard to give every worker several (see there); "

@@ -11,7 +11,7 @@ import numpy as np
 
 from corruptkit.datasets.frame import DataError
 
-__all__ = ["read_image", "image_dims", "reduced_flag", "check_image_size", "read_bin", "read_npy_points", "require_dir", "require_file",
+__all__ = ["read_image", "read_image_sized", "image_dims", "reduced_flag", "check_image_size", "read_bin", "read_npy_points", "require_dir", "require_file",
            "read_bytes", "read_text", "finite_points", "stems", "max_pixels"]
 
 
@@ -66,6 +66,11 @@ def read_image(path: str | Path, size: tuple[int, int] | None = None) -> np.ndar
             (``cv2.IMREAD_REDUCED_COLOR_2/4/8``: a JPEG decodes its DCT at that scale, several times
             faster), then resized: cv2.INTER_AREA when shrinking both axes, else cv2.INTER_LINEAR.
     """
+    return read_image_sized(path, size)[0]
+
+
+def read_image_sized(path: str | Path, size: tuple[int, int] | None = None) -> tuple[np.ndarray, tuple[int, int]]:
+    """:func:`read_image` and the file's native (H, W) from its header, from one read of the file."""
     p = Path(path)
     data = read_bytes(p, "image")
     dims = image_dims(data) if data.size else None
@@ -82,7 +87,7 @@ def read_image(path: str | Path, size: tuple[int, int] | None = None) -> np.ndar
     if size is not None and bgr.shape[:2] != tuple(size):
         shrink = bgr.shape[0] >= size[0] and bgr.shape[1] >= size[1]
         bgr = cv2.resize(bgr, (int(size[1]), int(size[0])), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), dims
 
 
 def check_image_size(size: object) -> tuple[int, int] | None:

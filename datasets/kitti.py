@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from corruptkit.datasets._io import check_image_size, finite_points, image_dims, read_bin, read_bytes, read_image, read_text, require_dir, stems
+from corruptkit.datasets._io import check_image_size, finite_points, read_bin, read_image_sized, read_text, require_dir, stems
 from corruptkit.datasets.frame import DataError, Frame, Source
 
 __all__ = ["KittiSource", "read_calib", "read_labels", "labels_to_boxes", "LIDAR_HEIGHT_M"]
@@ -152,14 +152,14 @@ class KittiSource(Source):
             lo, hi = float(points[:, 3].min()), float(points[:, 3].max())
             if lo < 0 or hi > 1:
                 raise DataError(vel, f"reflectance (column 4) outside [0, 1] ({lo:g}..{hi:g}); not a KITTI scan")
-        image = read_image(img, self.image_size) if img.exists() else None
+        image, native = read_image_sized(img, self.image_size) if img.exists() else (None, None)
         if points is None and image is None:
             raise DataError(vel, "neither this scan nor its image exists")
         calib: dict[str, Any] = {"lidar_height_m": LIDAR_HEIGHT_M}
         if cal.exists():
             calib.update(read_calib(cal))
         if image is not None and self.image_size is not None:
-            _rescale_projections(calib, image_dims(read_bytes(img, "image", count=64 * 1024)), self.image_size)
+            _rescale_projections(calib, native, self.image_size)
         labels: dict[str, Any] = {}
         if lab.exists():
             if not cal.exists():
