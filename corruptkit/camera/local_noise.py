@@ -10,11 +10,14 @@ The noise is spatially correlated over 2 px (white noise at half resolution, ups
 and renormalised to unit variance), as demosaicing interpolates each colour from its Bayer
 neighbours; the result is re-encoded to sRGB (the sum is rounded and clipped to [0, 1] as a 16-bit
 linear code). The amplitude M z is applied as one of 255 levels (steps of ~0.037 sigma, a quantisation
-variance of 1e-4 of the noise's) through one (clean code, level) table per call. Encoded, the noise
-is strongest in the shadows, as real low-light noise is.
+variance of 1e-4 of the noise's), rounded once from int16 products (z in 1/64 of a level, M in
+1/32767), through one (level, clean code) table per call. Encoded, the noise is strongest in the
+shadows, as real low-light noise is.
 
-One noise realisation per ``noise_seed``: a full-frame standard-normal field drawn independently of
-where the patches lie, so the same seed at a higher K adds the same noise, scaled up and spread wider.
+One noise realisation per ``noise_seed``: a full-frame standard-normal field (one random byte per
+sample through a 256-level inverse-CDF table, tails cut at +-2.9 sigma) drawn independently of where
+the patches lie (only the rows the patches' boxes need are drawn: the stream is advanced past the
+others), so the same seed at a higher K adds the same noise, scaled up and spread wider.
 
 Mask: M is the local noise amplitude as a fraction of the full-strength sensor noise: the added
 linear-light noise is ``M sqrt(a x + b) z``. Inside a patch M is the patch's peak, it falls off with
