@@ -103,3 +103,20 @@ def test_local_modes_solve_in_a_few_lattice_evaluations(mode, monkeypatch):
             assert abs(r.K - K) <= 0.05
             n += 1
     assert len(calls) / n <= 5.0  # the regula falsi took ~9-10
+
+
+def test_a_flat_saturated_top_does_not_stall_the_secant():
+    # one lattice point: K is 0, then rises within ~1 % of scale to exactly 100 and stays there;
+    # from a guess on the flat top the search must still come down and find 99.9 (the secant
+    # through equal K values makes no progress: bisection takes over)
+    lattice = Lattice.for_frame(1, 1)
+    calls: list[float] = []
+
+    def field_at(s: float) -> np.ndarray:
+        calls.append(s)
+        t = min(max((s - 0.25) / 0.003, 0.0), 1.0)
+        return np.full((1, 1), t * t * (3 - 2 * t), np.float32)
+
+    s = solve_lattice(OCC, lattice, field_at, rng=make_rng(0), K_target=99.9, scale_max=6.0, guess=lambda K: 0.8)
+    assert abs(lattice.K(field_at(s)) - 99.9) <= LATTICE_TOL
+    assert len(calls) <= 40

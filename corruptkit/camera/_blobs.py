@@ -381,6 +381,11 @@ _K_CEIL = 100.5
 _FIRST_SLOPE = 1.8
 
 
+#: Steps in a row on one side of the target after which the secant gives way to a bisection (at 3
+#: the local modes' draws take 0.1-0.2 more evaluations a solve than at 4).
+_STALL = 4
+
+
 def _coverage(K: float) -> float:
     return math.log(-math.log1p(-min(K, 100.0) / _K_CEIL)) if K > 0 else -math.inf
 
@@ -399,8 +404,8 @@ def _secant_scale(
 
     From ``guess(K)`` a first step of slope :data:`_FIRST_SLOPE`, then secant steps through the
     last two points (inverse quadratic through the last three), each kept strictly inside the
-    bracket (a geometric bisection when it would leave it): 3-4 evaluations on the local modes'
-    draws. The draw (:func:`draw_target`) and the ceiling are those of the regula falsi path:
+    bracket (a geometric bisection when it would leave it or after :data:`_STALL` steps on one side):
+    3-4 evaluations on the local modes' draws. The draw (:func:`draw_target`) and the ceiling are those of the regula falsi path:
     K at ``scale_max`` is evaluated when the target is drawn (to clip it into the feasible range)
     or when the search reaches ``scale_max``; a target above it raises ``SeverityError``.
     """
@@ -413,6 +418,7 @@ def _secant_scale(
     points: list[tuple[float, float]] = []  # (log s, coverage) of the evaluations with K > 0
     best_s, best_err = 0.0, K
     s = min(max(float(guess(K)), 1e-6 * scale_max), scale_max)  # (a guess at or past the ceiling tests it)
+    side, run = 0, 0  # which end of the bracket the last steps moved, and how many times in a row
     for _ in range(60):
         if s >= scale_max:
             if K_max is None:
@@ -426,21 +432,31 @@ def _secant_scale(
             return s
         if abs(k - K) < best_err:
             best_s, best_err = s, abs(k - K)
+        now = -1 if k < K else 1
+        run = run + 1 if now == side else 1
+        side = now
         if k < K:
             lo = s
         else:
             hi = s
-        if hi - lo <= 1e-12 * scale_max:
+        if hi - lo <= 1e-9 * hi:
             break
         if k > 0:
             points.append((math.log(s), _coverage(k)))
         x = _next_log_scale(points, target)
-        s_new = math.exp(x) if x is not None and x < 700.0 else math.inf
-        if s_new >= hi and K_max is None:
-            s_new = scale_max  # a step past the ceiling: test the ceiling itself
-        elif not lo < s_new < hi:
-            s_new = math.sqrt(lo * hi) if lo > 0 else 0.25 * hi
-        s = s_new
+        if hi >= scale_max and K_max is None and (x is None or x >= math.log(scale_max)):
+            s = scale_max  # a step past the ceiling, not yet evaluated: test the ceiling itself
+            continue
+        top = math.log(hi)
+        if lo > 0:
+            # strictly inside the bracket; a bisection (in log s) where the step would leave it,
+            # or after _STALL steps on one side (a secant can crawl along a flat end)
+            bottom = math.log(lo)
+            if x is None or not bottom < x < top or run >= _STALL:
+                x = 0.5 * (bottom + top)
+        elif x is None or not top - math.log(16.0) < x < top or run >= _STALL:
+            x = top - math.log(4.0)  # nothing below the target yet: down by 4x (at most 16x a step)
+        s = math.exp(x)
     if best_err <= LATTICE_TOL:
         return best_s
     K_max = K_at(scale_max) if K_max is None else K_max
