@@ -149,3 +149,52 @@ def test_sparse_highlight_weights_equal_the_dense_ones(monkeypatch):
     monkeypatch.setattr(G, "SPARSE_SHARE", -1.0)
     dense = G.highlights(x, lattice)
     assert np.array_equal(sparse, dense)
+
+
+def test_copies_are_sharp_whole_pixel_shifts():
+    # one bright pixel: each copy lands whole on the pixel nearest p + d_i, with its opacity
+    x = np.zeros((100, 200, 3), np.uint8)
+    x[50, 60] = 250
+    s = 0.7
+    r = ck.replay(x, _copies(s))
+    d = s * SHIFT * math.hypot(100, 200)
+    out = DEC[r.data[..., 0]]
+    assert out[50, 60 + round(d)] == pytest.approx(DEC[250] * s * 0.2, rel=0.02)
+    assert out[50 + round(0.5 * d), 60] == pytest.approx(DEC[250] * s * 0.25, rel=0.02)
+    lit = np.argwhere(r.data[..., 0] > 0)
+    assert {tuple(p) for p in lit.tolist()} == {(50, 60), (50, 60 + round(d)), (50 + round(0.5 * d), 60)}
+
+
+def test_copies_read_the_replicated_edge_outside_the_frame():
+    # a copy shifted right by 2 px reads the left column where its source leaves the frame
+    x = np.zeros((20, 30, 3), np.uint8)
+    x[:, 0] = 200
+    p = {"mode": MODE, "variant": "copies", "ghosts": [{"angle": 0.0, "magnitude": 1.0, "opacity": 0.3}], "surfaces": [], "strength": 1.0}
+    r = ck.replay(x, p)
+    shift = round(SHIFT * math.hypot(20, 30))
+    assert shift == 2
+    ghost = DEC[r.data[:, 1:, 0]]  # columns whose own scene is black: all their light is the copy's
+    expected = np.where(np.arange(1, 30) <= shift, 0.3 * DEC[200], 0.0)
+    assert np.allclose(ghost, expected[None, :], atol=2e-3)
+    # a one-row frame shifted down by 2 px (more than the frame): the copy is the row itself
+    row = camera_frame(3, 1, 30)
+    r = ck.replay(row, dict(p, ghosts=[{"angle": math.pi / 2, "magnitude": 1.0, "opacity": 0.3}]))
+    assert np.array_equal(r.data, row)
+
+
+def test_lens_light_is_computed_once_per_frame_and_surfaces():
+    from corruptkit.camera import ghosting as G
+
+    x = _street_with_sun()
+    lattice = G.Lattice.for_frame(*x.shape[:2])
+    surfaces = _lens(0.5)["surfaces"]
+    g1, scene = G.lens_inputs(x, lattice, surfaces)
+    assert np.array_equal(g1, G.ghost_light(G.highlights(x, lattice), lattice, surfaces))
+    assert G.lens_inputs(x, lattice, surfaces)[0] is g1  # the same frame and surfaces: remembered
+    other = [dict(surfaces[0], gain=0.01)]
+    assert not np.array_equal(G.lens_inputs(x, lattice, other)[0], g1)
+    y = x.copy()
+    y[50:60, 200:240] = 255  # another highlight: a new frame, new light
+    g2 = G.lens_inputs(y, lattice, surfaces)[0]
+    assert g2 is not g1 and not np.array_equal(g2, g1)
+    assert np.array_equal(G.lens_inputs(x, lattice, surfaces)[0], g1)

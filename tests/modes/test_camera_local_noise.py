@@ -114,3 +114,46 @@ def test_bad_params_name_the_key():
     p = dict(_full_cover(0.01, 1e-4), blobs=[_full_cover(0, 0)["blobs"][0]] * (N_PATCHES[1] + 1))
     with pytest.raises(ValueError, match=r"params\['blobs'\]"):
         ck.replay(camera_frame(0, 20, 20), p)
+
+
+def test_field_rows_are_the_rows_of_the_whole_stream():
+    # the PCG64 stream advanced past the rows before r0 gives the same bytes as drawing them all
+    from corruptkit._kernels import random_bytes
+    from corruptkit.camera.local_noise import _field_rows
+
+    shape = (37, 23, 3)  # a row of 69 bytes: row starts fall at every offset within a 64-bit word
+    whole = random_bytes(37 * 23 * 3, 11).reshape(shape)
+    for r0, r1 in [(0, 1), (0, 37), (1, 2), (5, 9), (36, 37), (13, 30)]:
+        assert np.array_equal(_field_rows(shape, r0, r1, 11), whole[r0:r1])
+
+
+@pytest.mark.parametrize("demosaic", [True, False])
+def test_the_noise_of_a_box_is_the_crop_of_the_full_frame_field(demosaic):
+    from corruptkit.camera.local_noise import sensor_noise
+
+    H, W = 47, 61
+    full = sensor_noise((H, W), (0, H, 0, W), 5, demosaic).copy()
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        r0, c0 = int(rng.integers(0, H - 1)), int(rng.integers(0, W - 1))
+        r1, c1 = int(rng.integers(r0 + 1, H + 1)), int(rng.integers(c0 + 1, W + 1))
+        assert np.array_equal(sensor_noise((H, W), (r0, r1, c0, c1), 5, demosaic), full[r0:r1, c0:c1])
+
+
+def test_output_does_not_depend_on_the_strip_size(monkeypatch):
+    # strips of rows (down to strips of a single pixel, which take the numpy path) write the same bytes
+    from corruptkit.camera import local_noise
+
+    x = camera_frame(2, 60, 90)
+    p = ck.corrupt(x, MODE, K=30.0, seed=3).params
+    ref = ck.replay(x, p).data
+    for strip in (3, 40, 1000):
+        monkeypatch.setattr(local_noise, "STRIP", strip)
+        assert np.array_equal(ck.replay(x, p).data, ref)
+    # an 8 x 1 frame: one 8-pixel strip (cv2) against eight 1-pixel strips (numpy)
+    thin = camera_frame(2, 8, 1)
+    q = _full_cover(0.01, 1e-4, demosaic=True, seed=4)
+    monkeypatch.setattr(local_noise, "STRIP", 1 << 30)
+    whole = ck.replay(thin, q).data
+    monkeypatch.setattr(local_noise, "STRIP", 3)
+    assert np.array_equal(ck.replay(thin, q).data, whole) and not np.array_equal(whole, thin)
