@@ -268,8 +268,6 @@ def _differences(manifest: dict[str, Any], config: GenerateConfig) -> list[str]:
 
 def _adopt(out: Path, config: GenerateConfig, manifest: dict[str, Any]) -> dict[int, dict[str, Any]]:
     """The finished shards already in ``out``, checked; anything broken is deleted."""
-    import pyarrow.parquet as pq
-
     listed = {s["index"]: s for s in manifest.get("shards", [])}
     done: dict[int, dict[str, Any]] = {}
     for j, name in enumerate(config.shard_names()):
@@ -281,6 +279,8 @@ def _adopt(out: Path, config: GenerateConfig, manifest: dict[str, Any]) -> dict[
             done[j] = entry
             continue
         # renamed into place after the manifest was last written (or damaged since): re-read it
+        import pyarrow.parquet as pq  # only when a file must be re-read (a fresh folder has none)
+
         expected = len(config.shard_rows(j))
         try:
             rows = pq.ParquetFile(path).metadata.num_rows
