@@ -137,8 +137,10 @@ def _field_rows(shape: tuple[int, int, int], r0: int, r1: int, noise_seed: int) 
     start, stop = r0 * w * c, r1 * w * c
     skip = start // 8
     bits = make_rng(noise_seed).bit_generator
-    if skip:
+    if skip and isinstance(bits, np.random.PCG64):  # (rng.BIT_GENERATOR; any other: draw and drop)
         bits.advance(skip)
+    elif skip:
+        bits.random_raw(skip)
     words = bits.random_raw(-(-stop // 8) - skip)
     return words.view(np.uint8)[start - 8 * skip : stop - 8 * skip].reshape(r1 - r0, w, c)
 
@@ -185,9 +187,9 @@ def _add_noise(sub: np.ndarray, z: np.ndarray, m: np.ndarray, table: np.ndarray,
     h, w, _ = sub.shape
     if h * w <= 4:
         # (cv2 reads arrays of at most 4 elements as scalars): the same arithmetic in numpy
-        m16 = np.rint(m * np.float32(M_ONE)).astype(np.int16)
-        k = np.rint(z * (m16[..., None] * np.float32(1.0 / (Z_SUB * M_ONE)))).astype(np.int8)
-        out[...] = table[k.view(np.uint8).astype(np.intp) * 256 + sub]
+        m_codes = np.rint(m * np.float32(M_ONE)).astype(np.int16)
+        levels = np.rint(z * (m_codes[..., None] * np.float32(1.0 / (Z_SUB * M_ONE)))).astype(np.int8)
+        out[...] = table[levels.view(np.uint8).astype(np.intp) * 256 + sub]
         return
     # the noise amplitude M z in units of the sensor noise, as one of 255 levels k / Q, k a signed
     # byte (a step of 1/Q ~ 0.037 sigma; |M z| never exceeds the largest level, so nothing clips):
