@@ -191,3 +191,13 @@ def test_a_failing_shard_stops_the_run_with_its_error(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="No space"):
         generate(cfg, tmp_path / "o", workers=2, progress=False)
     assert not list((tmp_path / "o").glob(".*.tmp"))
+
+
+def test_the_fork_server_preload_loads_what_a_worker_needs():
+    # the fork server skips a preload module that fails to import: a broken one would make every worker slow
+    import importlib
+
+    importlib.import_module("corruptkit.shards._preload")
+    from corruptkit import registry
+
+    assert "pyarrow.parquet" in sys.modules and "corruptkit.shards.generate" in sys.modules and registry._LOADED

@@ -312,7 +312,8 @@ def generate(
         progress: draw a progress bar on stderr.
 
     Returns:
-        A summary: folder, rows, shards, bytes, rows written now, resumed shards, rate.
+        A summary: folder, rows, shards, bytes, rows written now, resumed shards, rate, engine,
+        workers, and ``accounting`` (where the time went, per process: :func:`_run_accounting`).
 
     Raises:
         ValueError: a different dataset (or foreign files) in ``out``; bad workers or engine.
