@@ -102,16 +102,17 @@ def gather(table: np.ndarray, index: np.ndarray, out: np.ndarray) -> np.ndarray:
     """``out[...] = table[index]`` in blocks of rows (first axis), written into ``out`` and returned.
 
     ``index`` is an integer array of any shape whose values are all valid rows of ``table`` (the
-    gather skips numpy's bounds check: ``mode="clip"``); ``out`` has its shape (a view into a frame
-    is fine). The same values as ``np.take(table, index, out=out)``, 1.7-2.8x faster on camera
-    frames (0.70 -> 0.42 ms at 160 x 704 x 3, 14.5 -> 5.2 ms at 900 x 1600 x 3; CPU time, loaded
-    machine), because each block's widened index stays in cache."""
+    gather skips numpy's bounds check: ``mode="wrap"``, which leaves valid indices as they are and
+    runs 7-11 % faster than ``"clip"``: 0.48 -> 0.43 ms at 160 x 2112, 4.4 -> 4.1 ms at 900 x 4800);
+    ``out`` has its shape (a view into a frame is fine). The same values as ``np.take(table, index,
+    out=out)``, 1.7-2.8x faster on camera frames (0.70 -> 0.42 ms at 160 x 704 x 3, 14.5 -> 5.2 ms
+    at 900 x 1600 x 3; CPU time, loaded machine), because each block's widened index stays in cache."""
     per_row = max(1, int(np.prod(index.shape[1:], dtype=np.int64)))
     rows = max(1, GATHER_BLOCK // per_row)
     if rows >= index.shape[0]:
-        return np.take(table, index, out=out, mode="clip")
+        return np.take(table, index, out=out, mode="wrap")
     for r in range(0, index.shape[0], rows):
-        np.take(table, index[r : r + rows], out=out[r : r + rows], mode="clip")
+        np.take(table, index[r : r + rows], out=out[r : r + rows], mode="wrap")
     return out
 
 
@@ -138,7 +139,7 @@ def encode_code16_into(code: np.ndarray, out: np.ndarray) -> np.ndarray:
     is fine) and returned: the same bytes without the temporary and the copy into place.
 
     Every uint16 is a valid row of the 65536-entry table, so the gather skips numpy's bounds
-    check (``mode="clip"`` never clips here)."""
+    check (``mode="wrap"`` never wraps here)."""
     return gather(_encode_table(), code, out)
 
 
