@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from typing import Any
 
 import cv2
@@ -153,6 +154,23 @@ def _geometry(spots: list[dict[str, float]], H: int, W: int) -> tuple[Lattice, n
     return lattice, _rho2(key), peaks, tails
 
 
+_LAST = threading.local()
+
+
+def _glare_at(rho2: np.ndarray, scale: float, peaks: np.ndarray, tails: np.ndarray) -> np.ndarray:
+    """:func:`glare`, remembered for the last arguments on this thread (read-only): the solver's
+    last evaluation is the kernel's, at the scale it returns. ``rho2`` is one of :func:`_rho2`'s
+    read-only arrays (the same object for the same geometry, held here), the rest keyed exactly."""
+    key = (scale, peaks.tobytes(), tails.tobytes())
+    last = getattr(_LAST, "glare", None)
+    if last is not None and last[0] is rho2 and last[1] == key:
+        return last[2]
+    A = glare(rho2, scale, peaks, tails)
+    A.setflags(write=False)
+    _LAST.glare = (rho2, key, A)
+    return A
+
+
 @functools.lru_cache(maxsize=16)
 def _rho2(key: tuple[Any, ...]) -> np.ndarray:
     # the sampler and the kernel of one corruption evaluate the same spots: computed once (read-only)
@@ -196,7 +214,7 @@ class LocalExposurePulse(Mode):
         _, rho2, peaks, tails = _geometry(spots, H, W)
         cores = [{"a": s["a"], "b": s["a"]} for s in spots]
         scale = solve_lattice(
-            LocalExposurePulse, lattice, lambda s: share(glare(rho2, s, peaks, tails), scene), rng=rng, K_target=K_target, scale_max=SCALE_MAX,
+            LocalExposurePulse, lattice, lambda s: share(_glare_at(rho2, s, peaks, tails), scene), rng=rng, K_target=K_target, scale_max=SCALE_MAX,
             guess=area_guess(cores, H, W, GUESS_FACTOR),
         )
         return {
@@ -211,7 +229,7 @@ class LocalExposurePulse(Mode):
         H, W, _ = image.shape
         spots, scale, tint = params["spots"], float(params["scale"]), [float(t) for t in params["tint"]]
         lattice, rho2, peaks, tails = _geometry(spots, H, W)
-        A = glare(rho2, scale, peaks, tails)
+        A = _glare_at(rho2, scale, peaks, tails)
         field = share(A, scene_luminance(image, lattice.shape))
         mask = lattice.upsample(field)
         box = lattice.support(field)
