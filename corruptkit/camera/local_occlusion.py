@@ -29,6 +29,7 @@ splash, where the frame is bit-identical.
 from __future__ import annotations
 
 import math
+import threading
 from typing import Any
 
 import cv2
@@ -113,6 +114,24 @@ def transmittance(rho2: np.ndarray, scale: float, peaks: np.ndarray, noise: np.n
     return t.prod(axis=0)
 
 
+_LAST = threading.local()
+
+
+def _transmittance_at(rho2: np.ndarray, scale: float, peaks: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """:func:`transmittance`, remembered for the last arguments on this thread (read-only): the
+    solver's last evaluation is the kernel's, at the scale it returns. ``rho2`` and ``noise`` are
+    the cached read-only arrays of the geometry and the outline (the same objects for the same
+    blobs, held here), the rest keyed exactly."""
+    key = (scale, peaks.tobytes())
+    last = getattr(_LAST, "T", None)
+    if last is not None and last[0] is rho2 and last[1] is noise and last[2] == key:
+        return last[3]
+    T = transmittance(rho2, scale, peaks, noise)
+    T.setflags(write=False)
+    _LAST.T = (rho2, noise, key, T)
+    return T
+
+
 def mask_field(T: np.ndarray, g: float) -> np.ndarray:
     """(gh, gw) M = 1 - T (1 - g (1 - T)): what is left is the sharp share of the transmitted light."""
     return 1.0 - T * (1.0 - np.float32(g) * (1.0 - T))
@@ -193,7 +212,7 @@ class LocalOcclusion(Mode):
         noise = _outline_noise(image, blobs, blob_geometry(blobs, H, W)[0].shape, noise_seed)
 
         def field(rho2: np.ndarray, scale: float, peaks: np.ndarray) -> np.ndarray:
-            return mask_field(transmittance(rho2, scale, peaks, noise), scatter)
+            return mask_field(_transmittance_at(rho2, scale, peaks, noise), scatter)
 
         scale = solve_scale(
             LocalOcclusion, blobs, image.shape, field, rng=rng, K_target=K_target, scale_max=SCALE_MAX, guess=area_guess(blobs, H, W, GUESS_FACTOR)
@@ -214,8 +233,9 @@ class LocalOcclusion(Mode):
         blobs, scale = check_blobs(params, 1.0)
         g, noise_seed = float(params["scatter"]), int(params["noise_seed"])
         lattice, rho2, peaks = blob_geometry(blobs, H, W)
-        T = transmittance(rho2, scale, peaks, _outline_noise(image, blobs, lattice.shape, noise_seed))
+        T = _transmittance_at(rho2, scale, peaks, _outline_noise(image, blobs, lattice.shape, noise_seed))
         field = mask_field(T, g)
+        T = T.copy()  # (the rendered transmittance is edited below)
         mask = lattice.upsample(field)
         out = image.copy()
         boxes = lattice.supports(field)
