@@ -175,3 +175,35 @@ def test_bad_ground_and_bare_bev():
         bev.encode_bev(TEN)  # 10 points cannot define a plane
     with pytest.raises(ValueError, match="bev must be"):
         bev.occupancy_of(np.zeros((256, 256), np.float32))
+
+
+def _textbook_cells(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # the grid's definition, literally, in the encoder's float32: v = 8 x, u = 128 - 8 y
+    v = x.astype(np.float32) * np.float32(8.0)
+    u = np.float32(128.0) - y.astype(np.float32) * np.float32(8.0)
+    inside = (v >= 0) & (v < 256) & (u >= 0) & (u < 256)
+    flat = (255 - np.floor(v[inside]).astype(np.int64)) * 256 + np.floor(u[inside]).astype(np.int64)
+    return inside, flat
+
+
+def test_point_cells_is_the_textbook_binning():
+    # the grid's edges (x = 0 and 32 m, y = +-16 m), signed zeros, denormals, values a float32 step
+    # either side of each edge, far returns up to 1e37 m (no overflow in the flat-index arithmetic)
+    edge = np.float32([0.0, -0.0, 1e-30, -1e-30, 1e-45, -1e-45, 31.999998, 32.0, 32.000004, 16.0, -16.0,
+                       15.999999, -15.999999, 16.000002, -16.000002, 5.5, -3.0, 0.125, -0.125, 0.124999996,
+                       1e6, -1e6, 1e37, -1e37])
+    x, y = np.meshgrid(edge, edge, indexing="ij")
+    x, y = np.concatenate([x.ravel(), point_cloud(2, 3000)[:, 0]]), np.concatenate([y.ravel(), point_cloud(2, 3000)[:, 1]])
+    inside, flat = _textbook_cells(x, y)
+    with np.errstate(all="raise"):  # no overflow or invalid value on the way
+        got_inside, ins, got_flat = bev.point_cells(x, y)
+    assert np.array_equal(got_inside, inside)
+    assert np.array_equal(ins, np.flatnonzero(inside)) and ins.dtype == np.intp
+    assert np.array_equal(got_flat, flat) and got_flat.dtype == np.intp
+    # strided column views read the same; a work slot holds the same values
+    cloud = np.stack([x, y, np.zeros_like(x), np.zeros_like(x)], 1)
+    strided = bev.point_cells(cloud[:, 0], cloud[:, 1], slot="test.flat")
+    assert np.array_equal(strided[0], inside) and np.array_equal(strided[2], flat)
+    rows, cols, valid = bev.cell_index(cloud)
+    assert np.array_equal(valid, inside) and np.array_equal((rows * 256 + cols)[valid], flat)
+    assert bev.point_occupancy(cloud).sum() == np.unique(flat).size

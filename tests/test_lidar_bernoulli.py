@@ -70,3 +70,17 @@ def test_bad_weight():
         bernoulli.draw(R, 0.02, 0, weight=1.5)
     with pytest.raises(ValueError, match="shape"):
         bernoulli.draw(R, 0.02, 0, weight=np.ones(5))
+
+
+@pytest.mark.parametrize("weight", [None, 0.4, "array"])
+def test_sparse_draw_is_the_dense_draw(weight):
+    w = np.random.default_rng(3).uniform(0, 1, R.size) if weight == "array" else weight
+    dense = bernoulli.draw(R, 0.03, [4, 2], weight=None if w is None else (w.reshape(R.shape) if weight == "array" else w))
+    sparse = bernoulli.draw_sparse(R.size, R.ravel().__getitem__, 0.03, [4, 2], weight=w)
+    assert np.array_equal(sparse, np.flatnonzero(dense))
+    # ranges given by a function of the index (rays sharing their step's range), as signal_drop draws them
+    step_r = np.linspace(0.03, 1.0, 1024)
+    rays = bernoulli.draw_sparse(1024 * 64, lambda i: step_r[i // 64], 0.02, 7, weight=0.7)
+    assert np.array_equal(rays, np.flatnonzero(bernoulli.draw(np.repeat(step_r, 64), 0.02, 7, weight=0.7)))
+    with pytest.raises(ValueError, match="weight"):
+        bernoulli.draw_sparse(10, np.zeros(10).__getitem__, 0.02, 0, weight=np.ones(5))

@@ -157,6 +157,117 @@ def test_keep_points_couples_cells_to_one_uniform():
     assert np.array_equal(~kept_cells[occupied], lost_cells[occupied]), "a cell is emptied iff u_c < prod p_j"
 
 
+def _cells_of_rows(rows: np.ndarray) -> _points.Cells:
+    inside = rows != _points.OUTSIDE
+    return _points.Cells(inside, np.flatnonzero(inside), rows[inside])
+
+
+@pytest.mark.parametrize("scalar", [False, True])
+def test_survivors_carry_the_cells_and_counts_of_the_kept(scalar):
+    # dense cells (~25 returns each) at high loss: many cells lose every return by chance and are rescued
+    rng = np.random.default_rng(1)
+    rows = rng.integers(0, 2001, 50_000).astype(np.intp)
+    rows[rows == 2000] = _points.OUTSIDE
+    cells = _cells_of_rows(rows)
+    p = np.float32(0.9) if scalar else rng.uniform(0.7, 1.0, rows.size).astype(np.float32)
+    kept = _points.survivors(p, cells, [2, 1], [2, 2])
+    assert np.array_equal(kept.keep, _points.keep_points(p, cells, [2, 1], [2, 2]))
+    kin = kept.keep[cells.ins]
+    assert np.array_equal(np.sort(kept.kept_in), np.flatnonzero(kin)), "every kept in-grid return, once"
+    assert np.array_equal(kept.flat, cells.flat[kept.kept_in])
+    assert np.array_equal(kept.counts, np.bincount(rows[cells.inside & kept.keep], minlength=65536))
+    # each cell's returns in input order (the encoder's float64 sums depend on it)
+    order = np.lexsort((np.arange(kept.flat.size), kept.flat))
+    by_cell = kept.kept_in[order]
+    same_cell = kept.flat[order][1:] == kept.flat[order][:-1]
+    assert (by_cell[1:][same_cell] > by_cell[:-1][same_cell]).all()
+    # the cell's fate is its uniform's: emptied iff u_c < prod_j p_j (one probability: p ** count)
+    count = np.bincount(cells.flat, minlength=65536)
+    if scalar:
+        prod = np.power(np.float32(p), count.astype(np.float32))
+    else:
+        prod = np.ones(65536, np.float32)
+        np.multiply.at(prod, cells.flat, p[cells.inside])
+    lost = _points.uniform16(65536, [2, 1]) < prod * np.float32(65536)
+    occupied = count > 0
+    assert np.array_equal(kept.counts[occupied] == 0, lost[occupied])
+    # surviving cells whose returns all fell to their conditional draws keep exactly their strongest
+    pin = np.full(cells.ins.size, p, np.float32) if scalar else p[cells.inside]
+    P = prod[cells.flat]
+    cond = (pin - P) / np.maximum(np.float32(1) - P, np.float32(1e-30)) * np.float32(65536)
+    fell = _points.uniform16(rows.size, [2, 2])[cells.ins] < cond
+    by_chance = occupied & ~lost & (np.bincount(cells.flat, weights=~fell, minlength=65536) == 0)
+    assert by_chance.sum() > 10 and (kept.counts[by_chance] == 1).all()
+    for c in np.flatnonzero(by_chance)[:20]:
+        j = cells.ins[cells.flat == c]  # the cell's returns, in input order
+        strongest = j[0] if scalar else j[np.argmin(p[j])]  # smallest p, the first among equals
+        assert kept.keep[j].sum() == 1 and kept.keep[strongest]
+    # outside the grid: independent loss at p (the 16-bit threshold test of the scalar path included)
+    u = _points.uniform16(rows.size, [2, 2])
+    p_all = np.full(rows.size, p, np.float32) if scalar else p
+    out = ~cells.inside
+    assert np.array_equal(~kept.keep[out], (u < p_all * np.float32(65536))[out])
+
+
+def test_survivors_of_a_known_keep():
+    rows = np.random.default_rng(2).integers(0, 70_000, 20_000).astype(np.intp)
+    rows[rows >= 65536] = _points.OUTSIDE
+    cells = _cells_of_rows(rows)
+    keep = np.random.default_rng(3).random(rows.size) < 0.6
+    kept = _points.survivors_of(keep, cells)
+    assert np.array_equal(kept.kept_in, np.flatnonzero(keep[cells.ins]))
+    assert np.array_equal(kept.counts, np.bincount(rows[cells.inside & keep], minlength=65536))
+    again = _points.survivors_of(keep, cells, keep[cells.ins])
+    assert all(np.array_equal(a, b) for a, b in zip(kept, again))
+
+
+def test_finish_encodes_the_output_cloud():
+    pts = np.concatenate([point_cloud(7), point_cloud(8, 400) * np.float32([1, 1, 1, 0])])
+    cells = _points.cells_of(pts)
+    keep = np.random.default_rng(4).random(pts.shape[0]) < 0.7
+    false_cells = np.array([255 * 256 + 128, 1000, 1000 + 256, 40000], np.intp)  # one shared with a kept return
+    table = np.linspace(0.2, 1.0, 50, dtype=np.float32)
+    index = np.random.default_rng(5).integers(0, 50, pts.shape[0]).astype(np.intp)
+    look = _points.Appearance(height=(0.1, 1.0), intensity=(0.1, 0.9))
+    for kw in ({}, {"kept": _points.survivors_of(keep, cells), "cols": _points.columns(pts)}, {"scale": (table, index)}):
+        data, _, extras = _points.finish(pts, keep, 0.5, false_cells, [9, 9], look, -1.73, np.zeros((256, 256), np.float32), cells=cells, **kw)
+        bev, occ = encode_bev(data, ground_z=-1.73)
+        assert bev.tobytes() == extras["bev"].tobytes() and np.array_equal(occ, extras["occupancy"])
+        assert data.shape[0] == keep.sum() + false_cells.size
+    assert np.array_equal(data[: keep.sum(), 3], pts[keep, 3] * table[index[keep]])
+    # fake_in_cells: the false returns' cells taken as given, the same encoding
+    fake = _points.false_points(false_cells, [9, 9], look, -1.73, pts.shape[1])
+    fake[:, 2] += np.float32(0.3)  # a changed z (beam_heights) keeps the cells
+    a = _points.finish(pts, keep, 0.5, false_cells, [9, 9], look, -1.73, np.zeros((256, 256), np.float32), cells=cells, fake=fake.copy())
+    b = _points.finish(pts, keep, 0.5, false_cells, [9, 9], look, -1.73, np.zeros((256, 256), np.float32), cells=cells, fake=fake.copy(), fake_in_cells=True)
+    assert a[2]["bev"].tobytes() == b[2]["bev"].tobytes() == encode_bev(a[0], ground_z=-1.73)[0].tobytes()
+
+
+def test_radial_values_rebuild_the_grid():
+    from corruptkit.lidar._grid import grid, radial_values
+    from corruptkit.lidar.range_dropout import drop_probability
+
+    values, index = radial_values()
+    assert values.size < 16_000 and np.array_equal(values[index], grid().r_flat)
+    for beta, gamma in ((0.7, 1.0), (3.1, 1.37), (40.0, 2.0)):
+        full = drop_probability(grid().r, beta, gamma)
+        assert full.tobytes() == drop_probability(values, beta, gamma)[index].reshape(256, 256).tobytes()
+
+
+def test_lose_cells_empties_with_the_geometric_law():
+    bev = encode_bev(point_cloud(9), ground_z=-1.73)[0]
+    occ = np.flatnonzero(occupancy_of(bev))
+    p = np.random.default_rng(6).uniform(0, 1, occ.size).astype(np.float32)
+    out = _points.lose_cells(bev, occ, p, 3.0, [5, 1])
+    n = _points.expected_returns(_points.grid().r_flat[occ], 3.0)
+    P = p / (n * (np.float32(1) - p) + p)  # E[p ** N], N geometric with mean n
+    lost = _points.uniform16(65536, [5, 1])[occ] < P * np.float32(65536)
+    assert np.array_equal(~occupancy_of(out).ravel()[occ], lost)
+    keep = np.ones(65536, bool)
+    keep[occ[lost]] = False
+    assert out.reshape(2, -1)[:, keep].tobytes() == bev.reshape(2, -1)[:, keep].tobytes()
+
+
 BAD_POINTS = [
     (np.zeros((0, 4), np.float32), ValueError, "empty"),
     (np.zeros((10, 2), np.float32), ValueError, "(N, 4+)"),
