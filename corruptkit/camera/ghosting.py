@@ -148,37 +148,57 @@ def highlights(image: np.ndarray, lattice: Lattice) -> np.ndarray:
     """float32 (gh, gw), read-only: the clipped highlights' linear luminance (weighted by the
     smoothstep of luminance from THRESHOLD to 1), averaged over each lattice cell (so small
     highlights keep their energy). Remembered for the last frame (:func:`frame_memo`)."""
+    return frame_memo(image, ("ghost.highlights", lattice.shape), lambda: _highlights(image, lattice))
 
-    def weights(Y: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        t = np.subtract(Y, np.float32(THRESHOLD))
-        t *= np.float32(1.0 / (1.0 - THRESHOLD))
-        np.clip(t, 0.0, 1.0, out=t)
-        w = np.subtract(np.float32(3.0), np.float32(2.0) * t, out=out)
-        w *= t
-        w *= t
-        w *= Y
-        return w
 
-    def compute() -> np.ndarray:
-        H, W = image.shape[:2]
-        # only a pixel whose green code exceeds _highlight_green() can pass THRESHOLD (whatever its
-        # red and blue): where those are few (a few per cent on road scenes) the weights are
-        # computed at them alone and are exactly 0 elsewhere (the same per-pixel arithmetic)
-        candidates = cv2.threshold(cv2.extractChannel(image, 1), _highlight_green(), 255, cv2.THRESH_BINARY)[1]  # (green > the code)
-        if cv2.countNonZero(candidates) <= SPARSE_SHARE * H * W:
-            at = np.flatnonzero(candidates)
-            w = scratch("ghost.hw", (H, W), np.float32)
-            w.fill(0.0)
-            if at.size:
-                Y = linear_luminance(image.reshape(H * W, 1, 3)[at], slot="ghost.hY")
-                w.reshape(-1)[at] = weights(Y).reshape(-1)
-        else:
-            w = weights(linear_luminance(image))
-        h = cell_mean(w, lattice.shape)
-        h.setflags(write=False)
-        return h
+def _highlight_weights(Y: np.ndarray) -> np.ndarray:
+    t = np.subtract(Y, np.float32(THRESHOLD))
+    t *= np.float32(1.0 / (1.0 - THRESHOLD))
+    np.clip(t, 0.0, 1.0, out=t)
+    w = np.subtract(np.float32(3.0), np.float32(2.0) * t)
+    w *= t
+    w *= t
+    w *= Y
+    return w
 
-    return frame_memo(image, ("ghost.highlights", lattice.shape), compute)
+
+def _highlights(image: np.ndarray, lattice: Lattice) -> np.ndarray:
+    """:func:`highlights`, computed (not remembered)."""
+    H, W = image.shape[:2]
+    # only a pixel whose green code exceeds _highlight_green() can pass THRESHOLD (whatever its
+    # red and blue): where those are few (a few per cent on road scenes) the weights are
+    # computed at them alone and are exactly 0 elsewhere (the same per-pixel arithmetic)
+    candidates = cv2.threshold(cv2.extractChannel(image, 1), _highlight_green(), 255, cv2.THRESH_BINARY)[1]  # (green > the code)
+    if cv2.countNonZero(candidates) > SPARSE_SHARE * H * W:
+        h = cell_mean(_highlight_weights(linear_luminance(image)), lattice.shape)
+    elif (points := cv2.findNonZero(candidates)) is None:
+        h = cell_mean(_zeroed((H, W)), lattice.shape)
+    else:
+        # (the candidates' flat indices, row by row: cv2.findNonZero is 6x faster than np.flatnonzero)
+        xy = points.reshape(-1, 2)
+        at = xy[:, 1].astype(np.intp) * W + xy[:, 0]
+        Y = linear_luminance(image.reshape(H * W, 1, 3)[at], slot="ghost.hY")
+        w = _zeroed((H, W))
+        flat = w.reshape(-1)
+        try:
+            flat[at] = _highlight_weights(Y).reshape(-1)
+            h = cell_mean(w, lattice.shape)
+        finally:
+            flat[at] = 0.0  # (the buffer stays all zeros for the next frame)
+    h.setflags(write=False)
+    return h
+
+
+_ZEROS = threading.local()
+
+
+def _zeroed(shape: tuple[int, int]) -> np.ndarray:
+    """A per-thread float32 array of ``shape``, all zeros (a user writes into it and puts the
+    zeros back: no frame-sized fill per call)."""
+    buf = getattr(_ZEROS, "buf", None)
+    if buf is None or buf.shape != shape:
+        buf = _ZEROS.buf = np.zeros(shape, np.float32)
+    return buf
 
 
 #: The highlight weights are computed at the candidate pixels alone where they are at most this share of the frame.
@@ -251,7 +271,7 @@ def lens_inputs(image: np.ndarray, lattice: Lattice, surfaces: list[dict[str, An
     :func:`scene_luminance` on the lattice. Both frame fields come from one :func:`frame_memo`
     entry (one check of the frame's content), and G is remembered for the last (frame, surfaces)
     on this thread: the sampler and the kernel of one corruption ask for the same."""
-    source, scene = frame_memo(image, ("ghost.sources", lattice.shape), lambda: (highlights(image, lattice), scene_luminance(image, lattice.shape)))
+    source, scene = frame_memo(image, ("ghost.sources", lattice.shape), lambda: (_highlights(image, lattice), scene_luminance(image, lattice.shape)))
     key = tuple((f["magnification"], f["defocus"], f["blades"], f["rotation"], f["gain"], tuple(f["tint"])) for f in surfaces)
     last = getattr(_LAST_LIGHT, "entry", None)
     # (the entry holds the highlights array it was computed from, so an equal identity means the same frame)
