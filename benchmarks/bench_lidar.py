@@ -9,8 +9,10 @@ clouds are timed with the source's ground z passed (``ground_z=-1.73``, as sourc
 comparison, with the plane fitted. BEV and point calls are interleaved, so their ratio compares like
 with like. ``--clock cpu`` (the default) reads the process's CPU time, which other processes on a
 shared machine do not inflate; ``--clock wall`` the wall clock.
-Targets cycle through the Table II value and the training range. Budgets: 1 ms (BEV), 5 ms (points),
-point form <= 3x its BEV form.
+Targets cycle through the Table II value and the training range (low end, middle, high end); each
+row also gives the median of its slowest target, which the median over all targets can hide.
+Budgets: 1 ms (BEV), 5 ms (points), point form <= 3x its BEV form (medians over all targets).
+``--modes`` limits the run to some modes.
 """
 
 from __future__ import annotations
@@ -65,12 +67,22 @@ def bench(inputs: list[tuple[np.ndarray, dict[str, Any]]], mode: str, repeat: in
         for x, kw in inputs:
             ck.corrupt(x, mode, K=Ks[i % len(Ks)], seed=i, **kw)
     times: list[list[float]] = [[] for _ in inputs]
+    by_K: list[dict[float, list[float]]] = [{} for _ in inputs]
     for i in range(repeat):
         for j, (x, kw) in enumerate(inputs):
             t = clock()
             ck.corrupt(x, mode, K=Ks[i % len(Ks)], seed=100 + i, **kw)
             times[j].append(clock() - t)
-    return [{"median_ms": 1e3 * statistics.median(ts), "min_ms": 1e3 * min(ts), "runs": repeat} for ts in times]
+            by_K[j].setdefault(Ks[i % len(Ks)], []).append(times[j][-1])
+    out = []
+    for ts, per in zip(times, by_K):
+        medians = {K: 1e3 * statistics.median(v) for K, v in per.items()}
+        worst = max(medians, key=medians.__getitem__)
+        # the median over the cycled targets hides a target whose cost differs (signal_drop at K = 100
+        # keeps no return: nothing to bin); the slowest target's median is reported beside it
+        out.append({"median_ms": 1e3 * statistics.median(ts), "min_ms": 1e3 * min(ts), "runs": repeat,
+                    "median_ms_by_K": {f"{K:g}": m for K, m in medians.items()}, "slowest_K": worst, "slowest_K_median_ms": medians[worst]})
+    return out
 
 
 def main() -> int:
@@ -78,6 +90,7 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=100, help="timed calls per mode and input")
     parser.add_argument("--clock", choices=["cpu", "wall"], default="cpu", help="process CPU time (default) or wall time")
     parser.add_argument("--json", default=None, help="write the results here")
+    parser.add_argument("--modes", nargs="*", default=None, help="only these modes (e.g. lidar/range_dropout); default all")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     clock = time.process_time if args.clock == "cpu" else time.perf_counter
@@ -85,7 +98,7 @@ def main() -> int:
     bev = encode_bev(pts[:115_384] if REAL.exists() else pts, ground_z=-1.73)[0]
     rows: list[dict[str, Any]] = []
     for mode, cls in ck.modes().items():
-        if cls.spec.modality != "lidar":
+        if cls.spec.modality != "lidar" or (args.modes and mode not in args.modes and mode.split("/")[1] not in args.modes):
             continue
         if "points" not in cls.inputs:
             rows.append({"mode": mode, "input": "bev", **bench([(bev, {})], mode, args.repeat, clock)[0]})
@@ -103,15 +116,16 @@ def main() -> int:
     yardstick = {"encode_bev_120k_median_ms": 1e3 * statistics.median(enc)}
     print(f"LiDAR modes, one thread, {args.clock} time, {source}; ck.corrupt with a K target (mask and solve included)")
     print(f"yardstick: encode_bev of the 120k-point scan {yardstick['encode_bev_120k_median_ms']:.3f} ms\n")
-    print("| mode | input | median ms | min ms | budget ms | within | points / BEV |")
-    print("|---|---|---:|---:|---:|---|---:|")
+    print("| mode | input | median ms | min ms | slowest target: K, median ms | budget ms | within | points / BEV |")
+    print("|---|---|---:|---:|---:|---:|---|---:|")
     for r in rows:
         budget = BUDGET_MS[r["input"]]
         r["budget_ms"] = budget
         r["within_budget"] = r["median_ms"] <= budget and r.get("ratio_to_bev", 0.0) <= 3.0
         shape = "2x256x256 BEV" if r["input"] == "bev" else f"{N_POINTS // 1000}k points, ground {r['ground_z']}"
         ratio = f"{r['ratio_to_bev']:.2f}" if "ratio_to_bev" in r else ""
-        print(f"| {r['mode']} | {shape} | {r['median_ms']:.3f} | {r['min_ms']:.3f} | {budget:g} | {'yes' if r['within_budget'] else 'NO'} | {ratio} |")
+        slowest = f"{r['slowest_K']:g}: {r['slowest_K_median_ms']:.3f}"
+        print(f"| {r['mode']} | {shape} | {r['median_ms']:.3f} | {r['min_ms']:.3f} | {slowest} | {budget:g} | {'yes' if r['within_budget'] else 'NO'} | {ratio} |")
     if args.json:
         Path(args.json).write_text(json.dumps({"source": source, "clock": args.clock, "numpy": np.__version__, **yardstick, "results": rows}, indent=2))
     return 0
