@@ -104,7 +104,7 @@ def _apply_copies(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray
     if not 0.0 <= A <= 1.0:
         raise ValueError(f"params['ghosts'] opacities must sum to at most 1; got {A}")
     mask = np.full((H, W), A, np.float32)
-    if s == 0.0:
+    if s == 0.0 or not ghosts:
         return image.copy(), mask
     # running blends acc = (1 - b_i) acc + b_i ghost_i leave ghost i with weight alpha_i and the
     # clean frame with 1 - A when b_i = alpha_i / (1 - sum of the alphas blended after it)

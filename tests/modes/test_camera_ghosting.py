@@ -198,3 +198,9 @@ def test_lens_light_is_computed_once_per_frame_and_surfaces():
     g2 = G.lens_inputs(y, lattice, surfaces)[0]
     assert g2 is not g1 and not np.array_equal(g2, g1)
     assert np.array_equal(G.lens_inputs(x, lattice, surfaces)[0], g1)
+
+
+def test_no_copies_is_the_identity():
+    x = camera_frame(1, 40, 60)
+    r = ck.replay(x, dict(_copies(0.5), ghosts=[]))
+    assert r.K == 0.0 and np.array_equal(r.data, x)
