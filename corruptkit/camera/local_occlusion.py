@@ -170,15 +170,15 @@ def _scatter_blur(image: np.ndarray, box: tuple[int, int, int, int], sigma: floa
     cv2.mixChannels([linear[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]], sharp, [0, 0, 1, 1, 2, 2])
     f = max(1, min(int(sigma / SMALL_SIGMA), hh, ww))
     if f == 1:
-        blurred = cv2.GaussianBlur(linear, (0, 0), max(sigma, 1e-3), borderType=cv2.BORDER_REFLECT)
-        return sharp, list(cv2.split(blurred[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0], list(planes[3:])))
+        whole = cv2.GaussianBlur(linear, (0, 0), max(sigma, 1e-3), borderType=cv2.BORDER_REFLECT)
+        return sharp, list(cv2.split(whole[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0], list(planes[3:])))
     # (the last hh mod f rows and ww mod f columns are left out of the reduction and read from
     # their neighbours on the way back up)
     small = cv2.resize(linear[: hh // f * f, : ww // f * f], (ww // f, hh // f), interpolation=cv2.INTER_AREA)
     small = cv2.GaussianBlur(small, (0, 0), math.sqrt(max(sigma * sigma - f * f / 4.0, 0.0)) / f, borderType=cv2.BORDER_REFLECT)
     # box pixel (x, y) is region pixel (x + c0 - C0, y + r0 - R0), at reduced coordinate (u + 0.5) / f - 0.5
     back = np.array([[1.0 / f, 0, (c0 - C0 + 0.5) / f - 0.5], [0, 1.0 / f, (r0 - R0 + 0.5) / f - 0.5]], np.float32)
-    blurred = [
+    blurred: list[np.ndarray] = [
         cv2.warpAffine(plane, back, (w, h), dst=planes[3 + c], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
         for c, plane in enumerate(cv2.split(small, list(scratch("occ.small", (3, *small.shape[:2]), np.float32))))
     ]
