@@ -95,17 +95,25 @@ def wedge_mask(params: dict[str, Any]) -> np.ndarray:
     return coverage(g.azimuth, g.ang_width, float(params["azimuth"]), float(params["half_width"]))
 
 
-def _in_wedge(cols: np.ndarray, sel: np.ndarray, azimuth0: float, half_width: float) -> np.ndarray:
-    """bool: which points ``sel`` of a cloud given as its columns (:func:`corruptkit.lidar._points.columns`)
-    lie in the wedge |azimuth - azimuth0| < half_width (wrapping round behind the sensor), from
-    cos(angle) against cos(half_width), without an arctangent."""
-    x, y = np.take(cols[0], sel, mode="clip"), np.take(cols[1], sel, mode="clip")
-    dot = x * np.float32(math.cos(azimuth0)) + y * np.float32(math.sin(azimuth0))  # R cos(angle)
-    d2 = x * x + y * y
+def _in_wedge(x: np.ndarray, y: np.ndarray, azimuth0: float, half_width: float) -> np.ndarray:
+    """bool: which points (float32 coordinates ``x``, ``y``) lie in the wedge |azimuth - azimuth0| <
+    half_width (wrapping round behind the sensor), from cos(angle) against cos(half_width), without
+    an arctangent."""
+    dot = x * np.float32(math.cos(azimuth0))
+    dot += y * np.float32(math.sin(azimuth0))  # R cos(angle)
     c = np.float32(math.cos(half_width))
+    d2 = x * x
+    d2 += y * y
+    d2 *= c * c  # (R cos(half_width))^2
     if c >= 0:  # angle < half_width <= pi/2: in front of the wedge's axis and within the cone
-        return (dot > 0) & (dot * dot > c * c * d2)
-    return ~((dot < 0) & (dot * dot >= c * c * d2))  # wider than pi/2: everything but the back cone
+        hit = dot > 0
+        np.multiply(dot, dot, out=dot)
+        hit &= dot > d2
+        return hit
+    hit = dot < 0  # wider than pi/2: everything but the back cone
+    np.multiply(dot, dot, out=dot)
+    hit &= dot >= d2
+    return ~hit
 
 
 @functools.cache
@@ -173,14 +181,14 @@ class FrustumOcclusion(Mode):
             # in the grid the cell decides (M > 1/2 blocked), so M <= 1/2 cells keep every return;
             # outside it the wedge at the return's own azimuth does
             kept_in_grid = np.take(~blocked.ravel(), cells_pts.flat, mode="clip")
-            keep = np.ones(pts.shape[0], bool)
-            keep[cells_pts.ins] = kept_in_grid
             azimuth0, hw = float(params["azimuth"]), float(params["half_width"])
-            outside = ~cells_pts.inside
+            # the wedge test on every return (a few vector passes over the contiguous columns cost
+            # less than gathering the out-of-grid ones), then the cells' decision over the in-grid ones
+            blocked_pts = _in_wedge(cols[0], cols[1], azimuth0, hw)
             if abs(azimuth0) + hw < 0.5 * math.pi:  # a wedge in the front half-plane misses x <= 0
-                outside &= cols[0] > 0
-            sel = np.flatnonzero(outside)
-            keep[sel] = ~_in_wedge(cols, sel, azimuth0, hw)
+                blocked_pts &= cols[0] > 0
+            keep = np.logical_not(blocked_pts, out=blocked_pts)
+            keep[cells_pts.ins] = kept_in_grid
             kept = _points.survivors_of(keep, cells_pts, kept_in_grid)
             fake = _returns.false_points(cells, look_seed, _returns.MUD, ground_z, pts.shape[1])
             _points.beam_heights(fake, pts, ~keep)
