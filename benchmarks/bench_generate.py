@@ -25,6 +25,9 @@ them both build it). Reported per source:
     .venv/bin/python benchmarks/bench_generate.py [--kitti-frames 200] [--synthetic-frames 160]
         [--repeat 1] [--phase 3] [--no-cli] [--json PATH]
 
+Each source is measured in a process of its own (the script runs itself once per source), so the fork
+server its in-process runs reuse has that source's reader loaded.
+
 The KITTI-layout source is built at run time in a temporary folder from the one real KITTI frame in
 ../shared/data/real (copied under ``--kitti-frames`` names: velodyne/, image_2/, calib/, label_2/)
 and deleted afterwards.
@@ -242,6 +245,26 @@ def _print_accounting(s: dict[str, Any]) -> None:
                       f"{p['first_shard_at_s']:.2f} | {p['idle_at_end_s']:.2f} | {p['page_faults_per_row']:.0f} | {p['threads']} |")
 
 
+def run_sources(args: Any, kitti: bool) -> list[dict[str, Any]]:
+    """The measurements of the sources ``args`` asks for, in this process."""
+    import cv2
+
+    from corruptkit.shards.generate import reuse_freed_memory
+
+    cv2.setNumThreads(1)  # one worker = one core, as in the worker processes
+    reuse_freed_memory()  # the allocator settings of the command and its workers
+    out = []
+    with tempfile.TemporaryDirectory() as d:
+        if kitti:
+            spec = kitti_layout(Path(d) / "kitti", args.kitti_frames)
+            out.append(bench_source(f"KITTI layout, {args.kitti_frames} frames", spec, args.kitti_frames, args.repeat,
+                                    args.phase, cli=args.cli))
+    if args.synthetic_frames:
+        out.append(bench_source("synthetic", "synthetic", args.synthetic_frames, args.repeat, args.phase, args.per_frame,
+                                cli=args.cli))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--kitti-frames", type=int, default=200, help="frames of the KITTI-layout source (2 samples each)")
@@ -252,23 +275,27 @@ def main() -> None:
                     help="also time the synthetic source with --corruptions-per-frame K on one worker (0: skip)")
     ap.add_argument("--no-cli", dest="cli", action="store_false", help="skip the runs of the command in a fresh process")
     ap.add_argument("--json", dest="json_path", default=None, help="also write the results to this JSON file")
+    ap.add_argument("--sources-json", default=None, help=argparse.SUPPRESS)  # internal: this process runs one source
     args = ap.parse_args()
 
-    import cv2
-
-    from corruptkit.shards.generate import reuse_freed_memory
-
-    cv2.setNumThreads(1)  # one worker = one core, as in the worker processes
-    reuse_freed_memory()  # the allocator settings of the command and its workers
     result: dict[str, Any] = {"cpus": os.cpu_count(), "loadavg_1min_at_start": os.getloadavg()[0], "sources": []}
-    with tempfile.TemporaryDirectory() as d:
-        if args.kitti_frames and REAL.exists():
-            spec = kitti_layout(Path(d) / "kitti", args.kitti_frames)
-            result["sources"].append(bench_source(f"KITTI layout, {args.kitti_frames} frames", spec, args.kitti_frames,
-                                                  args.repeat, args.phase, cli=args.cli))
-    if args.synthetic_frames:
-        result["sources"].append(bench_source("synthetic", "synthetic", args.synthetic_frames, args.repeat, args.phase,
-                                              args.per_frame, cli=args.cli))
+    kitti = bool(args.kitti_frames and REAL.exists())
+    if args.sources_json is None and kitti and args.synthetic_frames:
+        # each source in a process of its own: its in-process runs get a fork server that preloaded its reader
+        common = ["--repeat", str(args.repeat), "--phase", str(args.phase), "--per-frame", str(args.per_frame)]
+        common += [] if args.cli else ["--no-cli"]
+        with tempfile.TemporaryDirectory() as d:
+            for k, job in enumerate((["--synthetic-frames", "0", "--kitti-frames", str(args.kitti_frames)],
+                                     ["--kitti-frames", "0", "--synthetic-frames", str(args.synthetic_frames)])):
+                path = Path(d) / f"{k}.json"
+                subprocess.run([sys.executable, __file__, *job, *common, "--sources-json", str(path)], check=True,
+                               stdout=subprocess.DEVNULL)
+                result["sources"] += json.loads(path.read_text())
+    else:
+        result["sources"] = run_sources(args, kitti)
+        if args.sources_json is not None:
+            Path(args.sources_json).write_text(json.dumps(result["sources"]))
+            return
     result["loadavg_1min_at_end"] = os.getloadavg()[0]
     if args.json_path:
         Path(args.json_path).parent.mkdir(parents=True, exist_ok=True)

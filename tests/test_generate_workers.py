@@ -201,3 +201,16 @@ def test_the_fork_server_preload_loads_what_a_worker_needs():
     from corruptkit import registry
 
     assert "pyarrow.parquet" in sys.modules and "corruptkit.shards.generate" in sys.modules and registry._LOADED
+
+
+def test_the_fork_server_holds_one_thread_when_it_forks(tmp_path):
+    # in the environment workers start with, the preloaded server has no BLAS or jemalloc thread
+    gen = sys.modules["corruptkit.shards.generate"]
+    script = ("import os, corruptkit.shards._preload, corruptkit.shards._preload_synthetic; "
+              "print(len(os.listdir('/proc/self/task')))")
+    env = dict(os.environ) | gen._CHILD_ENV
+    if not Path("/proc/self/task").exists():
+        pytest.skip("needs /proc to count threads")
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, env=env, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "1"

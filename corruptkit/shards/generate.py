@@ -14,6 +14,7 @@ the file atomically. :func:`generate` owns the manifest and the resume logic:
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import multiprocessing as mp
 import os
@@ -114,9 +115,12 @@ _NEXT: Any = None
 
 #: What the OS started this worker process at, and a usage snapshot once its imports were done.
 _BORN: dict[str, Any] = {}
-#: Environment a worker (and the fork server) starts with, unless the caller set them: one BLAS / OpenMP thread,
-#: as a worker is one process per core.
-_CHILD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: Environment a worker (and the fork server) starts with, unless the caller set them: one BLAS / OpenMP
+#: thread, as a worker is one process per core, and no jemalloc background thread (pyarrow's bundled
+#: jemalloc starts one at import; Arrow allocates from mimalloc here), so the fork server holds a single
+#: thread when it forks.
+_CHILD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+              "JE_ARROW_MALLOC_CONF": "background_thread:false"}
 #: glibc ``mallopt`` settings of a worker: blocks up to 64 MiB come from the heap and up to 256 MiB
 #: of freed heap stay mapped, so the arrays of each row (decoded image, cloud, BEV, mask, Parquet
 #: buffers: the same sizes every row) reuse memory instead of being mapped and page-faulted afresh.
@@ -124,6 +128,9 @@ _MALLOPT = ((-3, 64 << 20), (-1, 256 << 20))  # M_MMAP_THRESHOLD, M_TRIM_THRESHO
 
 
 def _worker_init(parent_pid: int, counter: Any = None) -> None:
+    # what the worker inherited from the fork server stays out of its garbage collections: a
+    # collection that walked those objects would write to (and so copy) every page they sit on
+    gc.freeze()
     # one process per core: keep OpenCV from starting its own thread pool in every worker
     import cv2
 
@@ -471,13 +478,15 @@ def _context(config: GenerateConfig) -> Any:
     one (Linux, macOS), else spawned. The server is a fresh interpreter started once per process
     (the first run with workers pays its start-up; its environment is :data:`_CHILD_ENV`, so it
     holds a single thread and forks safely) that imports :mod:`corruptkit.shards._preload` and the
-    source's reader; every worker of every later run forks from it with all of that loaded, so a
-    worker's first row comes milliseconds after its start instead of after a spawn's imports."""
+    source's reader (for the synthetic source, open3d's compiled module too); every worker of
+    every later run forks from it with all of that loaded, so a worker's first row comes
+    milliseconds after its start instead of after a spawn's imports. A process that generates from
+    another source later keeps the first server: its workers import that reader themselves."""
     if "forkserver" not in mp.get_all_start_methods():
         return mp.get_context("spawn")
     ctx = mp.get_context("forkserver")
     reader = {"kitti": "corruptkit.datasets.kitti", "nuscenes": "corruptkit.datasets.nuscenes",
-              "transfuser": "corruptkit.datasets.transfuser", "synthetic": "corruptkit.datasets.synthetic"}
+              "transfuser": "corruptkit.datasets.transfuser", "synthetic": "corruptkit.shards._preload_synthetic"}
     ctx.set_forkserver_preload(["__main__", "corruptkit.shards._preload", reader.get(config.source.split(":")[0], "corruptkit.datasets.generic")])
     return ctx
 
