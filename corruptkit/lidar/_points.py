@@ -295,28 +295,35 @@ def survivors(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed: A
     if m == 0:
         empty = np.zeros(0, np.intp)
         return Survivors(~lost, empty, empty, np.zeros(_N_CELLS, np.int64))
+    # A lost cell's returns are all lost: their conditional threshold is NaN, which the test below,
+    # written as not(u >= threshold), reads as lost (one gather per return fewer than a separate
+    # gather of the cells' fate).
+    nan = np.float32(np.nan)
     if scalar:  # one probability: P_c = p ** count, the conditional one per cell, tabled by count
         counts_in = np.bincount(f, minlength=_N_CELLS)
         power = np.power(np.float32(p), np.arange(int(counts_in.max()) + 1, dtype=np.float32))
         cond_of = (np.float32(p) - power) / np.maximum(np.float32(1.0) - power, np.float32(1e-30))
         cond_of *= np.float32(65536.0)
         prod = np.take(power, counts_in, mode="clip")
-        cond = np.take(np.take(cond_of, counts_in, mode="clip"), f, out=scratch("points.cond", (m,), np.float32), mode="clip")
+        cell_lost = uniform16(_N_CELLS, cell_seed) < prod * np.float32(65536.0)
+        cond_cell = np.take(cond_of, counts_in, mode="clip")
+        np.copyto(cond_cell, nan, where=cell_lost)
+        cond = np.take(cond_cell, f, out=scratch("points.cond", (m,), np.float32), mode="clip")
         pin = None
     else:
         pin = np.take(p, ins, out=scratch("points.pin", (m,), np.float32), mode="clip")
         prod = np.ones(_N_CELLS, np.float32)
         np.multiply.at(prod, f, pin)
-        P = np.take(prod, f, out=scratch("points.P", (m,), np.float32), mode="clip")
+        cell_lost = uniform16(_N_CELLS, cell_seed) < prod * np.float32(65536.0)
+        P = np.take(np.where(cell_lost, nan, prod), f, out=scratch("points.P", (m,), np.float32), mode="clip")
         # conditional loss given the cell survives; P == 1 only where every p is 1 (the cell is lost)
         cond = np.subtract(pin, P, out=scratch("points.cond", (m,), np.float32))
         np.subtract(np.float32(1.0), P, out=P)
         np.maximum(P, np.float32(1e-30), out=P)
         cond /= P
         cond *= np.float32(65536.0)
-    cell_lost = uniform16(_N_CELLS, cell_seed) < prod * np.float32(65536.0)
-    lost_in = np.take(u, ins, out=scratch("points.uin", (m,), np.uint16), mode="clip") < cond
-    lost_in |= np.take(cell_lost, f, mode="clip")
+    lost_in = np.take(u, ins, out=scratch("points.uin", (m,), np.uint16), mode="clip") >= cond
+    np.logical_not(lost_in, out=lost_in)
     kept_in = np.flatnonzero(~lost_in)
     flat = np.take(f, kept_in, mode="clip")
     counts = np.bincount(flat, minlength=_N_CELLS)
