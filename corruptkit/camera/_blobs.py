@@ -492,8 +492,9 @@ def value_noise(out_shape: tuple[int, int], H: int, W: int, cell: float, seed: i
     """float32 ``out_shape`` fractal value noise, about [-1, 1], over an (H, W) frame.
 
     A grid of uniform random values every ``cell`` px of the frame, interpolated bicubically, plus
-    ``octaves - 1`` finer grids (half the spacing and half the amplitude each). ``cv2.resize`` maps
-    output pixel centres to the same frame fractions whatever ``out_shape`` is, so the blob lattice
+    ``octaves - 1`` finer grids (half the spacing and half the amplitude each). The interpolation
+    (``cv2.resize``'s, as matrices) maps output pixel centres to the same frame fractions whatever
+    ``out_shape`` is, so the blob lattice
     and the full-resolution frame read the same continuous pattern; with ``cell`` a fraction of the
     frame (or of a blob's axis), the pattern is the same at every resolution. ``seed``: an int, or
     a Generator to draw the grids from (several fields from one stream).
@@ -507,10 +508,42 @@ def value_noise(out_shape: tuple[int, int], H: int, W: int, cell: float, seed: i
         ny, nx = max(2, math.ceil(H / c) + 1), max(2, math.ceil(W / c) + 1)
         grid = rng.uniform(-1.0, 1.0, (ny, nx)).astype(np.float32)
         amp = 0.5**k
-        total += np.float32(amp) * cv2.resize(grid, (gw, gh), interpolation=cv2.INTER_CUBIC)
+        # cv2.resize's bicubic interpolation as two small matrix products (a tiny cv2.resize costs
+        # ~13 us in set-up; the products ~2 us), the same values to 1.5e-5
+        total += np.float32(amp) * (_cubic_matrix(ny, gh) @ grid @ _cubic_matrix(nx, gw).T)
         norm += amp
     total *= np.float32(1.0 / norm)
     return total
+
+
+#: cv2.INTER_CUBIC's kernel parameter (Keys' cubic convolution with a = -0.75).
+_CUBIC_A = -0.75
+
+
+@functools.lru_cache(maxsize=128)
+def _cubic_matrix(n_in: int, n_out: int) -> np.ndarray:
+    """float32 (n_out, n_in), read-only: ``cv2.resize``'s bicubic resampling of ``n_in`` samples
+    to ``n_out`` as a matrix (output i reads input coordinate (i + 0.5) n_in / n_out - 0.5 with
+    Keys' weights, a = -0.75, edge samples repeated)."""
+    A = _CUBIC_A
+    s = (np.arange(n_out) + 0.5) * (n_in / n_out) - 0.5
+    j = np.floor(s)
+    f = s - j
+    w = np.stack(
+        [
+            ((A * (f + 1) - 5 * A) * (f + 1) + 8 * A) * (f + 1) - 4 * A,
+            ((A + 2) * f - (A + 3)) * f * f + 1,
+            ((A + 2) * (1 - f) - (A + 3)) * (1 - f) * (1 - f) + 1,
+        ],
+        axis=1,
+    )
+    w = np.concatenate([w, 1 - w.sum(axis=1, keepdims=True)], axis=1)
+    taps = np.clip(j.astype(np.int64)[:, None] + np.arange(-1, 3)[None, :], 0, n_in - 1)
+    M = np.zeros((n_out, n_in))
+    np.add.at(M, (np.repeat(np.arange(n_out), 4), taps.ravel()), w.ravel())
+    M = M.astype(np.float32)
+    M.setflags(write=False)
+    return M
 
 
 # --- light added to a frame (flare, lens ghosts) ---------------------------------------------------
