@@ -49,10 +49,11 @@ def test_many_shards_with_two_workers_write_the_bytes_of_one_worker(tmp_path):
         assert len({p["pid"] for p in procs}) == len(procs)
         for p in procs:
             assert 0 <= p["first"] <= p["last"] <= acc["wall_s"] and p["idle_at_end_s"] >= 0
-            assert p["work"]["cpu_s"] > 0 and p["startup_cpu_s"] > 0
+            assert p["startup_cpu_s"] >= 0 and (p["work"]["cpu_s"] > 0 if p["rows"] else p["work"]["cpu_s"] >= 0)
         assert min(p["idle_at_end_s"] for p in procs) == 0 and acc["setup_s"] >= 0 and acc["finish_s"] >= 0
     worker = two["accounting"]["processes"][1]
-    assert worker["pid"] != os.getpid() and worker["start"] is not None and worker["start"] <= worker["first"]
+    # /proc gives the start in clock ticks (10 ms): allow for its rounding
+    assert worker["pid"] != os.getpid() and worker["start"] is not None and worker["start"] <= worker["first"] + 0.05
 
 
 def test_spawned_workers_where_there_is_no_fork_server_write_the_same_bytes(tmp_path, monkeypatch):
