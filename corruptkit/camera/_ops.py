@@ -4,6 +4,7 @@ fields live in :mod:`corruptkit._kernels`."""
 from __future__ import annotations
 
 import functools
+import math
 
 import cv2
 import numpy as np
@@ -107,7 +108,7 @@ def gather(table: np.ndarray, index: np.ndarray, out: np.ndarray) -> np.ndarray:
     ``out`` has its shape (a view into a frame is fine). The same values as ``np.take(table, index,
     out=out)``, 1.7-2.8x faster on camera frames (0.70 -> 0.42 ms at 160 x 704 x 3, 14.5 -> 5.2 ms
     at 900 x 1600 x 3; CPU time, loaded machine), because each block's widened index stays in cache."""
-    per_row = max(1, int(np.prod(index.shape[1:], dtype=np.int64)))
+    per_row = max(1, math.prod(index.shape[1:]))  # (math.prod: np.prod costs ~7 us a call)
     rows = max(1, GATHER_BLOCK // per_row)
     if rows >= index.shape[0]:
         return np.take(table, index, out=out, mode="wrap")
