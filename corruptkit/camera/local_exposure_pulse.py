@@ -120,8 +120,7 @@ def draw_spots(rng: np.random.Generator, sources: tuple[np.ndarray, np.ndarray, 
     """Spots on the light sources (or just outside the frame when there are none): 12 draws each."""
     n = int(rng.integers(N_SPOTS[0], N_SPOTS[1] + 1))
     spots = []
-    for _ in range(n):
-        pick, along, off, size, peak, tail, angle, length, width, speak, jx, jy = rng.uniform(size=12)
+    for pick, along, off, size, peak, tail, angle, length, width, speak, jx, jy in rng.uniform(size=(n, 12)).tolist():  # (the stream of n draws of 12)
         if sources is not None:
             xy, cdf, (cw, ch) = sources
             x, y = xy[min(int(np.searchsorted(cdf, pick)), len(cdf) - 1)]
