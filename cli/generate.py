@@ -37,7 +37,7 @@ def _parse_size(ctx: click.Context, param: click.Parameter, value: str | None) -
                    "the next one as it finishes, so size --rows-per-shard to give every worker several (see there); "
                    "with fewer shards than workers they share the row groups (32 rows) and this process writes, so "
                    "a one-shard run uses them too. Workers fork from a fork server that has the imports done "
-                   "(spawned where the platform has none), one thread each.")
+                   "(on Linux; spawned elsewhere), one thread each.")
 @click.option("--lidar-form", "lidar_form", type=click.Choice(["bev", "points", "both"]), default="bev", show_default=True,
               help="LiDAR rows: the BEV in data; the corrupted point cloud (N', 4) in data; or both (BEV in data, cloud in points).")
 @click.option("--size", "size", default=None, metavar="HxW", callback=_parse_size,

@@ -62,7 +62,8 @@ def test_spawned_workers_where_there_is_no_fork_server_write_the_same_bytes(tmp_
     gen = sys.modules["corruptkit.shards.generate"]
     cfg = GenerateConfig(source="synthetic", split="train", n=3, seed=4, phase=3, rows_per_shard=2, modalities=("lidar",))
     one = generate(cfg, tmp_path / "one", workers=1, progress=False)
-    assert gen._context(cfg).get_start_method() == ("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+    linux = sys.platform.startswith("linux") and "forkserver" in mp.get_all_start_methods()
+    assert gen._context(cfg).get_start_method() == ("forkserver" if linux else "spawn")
     monkeypatch.setattr(mp, "get_all_start_methods", lambda: ["spawn"])  # as on Windows
     assert gen._context(cfg).get_start_method() == "spawn"
     two = generate(cfg, tmp_path / "two", workers=2, progress=False)

@@ -474,15 +474,16 @@ def row_groups(config: GenerateConfig, shards: list[int]) -> list[tuple[int, int
 
 
 def _context(config: GenerateConfig) -> Any:
-    """How local workers start: forked from multiprocessing's fork server where the platform has
-    one (Linux, macOS), else spawned. The server is a fresh interpreter started once per process
+    """How local workers start: forked from multiprocessing's fork server on Linux, else spawned
+    (macOS has a fork server too, but forking a process that has loaded its system frameworks is
+    unsafe there, which is why spawn is its default). The server is a fresh interpreter started once per process
     (the first run with workers pays its start-up; its environment is :data:`_CHILD_ENV`, so it
     holds a single thread and forks safely) that imports :mod:`corruptkit.shards._preload` and the
     source's reader (for the synthetic source, open3d's compiled module too); every worker of
     every later run forks from it with all of that loaded, so a worker's first row comes
     milliseconds after its start instead of after a spawn's imports. A process that generates from
     another source later keeps the first server: its workers import that reader themselves."""
-    if "forkserver" not in mp.get_all_start_methods():
+    if not sys.platform.startswith("linux") or "forkserver" not in mp.get_all_start_methods():
         return mp.get_context("spawn")
     ctx = mp.get_context("forkserver")
     reader = {"kitti": "corruptkit.datasets.kitti", "nuscenes": "corruptkit.datasets.nuscenes",
