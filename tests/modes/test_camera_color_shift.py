@@ -90,3 +90,17 @@ def test_shift_lut_is_the_textbook_pipeline_bit_for_bit():
         e = 0.5 + (e - 0.5) * math.exp(-s * p["log_contrast"])
         ref = np.clip(np.rint(255.0 * e), 0, 255).astype(np.uint8).reshape(1, 256, 3)
         assert np.array_equal(shift_lut(s, p), ref)
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (3, 5), (7, 2), (2, 2), (160, 704), (375, 1242)])
+def test_grouped_lut_is_the_per_pixel_table(shape):
+    # the kernel reads groups of 4 / 2 / 1 pixels as 12 / 6 / 3 channels: the same bytes as the plain LUT
+    import cv2
+
+    from corruptkit.camera.color_shift import ColorShift
+
+    rng = np.random.default_rng(sum(shape))
+    wide = rng.integers(0, 256, (shape[0], 2 * shape[1], 3), dtype=np.uint8)
+    p = ck.corrupt(wide, MODE, K=6.0, seed=2).params
+    for x in (np.ascontiguousarray(wide[:, : shape[1]]), wide[:, ::2]):  # contiguous and strided
+        assert np.array_equal(ColorShift.apply(x, p)[0], cv2.LUT(np.ascontiguousarray(x), shift_lut(p["strength"], p)))
