@@ -23,7 +23,7 @@ Everything after the noise is one monotone curve of the noisy linear value, eval
 of 64 standard-normal levels per sample (the top 6 bits of a random byte), so the whole fault is a
 pure function of (channel, clean code, noise level): one 49,152-entry table built per call and one
 gather per sample, whose 16-bit index is the clean code (low byte) beside ``64 c + level`` (high
-byte), interleaved by ``cv2.merge`` (about 0.6 ms at 160 x 704).
+byte), interleaved by ``cv2.merge`` (0.7-0.9 ms CPU at 160 x 704 on a loaded 2-core box).
 
 Mask: the darkness level s in [0, 1], uniform over the frame (the fault is sensor-wide); K = 100 * s
 exactly. s = 0 is daylight (the identity); at s = 1 a few percent of the light is left and the frame
