@@ -39,6 +39,8 @@ def camera(res: dict[str, Any]) -> list[str]:
             out.append(f"| {size} | {mode} | {r['case']} | {_s(r['ours_ms'])} | - | - | - | |")
             continue
         verdict = "yes" if r["target_met"] and r["target_applies"] else ("(theirs <= 0.3 ms)" if not r["target_applies"] else "**no**")
+        if r.get("role") == "floor":
+            verdict = "floor (no target)"
         out.append(f"| {size} | {mode} | {r['case']} | {_s(r['ours_ms'])} | {r['counterpart']} | {_s(r['theirs_ms'])} | "
                    f"{_s(r['ratio'])} | {verdict} |")
     if res.get("fixed_cost"):
