@@ -277,7 +277,8 @@ def lens_inputs(image: np.ndarray, lattice: Lattice, surfaces: list[dict[str, An
     # (the entry holds the highlights array it was computed from, so an equal identity means the same frame)
     if last is not None and last[0] is source and last[1] == key:
         return last[2], scene
-    G = ghost_light(source, lattice, surfaces)
+    # (a frame without clipped highlights has no ghosts: the zeros ghost_light would add up)
+    G = ghost_light(source, lattice, surfaces) if source.any() else np.zeros((*lattice.shape, 3), np.float32)
     G.setflags(write=False)
     _LAST_LIGHT.entry = (source, key, G)
     return G, scene
