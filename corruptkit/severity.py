@@ -35,10 +35,10 @@ def uniform_mask(shape: tuple[int, int], value: float) -> np.ndarray:
     zero-stride view of one float32: no memory, and its K is known without reading it
     (:func:`settle_mask`). Built straight on the one-element buffer (what ``np.broadcast_to`` makes,
     without its Python-level argument handling: 1.2 against 3.0 us)."""
-    shape = tuple(shape)
+    dims = tuple(shape)
     one = np.array((value,), np.float32)
     one.flags.writeable = False
-    return np.ndarray(shape, np.float32, one, 0, (0,) * len(shape))
+    return np.ndarray(dims, np.float32, one, 0, (0,) * len(dims))
 
 
 def settle_mask(mask: np.ndarray) -> tuple[np.ndarray, float]:

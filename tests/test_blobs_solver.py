@@ -46,7 +46,10 @@ def test_secant_lands_within_the_tolerance_from_any_guess(c, p, ceil, K, off):
 def test_secant_takes_few_steps_from_a_good_guess_and_regula_falsi_many():
     secant: list[float] = []
     regula: list[float] = []
-    truth = lambda K: (-math.log1p(-K / 100.0) / 30.0) ** 0.5  # K = 100 (1 - exp(-30 s^2))
+
+    def truth(K: float) -> float:  # K = 100 (1 - exp(-30 s^2))
+        return (-math.log1p(-K / 100.0) / 30.0) ** 0.5
+
     for K in (5.0, 17.5, 30.0, 59.0):
         solve_lattice(OCC, LATTICE, _saturating(30.0, 2.0, 100.0, secant), rng=make_rng(0), K_target=K, scale_max=6.0, guess=lambda K: 1.3 * truth(K))
         solve_lattice(OCC, LATTICE, _saturating(30.0, 2.0, 100.0, regula), rng=make_rng(0), K_target=K, scale_max=6.0)

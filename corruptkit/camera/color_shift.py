@@ -29,7 +29,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from corruptkit.camera._ops import srgb_eotf, srgb_oetf
+from corruptkit.camera._ops import srgb_eotf
 from corruptkit.params import Num, Seq
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode

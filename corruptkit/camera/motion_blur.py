@@ -360,7 +360,10 @@ def streak(image: np.ndarray, length: float, angle: float, encode: bool = True) 
         return blur_encode(image, *plan[0]) if encode else blur_srgb(image, *plan[0])
     stages = [_crop(*stage) for stage in plan]
     H, W, _ = image.shape
-    margins = [tuple(sum(m[i] for _, m in stages[j:]) for i in range(4)) for j in range(len(stages))]
+    margins: list[tuple[int, int, int, int]] = [
+        (sum(m[0] for _, m in stages[j:]), sum(m[1] for _, m in stages[j:]), sum(m[2] for _, m in stages[j:]), sum(m[3] for _, m in stages[j:]))
+        for j in range(len(stages))
+    ]
     region = _padded_linear(image, margins[0])
     for j, (crop, _) in enumerate(stages):
         last = j == len(stages) - 1
