@@ -244,13 +244,14 @@ class LocalNoise(Mode):
         field = noise_mask_field(rho2, scale, peaks)
         mask = lattice.upsample(field)
         out = image.copy()
-        demosaic = bool(params["demosaic"])
-        table = None
         # noise only where the patches are: disjoint boxes that hold the support (one per group of
         # patches that touch)
-        for r0, r1, c0, c1 in lattice.supports(field):
-            if table is None:
-                table = noise_table(shot, read, amplitude_steps(demosaic))
+        boxes = lattice.supports(field)
+        if not boxes:
+            return out, mask
+        demosaic = bool(params["demosaic"])
+        table = noise_table(shot, read, amplitude_steps(demosaic))
+        for r0, r1, c0, c1 in boxes:
             sub = image[r0:r1, c0:c1]
             z = sensor_noise((H, W), (r0, r1, c0, c1), int(params["noise_seed"]), demosaic)
             h, w, _ = sub.shape
