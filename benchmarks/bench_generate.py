@@ -14,6 +14,8 @@ them both build it). Reported per source:
   more than once), and the speed-up;
 - the same for the ``corruptkit generate`` command in a fresh process (interpreter start, imports
   and the fork server's start included), the speed-up a user sees on one short run;
+- beside each wall figure, in brackets, the same from CPU time (:func:`cpu_bound_wall`: the wall time
+  with a core to each process, which other load moves much less), and the speed-up from it;
 - the accounting of the median runs, from each process's own ``getrusage`` (the ``accounting`` of
   the summary): CPU ms per sample over all processes (1w / 2w: what running two costs extra), and
   per process its rows, CPU ms per row, start-up CPU, when its first shard started, how long it
@@ -113,7 +115,7 @@ def _run_cli(cfg: Any, workers: int) -> dict[str, Any]:
     s = json.loads(res.stdout)
     acc = s["accounting"]
     cpu = sum(p["startup_cpu_s"] + p["work"]["cpu_s"] for p in acc["processes"])
-    return {"wall_s": dt, "rows": s["rows"], "bytes": s["bytes"], "cpu_s": cpu, "accounting": acc}
+    return {"wall_s": dt, "rows": s["rows"], "bytes": s["bytes"], "cpu_s": cpu, "accounting": acc, "cli": True}
 
 
 def _stages(source: str, frames: int, phase: int) -> dict[str, float]:
@@ -183,9 +185,22 @@ def accounting(run: dict[str, Any]) -> dict[str, Any]:
                       "startup_cpu_s": p["startup_cpu_s"], "started_at_s": p["start"], "first_shard_at_s": p["first"],
                       "idle_at_end_s": p["idle_at_end_s"], "page_faults_per_row": work["minflt"] / rows,
                       "threads": p["threads"]})
-    return {"wall_s": run["wall_s"], "cpu_ms_per_sample": 1e3 * run["cpu_s"] / run["rows"],
+    return {"wall_s": run["wall_s"], "cpu_bound_wall_s": cpu_bound_wall(run), "cpu_ms_per_sample": 1e3 * run["cpu_s"] / run["rows"],
             "serial_s": acc.get("setup_s", 0.0) + acc.get("finish_s", 0.0), "setup_s": acc.get("setup_s"),
             "finish_s": acc.get("finish_s"), "processes": procs}
+
+
+def cpu_bound_wall(run: dict[str, Any]) -> float:
+    """The run's wall time as it would be with a core to each process: each process ends at its first
+    shard's start plus its CPU time from there (CPU time does not grow while another program holds
+    the core), the run at the last of them plus the time after; for the command, plus the parent's
+    CPU before the run (interpreter, imports). An estimate that other load moves much less than the
+    wall clock; the first shards' start times and the split of shards between the processes are the
+    ones that happened (under load a worker starts late, so its estimate errs high)."""
+    acc = run["accounting"]
+    procs = acc["processes"]
+    before = next(p["startup_cpu_s"] for p in procs if p["role"].startswith("parent")) if run.get("cli") else 0.0
+    return before + max(p["first"] + p["work"]["cpu_s"] for p in procs) + acc.get("finish_s", 0.0)
 
 
 def _median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -211,12 +226,16 @@ def bench_source(name: str, source: str, frames: int, repeat: int, phase: int, p
         out[f"cpu_ms_per_sample_{w}w"] = statistics.median(1e3 * r["cpu_s"] / r["rows"] for r in rs)
         out[f"accounting_{w}w"] = accounting(_median_run(rs))
     out["speedup_2w"] = out["samples_per_s_2w"] / out["samples_per_s_1w"]
+    out["speedup_2w_cpu_bound"] = statistics.median(cpu_bound_wall(r) for r in runs[1]) / statistics.median(
+        cpu_bound_wall(r) for r in runs[2])
     if cli:
         c: dict[str, Any] = {}
         for w, rs in cli_runs.items():
             c[f"samples_per_s_{w}w"] = statistics.median(r["rows"] / r["wall_s"] for r in rs)
             c[f"accounting_{w}w"] = accounting(_median_run(rs))
         c["speedup_2w"] = c["samples_per_s_2w"] / c["samples_per_s_1w"]
+        c["speedup_2w_cpu_bound"] = statistics.median(cpu_bound_wall(r) for r in cli_runs[1]) / statistics.median(
+            cpu_bound_wall(r) for r in cli_runs[2])
         out["cli"] = c
     out["bytes_per_sample"] = runs[1][0]["bytes"] / runs[1][0]["rows"]
     if per_frame > 1:  # consecutive samples sharing one clean frame amortise its read or render
@@ -231,15 +250,15 @@ def bench_source(name: str, source: str, frames: int, repeat: int, phase: int, p
 
 def _print_accounting(s: dict[str, Any]) -> None:
     print(f"\n{s['source']}, {s['samples']} samples in {s['shards']} shards of {s['rows_per_shard']} rows: accounting of the median runs")
-    print("| run | wall s | CPU ms/sample, all processes | serial s (before first / after last shard) | process | rows (shards) | "
-          "CPU ms/row | start-up CPU s | first shard at s | idle at end s | page faults/row | threads |")
+    print("| run | wall s (from CPU time) | CPU ms/sample, all processes | serial s (before first / after last shard) | process | "
+          "rows (shards) | CPU ms/row | start-up CPU s | first shard at s | idle at end s | page faults/row | threads |")
     print("|---|---:|---:|---|---|---:|---:|---:|---:|---:|---:|---:|")
     blocks = [("in-process", s)] + ([("CLI", s["cli"])] if "cli" in s else [])
     for label, block in blocks:
         for w in (1, 2):
             a = block[f"accounting_{w}w"]
             for k, p in enumerate(a["processes"]):
-                head = (f"| {label}, {w}w | {a['wall_s']:.2f} | {a['cpu_ms_per_sample']:.1f} | "
+                head = (f"| {label}, {w}w | {a['wall_s']:.2f} ({a['cpu_bound_wall_s']:.2f}) | {a['cpu_ms_per_sample']:.1f} | "
                         f"{a['serial_s']:.3f} ({a['setup_s']:.3f} / {a['finish_s']:.3f}) ") if k == 0 else "| | | | "
                 print(f"{head}| {p['role']} | {p['rows']} ({p['shards']}) | {p['cpu_ms_per_row']:.1f} | {p['startup_cpu_s']:.2f} | "
                       f"{p['first_shard_at_s']:.2f} | {p['idle_at_end_s']:.2f} | {p['page_faults_per_row']:.0f} | {p['threads']} |")
@@ -303,14 +322,16 @@ def main() -> None:
     shards = ", ".join(f"{s['source']}: {s['shards']} of {s['rows_per_shard']} rows" for s in result["sources"])
     print(f"Generation at --size {SIZE[0]}x{SIZE[1]}, one corruption per sample, shards ({shards}) "
           f"[{result['cpus']} CPUs, load average {result['loadavg_1min_at_start']:.1f} at start, {result['loadavg_1min_at_end']:.1f} at end]\n")
-    print("| source | samples | 1 worker, samples/s | 2 workers, samples/s | speed-up | CLI speed-up (fresh process) | "
-          "CPU ms/sample (1w / 2w) | kB/sample | one core: read or render / corrupt / write, ms | fresh process to first sample, s |")
+    print("| source | samples | 1 worker, samples/s | 2 workers, samples/s | speed-up (from CPU time) | CLI speed-up, fresh process "
+          "(from CPU time) | CPU ms/sample (1w / 2w) | kB/sample | one core: read or render / corrupt / write, ms | "
+          "fresh process to first sample, s |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---|---:|")
     for s in result["sources"]:
         st, fs = s["stages_1core"], s["first_sample"]
         first = f"{fs['process_start_to_first_row_s']:.2f}" if "process_start_to_first_row_s" in fs else fs.get("error", "-")
-        cli = f"x{s['cli']['speedup_2w']:.2f}" if "cli" in s else "-"
-        print(f"| {s['source']} | {s['samples']} | {s['samples_per_s_1w']:.1f} | {s['samples_per_s_2w']:.1f} | x{s['speedup_2w']:.2f} | "
+        cli = f"x{s['cli']['speedup_2w']:.2f} (x{s['cli']['speedup_2w_cpu_bound']:.2f})" if "cli" in s else "-"
+        print(f"| {s['source']} | {s['samples']} | {s['samples_per_s_1w']:.1f} | {s['samples_per_s_2w']:.1f} | "
+              f"x{s['speedup_2w']:.2f} (x{s['speedup_2w_cpu_bound']:.2f}) | "
               f"{cli} | {s['cpu_ms_per_sample_1w']:.1f} / {s['cpu_ms_per_sample_2w']:.1f} | {s['bytes_per_sample'] / 1e3:.0f} | "
               f"{st['read_or_render_ms']:.1f} / {st['corrupt_ms']:.1f} / {st['encode_write_ms']:.1f} | {first} |")
     for s in result["sources"]:
