@@ -26,12 +26,13 @@ grid (cell has >= 1 return) is returned alongside and is the authoritative one: 
 returns sit on or below the ground with intensity 0 is occupied yet all-zero, which
 :func:`occupancy_of` (the SPEC's derivation for a bare BEV array) cannot see.
 
-Speed: one pass computes the flat cell index of the in-grid points; ``np.maximum.at`` on the flat
-(1-D) height channel (numpy >= 2 runs 1-D ``ufunc.at`` through a fast indexed loop) gives the maxima
-and ``np.add.at`` the counts and intensity sums. Every per-point temporary lives in a
-per-thread work buffer reused across calls: fresh cloud-sized arrays cost ~1,000 page faults per
-encoding (more than the arithmetic). ~1.3 ms for a 120k-point KITTI scan on one core, see
-benchmarks/bench_scene.py.
+Speed: :func:`point_cells` computes the flat cell index of the in-grid points (the one binning the
+encoders and every LiDAR kernel share, so a point-level corruption bins its cloud once and encodes
+its result from those cells); ``np.maximum.at`` on the flat (1-D) height channel (numpy >= 2 runs
+1-D ``ufunc.at`` through a fast indexed loop) gives the maxima and ``np.add.at`` the counts and
+intensity sums. Every per-point temporary lives in a per-thread work buffer reused across calls:
+fresh cloud-sized arrays cost ~1,000 page faults per encoding (more than the arithmetic). 1.5-2 ms
+for a 120k-point KITTI scan on one core, see benchmarks/bench_scene.py.
 
 Ground plane
 ------------

@@ -19,6 +19,13 @@ occupied cell holds there, averaged over the scan-line statistics of that count
 (:func:`expected_returns`, :func:`lose_cells`). Both forms decide a cell's fate from the same
 per-cell uniform (``u_c < P_c``), so on the same params they lose nearly the same cells
 (:func:`keep_points`, :func:`lose_cells`).
+
+One binning per call. A mode bins its cloud once (:func:`cells_of`, the encoder's own
+:func:`corruptkit.datasets.bev.point_cells`, read from the cloud's contiguous :func:`columns`);
+:func:`survivors` (or :func:`survivors_of` for a mode that decides per cell) hands the kept
+in-grid returns' cells and per-cell counts on, and :func:`finish` encodes the output from them and
+the false returns' known cells: the BEV ``encode_bev(data)`` would give, bit for bit, without
+binning the output again.
 """
 
 from __future__ import annotations
