@@ -190,10 +190,10 @@ def _encode(
     np.copyto(w, i)
     if counts is None:
         counts = np.bincount(flat, minlength=_N_CELLS)
-    sums = np.bincount(flat, weights=w, minlength=_N_CELLS)
+    # (bincount of no points is int64 whatever the weights)
+    sums = np.bincount(flat, weights=w, minlength=_N_CELLS) if flat.size else np.zeros(_N_CELLS)
     total = counts.copy()  # the divisor, made >= 1 below; ``counts`` may be the caller's
     if extra is not None and extra[0].size:
-        sums = sums.astype(np.float64, copy=False)  # bincount of no points is int64 whatever the weights
         e_flat, e_h, e_i = extra
         np.maximum.at(bev[0], e_flat, np.maximum(e_h, np.float32(0.0)))
         np.add.at(total, e_flat, 1)
@@ -513,10 +513,19 @@ def finish(
         dmg[:k] = damage
     dmg[k:] = 1.0
     # the kept in-grid returns in input order (as data holds them), then the false returns
-    ins_k = np.take(cells.ins, kept.kept_in, out=scratch("points.ins_k", (kept.kept_in.size,), np.intp), mode="clip")
-    h = np.take(points[:, 2] if cols is None else cols[2], ins_k, out=scratch("points.h", (ins_k.size,), np.float32), mode="clip")
+    m = kept.kept_in.size
+    ins_k = np.take(cells.ins, kept.kept_in, out=scratch("points.ins_k", (m,), np.intp), mode="clip")
+    h, i = scratch("points.h", (m,), np.float32), scratch("points.i", (m,), np.float32)
+    if cols is not None:
+        np.take(cols[2], ins_k, out=h, mode="clip")
+    elif m:  # a row gather: np.take of a strided column first copies the whole column
+        rows = np.take(points, ins_k, axis=0, out=scratch("points.rows", (m, points.shape[1]), np.float32), mode="clip")
+        h[:] = rows[:, 2]
+        if scale is None:
+            i[:] = rows[:, 3]
     h -= np.float32(ground_z)
-    i = np.take(intensity, ins_k, out=scratch("points.i", (ins_k.size,), np.float32), mode="clip")
+    if cols is not None or scale is not None:
+        np.take(intensity, ins_k, out=i, mode="clip")
     if fake_in_cells:  # false_points puts each inside its cell, 0.05 cell or more from its edges
         fake_flat, fake_rows = np.asarray(false_cells, np.intp), fake
     else:
