@@ -80,6 +80,7 @@ RETURNS_10M_RANGE = (0.5, 64.0)
 #: KITTI scan the fit moves by 0.5 mm against the full cloud).
 _GROUND_SAMPLE = 2048
 _ONE_BITS = int(np.float32(1.0).view(np.uint32))
+_X6_BITS, _X14_BITS = np.float32([6.0, 14.0]).view(np.uint32)
 
 
 def checked_points(points: np.ndarray, cols: np.ndarray | None = None) -> np.ndarray:
@@ -226,12 +227,20 @@ def estimate_returns_10m(points: np.ndarray) -> float:
     """The cloud's returns per occupied cell scaled to 10 m (what :func:`expected_returns` takes):
     mean of ``count * R / 10 m`` over the occupied cells of the box 6-14 m ahead, |y| < 6 m, from the
     returns in that box only. :data:`RETURNS_10M` where the box is empty."""
-    # one pass over the cloud picks the returns 6 m ahead and beyond; the rest of the box test
-    # runs on those (each pass over a strided column reads the whole cloud)
-    cand = np.flatnonzero(np.greater(points[:, 0], np.float32(6.0), out=scratch("points.box", (points.shape[0],), np.bool_)))
-    sub = np.take(points, cand, axis=0, mode="clip")
-    box = np.less(sub[:, 0], np.float32(14.0))
-    box &= np.abs(sub[:, 1]) < np.float32(6.0)
+    # 6 < x < 14 over the cloud in one unsigned test of x's bit pattern on a contiguous copy of x
+    # (positive floats order as their patterns; negative ones, sign bit set, read as huge): the
+    # pattern minus 6.0's next one is below the span up to 14.0's previous one. |y| < 6 runs on
+    # those returns only (each pass over a strided column reads the whole cloud).
+    n = points.shape[0]
+    x_bits = cv2.extractChannel(points.reshape(n, 1, points.shape[1]), 0).reshape(n).view(np.uint32)
+    x_bits -= _X6_BITS + np.uint32(1)
+    box = np.less(x_bits, _X14_BITS - _X6_BITS - np.uint32(1), out=scratch("points.box", (n,), np.bool_))
+    # cv2.findNonZero: the box holds a small share of the cloud, which it skips 16 bytes at a time
+    cand = cv2.findNonZero(box.view(np.uint8).reshape(1, n))
+    if cand is None:
+        return RETURNS_10M
+    sub = np.take(points, cand.reshape(-1, 2)[:, 0], axis=0, mode="clip")  # (column, row) pairs of a 1 x n image
+    box = np.abs(sub[:, 1]) < np.float32(6.0)
     sub = np.take(sub, np.flatnonzero(box), axis=0, mode="clip")  # a row gather, ~10x faster than sub[box]
     if sub.shape[0] == 0:
         return RETURNS_10M
