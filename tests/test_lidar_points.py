@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import corruptkit as ck
-from corruptkit.datasets.bev import encode_bev, occupancy_of
+from corruptkit.datasets.bev import MAX_RANGE_M, cell_index, encode_bev, occupancy_of
 from corruptkit.lidar import _points
 
 from _frames import REAL, point_cloud
@@ -241,6 +241,23 @@ def test_finish_encodes_the_output_cloud():
     a = _points.finish(pts, keep, 0.5, false_cells, [9, 9], look, -1.73, np.zeros((256, 256), np.float32), cells=cells, fake=fake.copy())
     b = _points.finish(pts, keep, 0.5, false_cells, [9, 9], look, -1.73, np.zeros((256, 256), np.float32), cells=cells, fake=fake.copy(), fake_in_cells=True)
     assert a[2]["bev"].tobytes() == b[2]["bev"].tobytes() == encode_bev(a[0], ground_z=-1.73)[0].tobytes()
+
+
+def test_returns_10m_estimate_is_the_textbook_mean():
+    # returns per occupied cell scaled to 10 m over the box 6 < x < 14, |y| < 6 (strict), with
+    # returns on and a float32 step either side of every box edge, -0.0 and far values
+    edge = np.float32([6.0, np.nextafter(np.float32(6), np.float32(7)), 14.0, np.nextafter(np.float32(14), np.float32(0)), -0.0, 1e30, -1e30, 9.0])
+    side = np.float32([6.0, -6.0, 5.9999995, -5.9999995, 0.0, 1e30])
+    x, y = np.meshgrid(edge, side, indexing="ij")
+    odd = np.stack([x.ravel(), y.ravel(), np.zeros(x.size), np.full(x.size, 0.5)], 1).astype(np.float32)
+    for cloud in (point_cloud(3), np.concatenate([point_cloud(3), odd]), odd, np.concatenate([point_cloud(4, 2000), odd])[:, [0, 1, 2, 3, 3]]):
+        cloud = np.ascontiguousarray(cloud)
+        box = (cloud[:, 0] > 6) & (cloud[:, 0] < 14) & (np.abs(cloud[:, 1]) < 6)
+        rows, cols, _ = cell_index(cloud[box])
+        flat, counts = np.unique(rows * 256 + cols, return_counts=True)
+        expect = np.mean(counts * _points.grid().r_flat[flat].astype(np.float64) * (MAX_RANGE_M / 10.0)) if flat.size else _points.RETURNS_10M
+        expect = min(max(expect, _points.RETURNS_10M_RANGE[0]), _points.RETURNS_10M_RANGE[1])
+        assert _points.estimate_returns_10m(cloud) == pytest.approx(expect, rel=1e-12)
 
 
 def test_radial_values_rebuild_the_grid():
