@@ -360,7 +360,7 @@ def estimate_ground_z(points: np.ndarray, *, radius_m: float = 30.0) -> float:
     z = near[:, 2]
     sel = z <= np.quantile(z, 0.3)
     design = np.column_stack([near[:, 0], near[:, 1], np.ones(near.shape[0])])
-    coef = np.zeros(3)
+    coef: np.ndarray = np.zeros(3)
     for _ in range(4):
         if sel.sum() < 3:
             break

@@ -80,7 +80,8 @@ RETURNS_10M_RANGE = (0.5, 64.0)
 #: KITTI scan the fit moves by 0.5 mm against the full cloud).
 _GROUND_SAMPLE = 2048
 _ONE_BITS = int(np.float32(1.0).view(np.uint32))
-_X6_BITS, _X14_BITS = np.float32([6.0, 14.0]).view(np.uint32)
+_X6_BITS = np.uint32(np.float32(6.0).view(np.uint32))
+_X14_BITS = np.uint32(np.float32(14.0).view(np.uint32))
 
 
 def checked_points(points: np.ndarray, cols: np.ndarray | None = None) -> np.ndarray:
@@ -239,7 +240,7 @@ def estimate_returns_10m(points: np.ndarray) -> float:
     cand = cv2.findNonZero(box.view(np.uint8).reshape(1, n))
     if cand is None:
         return RETURNS_10M
-    sub = np.take(points, cand.reshape(-1, 2)[:, 0], axis=0, mode="clip")  # (column, row) pairs of a 1 x n image
+    sub = np.take(points, np.asarray(cand).reshape(-1, 2)[:, 0], axis=0, mode="clip")  # (column, row) pairs of a 1 x n image
     box = np.abs(sub[:, 1]) < np.float32(6.0)
     sub = np.take(sub, np.flatnonzero(box), axis=0, mode="clip")  # a row gather, ~10x faster than sub[box]
     if sub.shape[0] == 0:
