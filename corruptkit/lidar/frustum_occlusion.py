@@ -188,7 +188,7 @@ class FrustumOcclusion(Mode):
             if abs(azimuth0) + hw < 0.5 * math.pi:  # a wedge in the front half-plane misses x <= 0
                 blocked_pts &= cols[0] > 0
             keep = np.logical_not(blocked_pts, out=blocked_pts)
-            keep[cells_pts.ins] = kept_in_grid
+            keep[cells_pts.inside] = kept_in_grid
             kept = _points.survivors_of(keep, cells_pts, kept_in_grid)
             fake = _returns.false_points(cells, look_seed, _returns.MUD, ground_z, pts.shape[1])
             _points.beam_heights(fake, pts, ~keep)
