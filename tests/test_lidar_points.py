@@ -258,6 +258,7 @@ def test_returns_10m_estimate_is_the_textbook_mean():
         expect = np.mean(counts * _points.grid().r_flat[flat].astype(np.float64) * (MAX_RANGE_M / 10.0)) if flat.size else _points.RETURNS_10M
         expect = min(max(expect, _points.RETURNS_10M_RANGE[0]), _points.RETURNS_10M_RANGE[1])
         assert _points.estimate_returns_10m(cloud) == pytest.approx(expect, rel=1e-12)
+    assert _points.estimate_returns_10m(np.zeros((0, 4), np.float32)) == _points.RETURNS_10M
 
 
 def test_radial_values_rebuild_the_grid():

@@ -233,6 +233,8 @@ def estimate_returns_10m(points: np.ndarray) -> float:
     # pattern minus 6.0's next one is below the span up to 14.0's previous one. |y| < 6 runs on
     # those returns only (each pass over a strided column reads the whole cloud).
     n = points.shape[0]
+    if n == 0:
+        return RETURNS_10M
     x_bits = cv2.extractChannel(points.reshape(n, 1, points.shape[1]), 0).reshape(n).view(np.uint32)
     x_bits -= _X6_BITS + np.uint32(1)
     box = np.less(x_bits, _X14_BITS - _X6_BITS - np.uint32(1), out=scratch("points.box", (n,), np.bool_))
