@@ -232,6 +232,7 @@ def estimate_returns_10m(points: np.ndarray) -> float:
     # (positive floats order as their patterns; negative ones, sign bit set, read as huge): the
     # pattern minus 6.0's next one is below the span up to 14.0's previous one. |y| < 6 runs on
     # those returns only (each pass over a strided column reads the whole cloud).
+    points = np.ascontiguousarray(points, np.float32)  # the bit test reads float32 patterns
     n = points.shape[0]
     if n == 0:
         return RETURNS_10M
