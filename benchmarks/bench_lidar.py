@@ -85,14 +85,28 @@ def bench(inputs: list[tuple[np.ndarray, dict[str, Any]]], mode: str, repeat: in
     return out
 
 
+def over_runs(runs: list[list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """One summary per input from several runs: the median of the runs' medians, their spread
+    (``run_min_ms`` / ``run_max_ms``), the fastest call and the slowest target of the median run."""
+    out = []
+    for per_input in zip(*runs):
+        medians = sorted(r["median_ms"] for r in per_input)
+        mid = sorted(per_input, key=lambda r: r["median_ms"])[len(per_input) // 2]
+        out.append({**mid, "median_ms": statistics.median(medians), "min_ms": min(r["min_ms"] for r in per_input),
+                    "run_medians_ms": medians, "run_min_ms": medians[0], "run_max_ms": medians[-1], "n_runs": len(per_input)})
+    return out
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=100, help="timed calls per mode and input")
     parser.add_argument("--clock", choices=["cpu", "wall"], default="cpu", help="process CPU time (default) or wall time")
     parser.add_argument("--json", default=None, help="write the results here")
     parser.add_argument("--modes", nargs="*", default=None, help="only these modes (e.g. lidar/range_dropout); default all")
+    parser.add_argument("--runs", type=int, default=3, help="runs of --repeat calls each; rows give the median over runs and their spread (default 3)")
     args = parser.parse_args()
     cv2.setNumThreads(1)
+    load_start = os.getloadavg()[0]
     clock = time.process_time if args.clock == "cpu" else time.perf_counter
     pts, source = scan()
     bev = encode_bev(pts[:115_384] if REAL.exists() else pts, ground_z=-1.73)[0]
@@ -101,9 +115,9 @@ def main() -> int:
         if cls.spec.modality != "lidar" or (args.modes and mode not in args.modes and mode.split("/")[1] not in args.modes):
             continue
         if "points" not in cls.inputs:
-            rows.append({"mode": mode, "input": "bev", **bench([(bev, {})], mode, args.repeat, clock)[0]})
+            rows.append({"mode": mode, "input": "bev", **over_runs([bench([(bev, {})], mode, args.repeat, clock) for _ in range(args.runs)])[0]})
             continue
-        b, p, f = bench([(bev, {}), (pts, {"ground_z": -1.73}), (pts, {})], mode, args.repeat, clock)
+        b, p, f = over_runs([bench([(bev, {}), (pts, {"ground_z": -1.73}), (pts, {})], mode, args.repeat, clock) for _ in range(args.runs)])
         rows.append({"mode": mode, "input": "bev", **b})
         rows.append({"mode": mode, "input": "points", "ground_z": "given", **p, "ratio_to_bev": p["median_ms"] / b["median_ms"]})
         rows.append({"mode": mode, "input": "points", "ground_z": "fitted", **f, "ratio_to_bev": f["median_ms"] / b["median_ms"]})
@@ -127,7 +141,8 @@ def main() -> int:
         slowest = f"{r['slowest_K']:g}: {r['slowest_K_median_ms']:.3f}"
         print(f"| {r['mode']} | {shape} | {r['median_ms']:.3f} | {r['min_ms']:.3f} | {slowest} | {budget:g} | {'yes' if r['within_budget'] else 'NO'} | {ratio} |")
     if args.json:
-        Path(args.json).write_text(json.dumps({"source": source, "clock": args.clock, "numpy": np.__version__, **yardstick, "results": rows}, indent=2))
+        meta = {"runs": args.runs, "repeat": args.repeat, "loadavg_1min_at_start": load_start, "loadavg_1min_at_end": os.getloadavg()[0]}
+        Path(args.json).write_text(json.dumps({"source": source, "clock": args.clock, "numpy": np.__version__, **meta, **yardstick, "results": rows}, indent=2))
     return 0
 
 

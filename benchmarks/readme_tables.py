@@ -83,13 +83,23 @@ def lidar(res: dict[str, Any]) -> list[str]:
     for r in res["results"]:
         key = r["input"] if r["input"] == "bev" else f"points/{r.get('ground_z', 'given')}"
         rows.setdefault(r["mode"], {})[key] = r
-    out = [f"LiDAR modes on {res['source']} ({res.get('clock', 'wall')} time, one thread; median of the timed calls, min in "
-           f"brackets; `encode_bev` of the same 120k points: {res['encode_bev_120k_median_ms']:.2f} ms):", "",
+    runs = res.get("runs", 1)
+    how = (f"{runs} runs of {res.get('repeat', '?')} calls: median of the runs' medians (min-max across runs)" if runs > 1
+           else "median of the timed calls, min in brackets")
+    load = (f"; load average {res['loadavg_1min_at_start']:.1f} at start, {res['loadavg_1min_at_end']:.1f} at end"
+            if "loadavg_1min_at_start" in res else "")
+    out = [f"LiDAR modes on {res['source']} ({res.get('clock', 'wall')} time, one thread, `ck.corrupt` with a K target cycled "
+           f"through the Table II K and the training range; {how}; `encode_bev` of the same 120k points: "
+           f"{res['encode_bev_120k_median_ms']:.2f} ms{load}):", "",
            "| mode | 2 x 256 x 256 BEV (ms) | <= 1 ms | 120k points, source's ground z (ms) | 120k points, plane fitted (ms) | <= 5 ms | points / BEV | <= 3x |",
            "|---|---:|---|---:|---:|---|---:|---|"]
 
     def cell(r: dict[str, Any] | None) -> str:
-        return f"{r['median_ms']:.2f} ({r['min_ms']:.2f})" if r else "-"
+        if not r:
+            return "-"
+        if "run_min_ms" in r:
+            return f"{r['median_ms']:.2f} ({r['run_min_ms']:.2f}-{r['run_max_ms']:.2f})"
+        return f"{r['median_ms']:.2f} ({r['min_ms']:.2f})"
 
     for mode, by in rows.items():
         b, g, f = by.get("bev"), by.get("points/given"), by.get("points/fitted")
