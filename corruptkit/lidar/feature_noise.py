@@ -225,6 +225,26 @@ def _bev_returns(x: np.ndarray, returns_10m: float) -> tuple[np.ndarray, ...]:
     return px, py, pz, occ
 
 
+def _repeat(v: np.ndarray) -> np.ndarray:
+    """``np.repeat(v, N_SUB_MAX)`` of a float32 (n,) as (n, N_SUB_MAX): cv2.merge's interleave, ~2x faster."""
+    if v.shape[0] == 0:  # cv2.merge refuses empty planes
+        return np.zeros((0, N_SUB_MAX), np.float32)
+    return cv2.merge([v] * N_SUB_MAX).reshape(v.shape[0], N_SUB_MAX)
+
+
+def _hypot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.hypot`` of float32 (n,) arrays, as glibc's ``hypotf`` computes it (the sum of squares and
+    its square root in float64, rounded once to float32; the squares are exact): the same values, in
+    half the time of numpy's float32 loop."""
+    a64 = a.astype(np.float64)
+    b64 = b.astype(np.float64)
+    a64 *= a64
+    b64 *= b64
+    a64 += b64
+    np.sqrt(a64, out=a64)
+    return a64.astype(np.float32)
+
+
 def _bev_form(x: np.ndarray, s: float, noise_seed: int, returns_10m: float) -> np.ndarray:
     """The BEV emulation: the pseudo-returns of :func:`_bev_returns` jittered with the noise model of
     :func:`jitter`, with the range sigma from their cell's centre range, height and intensity (so it
@@ -233,7 +253,7 @@ def _bev_form(x: np.ndarray, s: float, noise_seed: int, returns_10m: float) -> n
     px, py, z, occ = _bev_returns(x, returns_10m)
     intensity = np.take(x.reshape(2, -1)[1], occ)
     rho = np.take(_centres()[2], occ)
-    R = np.hypot(rho, z)
+    R = _hypot(rho, z)
     f = np.maximum(intensity, np.float32(I_FLOOR))
     np.divide(np.float32(I_REF), f, out=f)
     np.sqrt(f, out=f)
@@ -244,14 +264,14 @@ def _bev_form(x: np.ndarray, s: float, noise_seed: int, returns_10m: float) -> n
     shape = px.shape
     z_r, d_az, d_el = (v.reshape(shape) for v in _normals(px.size, noise_seed, (1.0, s * ANGLE, s * ANGLE)))
     # per-cell values repeated to the slots, then flat products: a broadcast over rows of 3 costs ~3x
-    k = z_r * np.repeat(rel, N_SUB_MAX).reshape(shape)
+    k = z_r * _repeat(rel)
     k += np.float32(1.0)
     mx = px * k
     mx -= d_az * py
     my = py * k
     my += d_az * px
-    mz = k * np.repeat(z, N_SUB_MAX).reshape(shape)
-    d_el *= np.repeat(rho, N_SUB_MAX).reshape(shape)
+    mz = k * _repeat(z)
+    d_el *= _repeat(rho)
     mz += d_el
     return _encode(mx, my, mz, intensity)
 
@@ -262,18 +282,18 @@ def _encode(x8: np.ndarray, y8: np.ndarray, z: np.ndarray, intensity: np.ndarray
     mean intensity per cell, with the encoder's binning (row = 255 - floor(8 x), col = floor(128 - 8 y))."""
     # padded row 1 + (255 - floor(x8)) = floor(257 - x8) and column 1 + floor(128 - y8) = floor(129 - y8)
     # (the two differ only where x8 or y8 is an integer exactly); truncation is floor on the grid and
-    # whatever truncates to outside it is clipped into the border anyway
     # whatever leaves the grid lands in the border: clipped to [0, 257] before the truncation, which
-    # is the truncation clipped (and a float32 clip is cheaper than an intp one)
+    # is the truncation clipped. The padded flat cell row * 258 + col is formed in float32 (integers
+    # below 2^17: exact) and converted once (float32 -> intp conversions are the slow pass)
     np.subtract(np.float32(GRID_SIZE + 1), x8, out=x8)
     np.clip(x8, np.float32(0.0), np.float32(_PAD - 1), out=x8)
-    row = x8.astype(np.intp)
+    np.trunc(x8, out=x8)
     np.subtract(np.float32(GRID_SIZE // 2 + 1), y8, out=y8)
     np.clip(y8, np.float32(0.0), np.float32(_PAD - 1), out=y8)
-    col = y8.astype(np.intp)
-    row *= _PAD
-    row += col
-    cell = row.ravel()
+    np.trunc(y8, out=y8)
+    x8 *= np.float32(_PAD)
+    x8 += y8
+    cell = x8.astype(np.intp).ravel()
     h = np.add(z, np.float32(SENSOR_HEIGHT), out=z)  # heights below the ground count as 0: top starts at 0
     # accumulate into reused work arrays (np.add.at sums in input order, as np.bincount does): fresh
     # grid-sized arrays every call cost more in page faults than the sums
@@ -285,12 +305,13 @@ def _encode(x8: np.ndarray, y8: np.ndarray, z: np.ndarray, intensity: np.ndarray
     np.add.at(counts, cell, np.float32(1.0))
     sums = scratch("feature_noise.sums", (_PAD * _PAD,), np.float32)
     sums[:] = 0.0
-    np.add.at(sums, cell, np.repeat(intensity, N_SUB_MAX))
+    np.add.at(sums, cell, _repeat(intensity).ravel())
     bev = np.empty((2, GRID_SIZE, GRID_SIZE), np.float32)
-    bev[0] = top.reshape(_PAD, _PAD)[1:-1, 1:-1]
     inner = (slice(1, -1), slice(1, -1))
-    np.maximum(counts, np.float32(1.0), out=counts)
-    np.divide(sums.reshape(_PAD, _PAD)[inner], counts.reshape(_PAD, _PAD)[inner], out=bev[1])
+    bev[0] = top.reshape(_PAD, _PAD)[inner]
+    np.maximum(counts, np.float32(1.0), out=counts)  # contiguous: 3x faster than on the inner view
+    # cv2.divide: the IEEE quotient (the same bits as np.divide), ~3x faster on the strided inner views
+    cv2.divide(sums.reshape(_PAD, _PAD)[inner], counts.reshape(_PAD, _PAD)[inner], dst=bev[1])
     return bev
 
 

@@ -171,3 +171,18 @@ def test_point_form_properties(seed, cloud, K):
     assert np.all(np.linalg.norm(r.data[:, :3] - pts[:, :3], axis=1) <= bound)
     again = ck.replay(pts, r.params)
     assert again.data.tobytes() == r.data.tobytes() and again.extras["bev"].tobytes() == r.extras["bev"].tobytes()
+
+
+def test_bev_helpers_match_numpy():
+    # _repeat is np.repeat by 3 (also of nothing); _hypot is np.hypot bit for bit (float64 squares and
+    # root, rounded once, as glibc's hypotf), over ranges, heights, zeros, signed zeros and extremes
+    g = np.random.default_rng(5)
+    for n in (0, 1, 7, 1000):
+        v = g.normal(size=n).astype(np.float32)
+        assert fn._repeat(v).tobytes() == np.repeat(v, 3).tobytes()
+    a = np.concatenate([g.uniform(0, 40, 5000), [0.0, -0.0, 1e-30, 3e38, 1.0]]).astype(np.float32)
+    b = np.concatenate([g.uniform(-4, 3, 5000), [0.0, 0.0, 1e-30, 1.0, -0.0]]).astype(np.float32)
+    assert fn._hypot(a, b).tobytes() == np.hypot(a, b).tobytes()
+    # an empty BEV: nothing to move, nothing returned
+    out = ck.corrupt(np.zeros((2, 256, 256), np.float32), "lidar/feature_noise", K=20, seed=1)
+    assert not out.data.any()
