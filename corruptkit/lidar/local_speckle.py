@@ -44,7 +44,7 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import new_noise_seed, scratch
-from corruptkit.datasets.bev import MAX_RANGE_M, PX_PER_M, occupancy_of
+from corruptkit.datasets.bev import MAX_RANGE_M, PX_PER_M
 from corruptkit.errors import SeverityError
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points
@@ -172,8 +172,9 @@ def _phase_sums(x0: np.ndarray, x1: np.ndarray, x2: np.ndarray, x3: np.ndarray, 
 def _adjoint_blocks_of(occupied: np.ndarray) -> np.ndarray:
     """:func:`_adjoint_blocks` of a bool (256, 256) map in integer arithmetic (the weights are
     eighths, so every sum is a small integer in sixty-fourths): the same float32 values, exactly."""
-    rows = occupied.view(np.uint8).reshape(_NB, _BLOCK, GRID_SIZE).astype(np.int16)
-    rows = _phase_sums(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], axis=0)  # (64, 256)
+    rows = occupied.view(np.uint8).reshape(_NB, _BLOCK, GRID_SIZE)
+    # the row sums are at most 32 (5 + 7 + 7 + 5 + 3 + 1 + 3 + 1): uint8 holds them, on the grid's own bytes
+    rows = _phase_sums(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], axis=0).astype(np.int16)  # (64, 256)
     cols = rows.reshape(_NB, _NB, _BLOCK)
     blocks = _phase_sums(cols[..., 0], cols[..., 1], cols[..., 2], cols[..., 3], axis=1).astype(np.float32)
     blocks *= np.float32(1.0 / 64.0)
@@ -330,10 +331,11 @@ def speckle_mask(params: dict[str, Any], occupied: np.ndarray) -> tuple[np.ndarr
         params: the mode's params (``blobs``, ``scale``, ``beta``).
         occupied: bool (256, 256), cells of the clean frame holding a return.
     """
-    echo, mask = _up(_parts(params))
-    np.multiply(mask, occupied, out=mask)
-    mask += echo
-    np.minimum(mask, 1.0, out=mask)  # each node holds one part and the weights sum to 1
+    echo, shadow = _up(_parts(params))
+    # echo + shadow on the occupied cells, echo elsewhere (cv2's masked add: the same IEEE sums)
+    mask = echo.copy()
+    cv2.add(echo, shadow, dst=mask, mask=occupied.view(np.uint8))
+    cv2.min(mask, 1.0, dst=mask)  # each node holds one part and the weights sum to 1
     return mask, echo
 
 
@@ -472,6 +474,16 @@ def _recall_cells(pts: np.ndarray, noise_seed: int) -> tuple[_points.Cells, np.n
     return _cloud_cells(pts)
 
 
+def _occupancy(bev: np.ndarray) -> np.ndarray:
+    """:func:`corruptkit.datasets.bev.occupancy_of` of a checked (C, 256, 256) BEV, bool (256, 256):
+    channel by channel into one array (any(axis=0) builds and reduces a (C, 256, 256) temporary)."""
+    occ = np.not_equal(bev[0], 0.0)
+    tmp = scratch("local_speckle.occ", occ.shape, np.bool_)
+    for channel in bev[1:]:
+        occ |= np.not_equal(channel, 0.0, out=tmp)
+    return occ
+
+
 def _ground(x: np.ndarray, known: float | None) -> float | None:
     """The ground z a point form records (the caller's, else fitted); None for a BEV."""
     if not is_points(x):
@@ -518,7 +530,7 @@ class LocalSpeckle(Mode):
         binned = _cloud_cells(x) if is_points(x) else None
         params = {
             "blobs": blobs,
-            "scale": _solve(blobs, beta, occupancy_of(x) if binned is None else binned[1], K),
+            "scale": _solve(blobs, beta, _occupancy(x) if binned is None else binned[1], K),
             "beta": beta,
             "noise_seed": noise_seed,
             "ground_z": _ground(x, ground_z),
@@ -532,7 +544,7 @@ class LocalSpeckle(Mode):
         seed = int(params["noise_seed"])
         if is_points(x):
             return _apply_points(_points.checked_points(x), params, seed)
-        mask, echo = speckle_mask(params, occupancy_of(x))
+        mask, echo = speckle_mask(params, _occupancy(x))
         echo_cells, hidden_cells = _decide(mask, echo, seed)
         out = x.copy()
         height, intensity = out.reshape(2, -1)  # row views: 4x faster scatters than out[:, cells]

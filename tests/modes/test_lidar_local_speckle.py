@@ -206,3 +206,15 @@ def test_a_cloud_rewritten_in_place_after_sampling_is_binned_again():
     got = ls.LocalSpeckle.apply(buf, params)
     want = ls.LocalSpeckle.apply(b.copy(), params)
     assert got[0].tobytes() == want[0].tobytes() and got[2]["bev"].tobytes() == want[2]["bev"].tobytes()
+
+
+def test_fast_occupancy_and_integer_adjoint_are_exact():
+    # _occupancy is occupancy_of (signed zeros empty, either channel occupies); the integer adjoint of
+    # a 0/1 map is the float one bit for bit, also on a full and on a random grid
+    g = np.random.default_rng(3)
+    bev = np.where(g.random((2, 256, 256)) < 0.2, g.normal(size=(2, 256, 256)), 0.0).astype(np.float32)
+    bev[0, :4] = -0.0
+    bev[1, 5, 5] = 1e-38
+    assert np.array_equal(ls._occupancy(bev), occupancy_of(bev))
+    for occ in (occupancy_of(bev), np.ones((256, 256), bool), g.random((256, 256)) < 0.5):
+        assert ls._adjoint_blocks_of(occ).tobytes() == ls._adjoint_blocks(occ.astype(np.float32)).tobytes()
