@@ -331,11 +331,10 @@ def speckle_mask(params: dict[str, Any], occupied: np.ndarray) -> tuple[np.ndarr
         params: the mode's params (``blobs``, ``scale``, ``beta``).
         occupied: bool (256, 256), cells of the clean frame holding a return.
     """
-    echo, shadow = _up(_parts(params))
-    # echo + shadow on the occupied cells, echo elsewhere (cv2's masked add: the same IEEE sums)
-    mask = echo.copy()
-    cv2.add(echo, shadow, dst=mask, mask=occupied.view(np.uint8))
-    cv2.min(mask, 1.0, dst=mask)  # each node holds one part and the weights sum to 1
+    echo, mask = _up(_parts(params))
+    np.multiply(mask, occupied, out=mask)
+    mask += echo
+    np.minimum(mask, 1.0, out=mask)  # each node holds one part and the weights sum to 1
     return mask, echo
 
 
