@@ -293,7 +293,9 @@ def _encode(x8: np.ndarray, y8: np.ndarray, z: np.ndarray, intensity: np.ndarray
     np.trunc(y8, out=y8)
     x8 *= np.float32(_PAD)
     x8 += y8
-    cell = x8.astype(np.intp).ravel()
+    # into a work array: a fresh 240 KB intp array a call cost 3 % of the call (1500 interleaved calls)
+    cell = scratch("feature_noise.cell", (x8.size,), np.intp)
+    np.copyto(cell, x8.reshape(-1), casting="unsafe")
     h = np.add(z, np.float32(SENSOR_HEIGHT), out=z)  # heights below the ground count as 0: top starts at 0
     # accumulate into reused work arrays (np.add.at sums in input order, as np.bincount does): fresh
     # grid-sized arrays every call cost more in page faults than the sums
