@@ -3,8 +3,10 @@ with the accounting of where the time goes.
 
 One sample is one row: a camera frame brought to 160 x 704 (``--size 160x704``) or a 2 x 256 x 256
 LiDAR BEV (each frame gives one of each), corrupted once, written to zstd Parquet, in shards sized
-so both workers have work: KITTI 16 shards (rows / 16, 8 per worker of the 2-worker run, so the last
-shard leaves the other process idle for at most a sixteenth of the run), synthetic one street (8
+so both workers have work: KITTI 40 shards of 10 rows (20 per worker of the 2-worker run: the two
+processes' rows cost differently, 12-15 CPU ms, and claiming shards from a shared counter evens that
+out only in steps of one shard; with 16 shards of 25 rows the faster one sat idle 0.3 s of a 3 s
+run), synthetic one street (8
 frames, 16 rows) per shard, 20 shards (a shard that split a street between two workers would have
 them both build it). Reported per source:
 
@@ -52,8 +54,8 @@ from typing import Any
 
 REAL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "kitti" / "000000"
 SIZE = (160, 704)
-#: Shards per dataset (KITTI): 8 per worker of the 2-worker run.
-SHARDS = 16
+#: Shards per dataset (KITTI): 20 per worker of the 2-worker run.
+SHARDS = 40
 #: Rows per synthetic shard: one street (8 frames of camera + LiDAR), so no street is split between workers.
 SYNTHETIC_ROWS_PER_SHARD = 16
 

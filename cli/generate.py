@@ -26,9 +26,10 @@ def _parse_size(ctx: click.Context, param: click.Parameter, value: str | None) -
 @click.option("--seed", type=click.IntRange(min=0), required=True, help="Dataset seed.")
 @click.option("--out", "out", type=click.Path(file_okay=False), required=True, help="Output folder.")
 @click.option("--rows-per-shard", type=click.IntRange(min=1), default=256, show_default=True,
-              help="Rows per Parquet file. With --workers N, aim for at least 8 x N shards: while the last shards "
-                   "finish the other workers are idle (up to one shard's time), which on average costs under "
-                   "1 / (2 x shards per worker) of the run's time (8 shards per worker: < 6 %; 16: < 3 %). On the "
+              help="Rows per Parquet file. With --workers N, aim for 16-20 x N shards (at least 8 x N): while the last "
+                   "shards finish the other workers are idle (up to one shard's time), and processes whose rows "
+                   "cost differently even out only shard by shard (400 KITTI rows on 2 workers: 1.64x with 16 "
+                   "shards, 1.85x with 40). On the "
                    "synthetic source and the eval split a multiple of frames-per-route x modalities (16 by default) "
                    "keeps each route in one shard: a route split between workers has its street built (its first "
                    "frame read, eval) by each.")
