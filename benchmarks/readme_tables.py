@@ -132,14 +132,20 @@ def generate(res: dict[str, Any]) -> list[str]:
     shards = ", ".join(f"{s['source']} {s['shards']} x {s['rows_per_shard']} rows" for s in res["sources"])
     out = [f"Generation at `--size 160x704`, one corruption per sample, shards: {shards} [{res['cpus']} CPUs, load average "
            f"{res['loadavg_1min_at_start']:.1f} at start, {res['loadavg_1min_at_end']:.1f} at end]:", "",
-           "| source | samples | 1 worker (samples/s) | 2 workers (samples/s) | speed-up | CPU ms per sample, 1w / 2w | "
-           "samples per CPU-second | kB per sample | worker start to first sample (s) |",
-           "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+           "| source | samples | 1 worker (samples/s) | 2 workers (samples/s) | speed-up (from CPU time) | "
+           "`corruptkit generate` in a fresh process: speed-up (from CPU time) | CPU ms per sample, 1w / 2w | "
+           "samples per CPU-second | kB per sample | fresh process to first sample (s) |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for s in res["sources"]:
         fs = s["first_sample"]
         first = f"{fs['process_start_to_first_row_s']:.2f}" if "process_start_to_first_row_s" in fs else "-"
+        def sp(d: dict[str, Any]) -> str:
+            cpu = f" (x{d['speedup_2w_cpu_bound']:.2f})" if "speedup_2w_cpu_bound" in d else ""
+            return f"x{d['speedup_2w']:.2f}{cpu}"
+
+        cli = sp(s["cli"]) if isinstance(s.get("cli"), dict) and "speedup_2w" in s["cli"] else "-"
         out.append(f"| {s['source']} | {s['samples']} | {s['samples_per_s_1w']:.1f} | {s['samples_per_s_2w']:.1f} | "
-                   f"x{s['speedup_2w']:.2f} | {s['cpu_ms_per_sample_1w']:.1f} / {s['cpu_ms_per_sample_2w']:.1f} | "
+                   f"{sp(s)} | {cli} | {s['cpu_ms_per_sample_1w']:.1f} / {s['cpu_ms_per_sample_2w']:.1f} | "
                    f"{1e3 / s['cpu_ms_per_sample_1w']:.0f} | {s['bytes_per_sample'] / 1e3:.0f} | {first} |")
     for s in res["sources"]:
         if "corruptions_per_frame" in s:
