@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import new_noise_seed, scratch
-from corruptkit.camera._blobs import _TINY, area_guess, blob_fields, blob_geometry, check_blobs, draw_blobs, frame_memo, solve_scale, value_noise
+from corruptkit.camera._blobs import _TINY, area_guess, blob_fields, blob_geometry, check_blobs, draw_blobs, solve_scale, value_noise
 from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, encode_code16_into, srgb_eotf
 from corruptkit.params import Int, Num, Records, Seq
 from corruptkit.mode import Mode
@@ -76,6 +76,10 @@ GUESS_FACTOR = 1.23
 #: Sub-stream of ``noise_seed`` the outline grids are drawn from (a stream key: see corruptkit.rng).
 _OUTLINE_STREAM = 1
 
+#: Per-thread memory of the last outline noise and transmittance (the sampler's last evaluation
+#: is the kernel's).
+_LAST = threading.local()
+
 
 def outline_noise(blobs: list[dict[str, Any]], shape: tuple[int, int], H: int, W: int, noise_seed: int) -> np.ndarray:
     """float32 (n, gh, gw): each splash's roughness times its value noise on the lattice."""
@@ -90,10 +94,19 @@ def outline_noise(blobs: list[dict[str, Any]], shape: tuple[int, int], H: int, W
 
 
 def _outline_noise(image: np.ndarray, blobs: list[dict[str, Any]], shape: tuple[int, int], noise_seed: int) -> np.ndarray:
-    """:func:`outline_noise`, shared by the sampler and the kernel of one frame (read-only)."""
+    """:func:`outline_noise`, shared by the sampler and the kernel of one corruption (read-only):
+    remembered for the last arguments on this thread. The noise is a function of the frame's size,
+    never its content, so the key is exact without comparing frames (``_blobs.frame_memo``'s
+    full-frame compare cost ~15 us a call) and the same array object comes back, which
+    :func:`_transmittance_at` keys on."""
     H, W = image.shape[:2]
-    key = ("occ.outline", noise_seed, tuple(shape), tuple((b["a"], b["roughness"]) for b in blobs))
-    return frame_memo(image, key, lambda: outline_noise(blobs, shape, H, W, noise_seed))
+    key = (H, W, noise_seed, tuple(shape), tuple((b["a"], b["roughness"]) for b in blobs))
+    last = getattr(_LAST, "outline", None)
+    if last is not None and last[0] == key:
+        return last[1]
+    noise = outline_noise(blobs, shape, H, W, noise_seed)
+    _LAST.outline = (key, noise)
+    return noise
 
 
 def transmittance(rho2: np.ndarray, scale: float, peaks: np.ndarray, noise: np.ndarray) -> np.ndarray:
@@ -113,8 +126,6 @@ def transmittance(rho2: np.ndarray, scale: float, peaks: np.ndarray, noise: np.n
     t += np.float32(1.0)
     return t.prod(axis=0)
 
-
-_LAST = threading.local()
 
 
 def _transmittance_at(rho2: np.ndarray, scale: float, peaks: np.ndarray, noise: np.ndarray) -> np.ndarray:
