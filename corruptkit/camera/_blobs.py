@@ -81,11 +81,10 @@ class Lattice:
         u = (y + 0.5) gh / H - 0.5, so rows outside the box read only zero lattice values. The box
         may be slightly larger than the support; pixels with M == 0 in it stay untouched anyway.
         """
-        live = field >= _TINY
-        rows, cols = np.flatnonzero(live.any(axis=1)), np.flatnonzero(live.any(axis=0))
-        if rows.size == 0:
+        c, r, w, h = cv2.boundingRect((field >= _TINY).view(np.uint8))  # (the live rows and columns' span in one call)
+        if w == 0:
             return None
-        return (*self._span(rows[0], rows[-1], self.H, field.shape[0]), *self._span(cols[0], cols[-1], self.W, field.shape[1]))
+        return (*self._span(r, r + h - 1, self.H, field.shape[0]), *self._span(c, c + w - 1, self.W, field.shape[1]))
 
     def above(self, field: np.ndarray, threshold: float, margin: int = 0) -> tuple[int, int, int, int] | None:
         """A (r0, r1, c0, c1) pixel box holding every pixel where ``upsample(field) >= threshold``
@@ -95,12 +94,11 @@ class Lattice:
         1e-5 allowance covers the float32 weights), so the box is found on the lattice, like
         :meth:`support`: kernels that treat the pixels near saturation specially (dilations)
         need look only there."""
-        live = field >= np.float32(threshold - 1e-5)
-        rows, cols = np.flatnonzero(live.any(axis=1)), np.flatnonzero(live.any(axis=0))
-        if rows.size == 0:
+        c, r, w, h = cv2.boundingRect((field >= np.float32(threshold - 1e-5)).view(np.uint8))
+        if w == 0:
             return None
-        r0, r1 = self._span(rows[0], rows[-1], self.H, field.shape[0])
-        c0, c1 = self._span(cols[0], cols[-1], self.W, field.shape[1])
+        r0, r1 = self._span(r, r + h - 1, self.H, field.shape[0])
+        c0, c1 = self._span(c, c + w - 1, self.W, field.shape[1])
         return max(0, r0 - margin), min(self.H, r1 + margin), max(0, c0 - margin), min(self.W, c1 + margin)
 
     def supports(self, field: np.ndarray) -> list[tuple[int, int, int, int]]:

@@ -255,7 +255,8 @@ class LocalOcclusion(Mode):
         # rendered transmittance: 1 exactly where there is no debris, and ramped to 0 as M nears
         # 1 - OPAQUE, so that where the mask calls the scene lost the film is opaque
         T[(1.0 - T < _TINY) | (field < _TINY)] = 1.0
-        # (frame-sized temporaries in per-thread scratch arrays: fresh ones cost more in page faults)
+        # (frame-sized temporaries in per-thread scratch arrays: fresh ones cost more in page faults;
+        # _render edits each box of Tfull in place)
         Tfull = T if T.shape == (H, W) else cv2.resize(T, (W, H), dst=scratch("occ.Tfull", (H, W), np.float32), interpolation=cv2.INTER_LINEAR)
         # the pixels the ramp can touch: M above 1 - OPAQUE - RAMP, and MARGIN px around them
         near = lattice.above(field, 1.0 - OPAQUE - RAMP, MARGIN)
@@ -271,24 +272,28 @@ class LocalOcclusion(Mode):
         return out, mask
 
 
+#: The MARGIN neighbourhood as a cv2.dilate kernel.
+_MARGIN_KERNEL = np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8)
+
+
 def _render(
     sharp: list[np.ndarray], blurred: list[np.ndarray], T: np.ndarray, m: np.ndarray, dst: np.ndarray, g: float, darkening: float, color: list[float],
     ramp_box: tuple[int, int, int, int] | None,
 ) -> None:
     """Composite the debris over one box: ``sharp`` and ``blurred`` the box in linear light (three
     float32 (h, w) planes each, from :func:`_scatter_blur`; ``sharp`` is overwritten), ``T`` (h, w)
-    its transmittance and ``m`` its mask, ``dst`` the uint8 (h, w, 3) output box (written);
+    its transmittance (overwritten: the kernel's own scratch box) and ``m`` its mask, ``dst`` the uint8 (h, w, 3) output box (written);
     ``ramp_box`` (r0, r1, c0, c1) within the box: where M may exceed 1 - OPAQUE - RAMP, with
     MARGIN px around (there the ramp and margin apply; None: nowhere)."""
-    Tpx, alpha, film, w_blur = scratch("occ.weights", (4, *T.shape), np.float32)
-    np.copyto(Tpx, T)
+    Tpx = T  # (edited in place: the boxes of one frame are disjoint)
+    alpha, film, w_blur = scratch("occ.weights", (3, *T.shape), np.float32)
     if ramp_box is not None:
         # the largest M within MARGIN px: every pixel near one the mask calls lost is opaque too,
         # so no neighbourhood of a lost pixel holds scene light (every pixel above the ramp's
         # start and its MARGIN neighbourhood lie in ramp_box: the dilation there is the box's)
         a0, a1, b0, b1 = ramp_box
         mr = m[a0:a1, b0:b1]
-        near = cv2.dilate(mr, np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8), dst=scratch("occ.near", mr.shape, np.float32), borderType=cv2.BORDER_REPLICATE)
+        near = cv2.dilate(mr, _MARGIN_KERNEL, dst=scratch("occ.near", mr.shape, np.float32), borderType=cv2.BORDER_REPLICATE)
         ramp = np.subtract(np.float32(1.0 - OPAQUE), near, out=near)
         ramp *= np.float32(1.0 / RAMP)
         np.maximum(ramp, 0.0, out=ramp)  # (the clip as two ufuncs: np.clip's Python wrapper costs more than the work)
