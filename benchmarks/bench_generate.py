@@ -152,7 +152,7 @@ from corruptkit.shards.generate import build_rows
 from corruptkit.shards.plan import GenerateConfig
 cfg = GenerateConfig.from_dict({cfg!r})
 build_rows(cfg.to_dict(), 0, 1)
-print(time.perf_counter() - t0, sorted(m for m in ("pandas", "scipy.special", "open3d") if m in sys.modules))
+print(time.perf_counter() - t0, sorted(m for m in ("pandas", "scipy.special", "open3d", "open3d.pybind", "open3d.visualization") if m in sys.modules))
 """
 
 
@@ -345,7 +345,7 @@ def main() -> None:
         fs = s["first_sample"]
         if "top_imports_s" in fs:
             tops = ", ".join(f"{m} {t:.2f} s" for t, m in fs["top_imports_s"])
-            print(f"\n{s['source']}: heaviest imports of a fresh process: {tops}; loaded of pandas / scipy.special / open3d: "
+            print(f"\n{s['source']}: heaviest imports of a fresh process: {tops}; loaded of pandas / scipy.special / open3d (package, compiled module, visualization): "
                   f"{fs['heavy_modules_loaded'] or 'none'}")
 
 
