@@ -88,15 +88,39 @@ def _tent_cdf(x: float) -> float:
     return 1.0
 
 
+def _axes(length: float, angle: float) -> tuple[bool, float, float]:
+    """(major_is_x, Lm, slope): whether the line runs more along x than y, its extent Lm along that
+    major axis, and its offset across it per step along it (|slope| <= 1)."""
+    c, s = math.cos(angle), math.sin(angle)
+    major_is_x = abs(c) >= abs(s)
+    Lm = length * (abs(c) if major_is_x else abs(s))
+    slope = (s / c) if major_is_x else (c / s)
+    return major_is_x, Lm, slope
+
+
+def _across(u: int, slope: float) -> list[tuple[int, float]]:
+    """The line's point at major-axis tap ``u`` split between the two nearest rows (columns) across
+    it: [(offset, share)], shares above 1e-7."""
+    v = u * slope
+    v0 = math.floor(v)
+    f = v - v0
+    return [(dv, wv) for dv, wv in ((v0, 1.0 - f), (v0 + 1, f)) if wv > 1e-7]
+
+
+def _square(rows: list[int], cols: list[int], weights: list[float], R: int) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """Distinct taps written into a float32 (2R+1, 2R+1) square normalised to sum 1, and their box
+    (r_lo, r_hi, c_lo, c_hi)."""
+    k = np.zeros((2 * R + 1, 2 * R + 1), np.float64)
+    k[rows, cols] = weights
+    k /= k.sum()
+    return k.astype(np.float32), (min(rows), max(rows), min(cols), max(cols))
+
+
 def _line(length: float, angle: float) -> tuple[np.ndarray, tuple[int, int, int, int]]:
     """:func:`line_kernel` and the bounding box (r_lo, r_hi, c_lo, c_hi) of its non-zero taps.
 
     The taps are worked out on Python floats (a few dozen) and written into the square at once."""
-    c, s = math.cos(angle), math.sin(angle)
-    major_is_x = abs(c) >= abs(s)
-    # project onto the major axis: extent Lm along it, offset `slope` across it per step (|slope| <= 1)
-    Lm = length * (abs(c) if major_is_x else abs(s))
-    slope = (s / c) if major_is_x else (c / s)
+    major_is_x, Lm, slope = _axes(length, angle)
     half = 0.5 * Lm
     R = int(math.ceil(half)) + 1
     major: list[int] = []
@@ -110,20 +134,13 @@ def _line(length: float, angle: float) -> tuple[np.ndarray, tuple[int, int, int,
             w = (_tent_cdf(half - u) - _tent_cdf(-half - u)) / Lm
         if w <= 1e-7:
             continue
-        # split between the two nearest rows (columns) across the segment
-        v = u * slope
-        v0 = math.floor(v)
-        f = v - v0
-        for dv, wv in ((v0, 1.0 - f), (v0 + 1, f)):
-            if wv > 1e-7:
-                major.append(R + u)
-                minor.append(R + dv)
-                weight.append(w * wv)
+        for dv, wv in _across(u, slope):
+            major.append(R + u)
+            minor.append(R + dv)
+            weight.append(w * wv)
     rows, cols = (minor, major) if major_is_x else (major, minor)
-    k = np.zeros((2 * R + 1, 2 * R + 1), np.float64)
-    k[rows, cols] = weight  # distinct cells: one column (row) per tap u, two rows (columns) apart
-    k /= k.sum()
-    return k.astype(np.float32), (min(rows), max(rows), min(cols), max(cols))
+    # distinct cells: one column (row) per tap u, two rows (columns) apart
+    return _square(rows, cols, weight, R)
 
 
 def line_kernel(length: float, angle: float) -> np.ndarray:
@@ -146,10 +163,7 @@ def _comb(length: float, angle: float, n: int) -> tuple[np.ndarray, tuple[int, i
     the two nearest rows across it); float32 (2R+1, 2R+1) summing to 1, and its tap box as in
     :func:`_line`. ``_line(length / n) * _comb(length, n)`` (a convolution) is the line of ``length``
     up to the grid spreading of the points: :func:`_plan`."""
-    c, s = math.cos(angle), math.sin(angle)
-    major_is_x = abs(c) >= abs(s)
-    Lm = length * (abs(c) if major_is_x else abs(s))
-    slope = (s / c) if major_is_x else (c / s)
+    major_is_x, Lm, slope = _axes(length, angle)
     R = int(math.ceil(0.5 * Lm)) + 2
     taps: dict[tuple[int, int], float] = {}
     for j in range(n):
@@ -159,18 +173,10 @@ def _comb(length: float, angle: float, n: int) -> tuple[np.ndarray, tuple[int, i
         for u, wu in ((u0, 1.0 - g), (u0 + 1, g)):
             if wu <= 1e-7:
                 continue
-            v = u * slope
-            v0 = math.floor(v)
-            f = v - v0
-            for dv, wv in ((v0, 1.0 - f), (v0 + 1, f)):
-                if wv > 1e-7:
-                    cell = (R + dv, R + u) if major_is_x else (R + u, R + dv)
-                    taps[cell] = taps.get(cell, 0.0) + wu * wv
-    rows, cols = [r for r, _ in taps], [c_ for _, c_ in taps]
-    k = np.zeros((2 * R + 1, 2 * R + 1), np.float64)
-    k[rows, cols] = list(taps.values())
-    k /= k.sum()
-    return k.astype(np.float32), (min(rows), max(rows), min(cols), max(cols))
+            for dv, wv in _across(u, slope):
+                cell = (R + dv, R + u) if major_is_x else (R + u, R + dv)
+                taps[cell] = taps.get(cell, 0.0) + wu * wv
+    return _square([r for r, _ in taps], [c for _, c in taps], list(taps.values()), R)
 
 
 def _calls(major: float, slope: float) -> int:
