@@ -43,17 +43,21 @@ def _rows(n: int) -> list[dict]:
     return rows
 
 
+def _assert_same_table_and_parquet(ours: pa.Table, ref: pa.Table) -> None:
+    """``ours`` is a valid table equal to ``ref`` (metadata included) and writes the same zstd Parquet bytes."""
+    ours.validate(full=True)
+    assert ours.equals(ref, check_metadata=True)
+    a, b = io.BytesIO(), io.BytesIO()
+    pq.write_table(ours, a, compression="zstd")
+    pq.write_table(ref, b, compression="zstd")
+    assert a.getvalue() == b.getvalue()
+
+
 def test_rows_to_table_equals_from_pylist_and_writes_the_same_parquet_bytes():
     schema = arrow_schema(recipe_only=False, with_clean=True, metadata={"corruptkit": "{}"})
     for n in (1, 5):
         rows = _rows(n)
-        ours, ref = rows_to_table(rows, schema), pa.Table.from_pylist(rows, schema=schema)
-        ours.validate(full=True)
-        assert ours.equals(ref, check_metadata=True)
-        a, b = io.BytesIO(), io.BytesIO()
-        pq.write_table(ours, a, compression="zstd")
-        pq.write_table(ref, b, compression="zstd")
-        assert a.getvalue() == b.getvalue()
+        _assert_same_table_and_parquet(rows_to_table(rows, schema), pa.Table.from_pylist(rows, schema=schema))
 
 
 def test_array_cells_write_the_bytes_of_encoded_arrays():
@@ -68,13 +72,7 @@ def test_array_cells_write_the_bytes_of_encoded_arrays():
         strided = np.asfortranarray(a.astype(np.uint8))  # a non-C-order array is written in C order
         as_arrays.append(row | array_cells("mask", a) | array_cells("data", strided) | array_cells("clean", a[:1]))
         assert as_arrays[-1]["data"].flags.c_contiguous and as_arrays[-1]["data_shape"] == row["data_shape"]
-    ours, ref = rows_to_table(as_arrays, schema), rows_to_table(encoded, schema)
-    ours.validate(full=True)
-    assert ours.equals(ref, check_metadata=True)
-    a, b = io.BytesIO(), io.BytesIO()
-    pq.write_table(ours, a, compression="zstd")
-    pq.write_table(ref, b, compression="zstd")
-    assert a.getvalue() == b.getvalue()
+    _assert_same_table_and_parquet(rows_to_table(as_arrays, schema), rows_to_table(encoded, schema))
 
 
 def test_rows_to_table_refuses_none_in_a_required_column():

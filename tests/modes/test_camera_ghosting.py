@@ -53,13 +53,18 @@ def test_copies_mask_is_the_ghost_share_uniform():
         assert abs(r.K - K) <= 1e-3
 
 
-def test_copies_are_composited_in_linear_light():
+def _one_lit_pixel_copied(s: float) -> tuple[ck.Corruption, float, np.ndarray]:
+    """The copies variant at strength ``s`` on a black 100 x 200 frame with one pixel lit to 250 at
+    (50, 60): the corruption, the first copy's shift in pixels and the red channel in linear light."""
     x = np.zeros((100, 200, 3), np.uint8)
     x[50, 60] = 250
-    s = 0.5
     r = ck.replay(x, _copies(s))
-    d = s * SHIFT * math.hypot(100, 200)
-    out = DEC[r.data[..., 0]]
+    return r, s * SHIFT * math.hypot(100, 200), DEC[r.data[..., 0]]
+
+
+def test_copies_are_composited_in_linear_light():
+    s = 0.5
+    r, d, out = _one_lit_pixel_copied(s)
     assert out[50, 60] == pytest.approx(DEC[250] * (1 - s * 0.45), rel=0.01)
     c = 60 + d  # the right-shifted ghost, spread over the two columns around 60 + d
     assert out[50, int(c) : int(c) + 2].sum() == pytest.approx(DEC[250] * s * 0.2, rel=0.03)
@@ -153,12 +158,8 @@ def test_sparse_highlight_weights_equal_the_dense_ones(monkeypatch):
 
 def test_copies_are_sharp_whole_pixel_shifts():
     # one bright pixel: each copy lands whole on the pixel nearest p + d_i, with its opacity
-    x = np.zeros((100, 200, 3), np.uint8)
-    x[50, 60] = 250
     s = 0.7
-    r = ck.replay(x, _copies(s))
-    d = s * SHIFT * math.hypot(100, 200)
-    out = DEC[r.data[..., 0]]
+    r, d, out = _one_lit_pixel_copied(s)
     assert out[50, 60 + round(d)] == pytest.approx(DEC[250] * s * 0.2, rel=0.02)
     assert out[50 + round(0.5 * d), 60] == pytest.approx(DEC[250] * s * 0.25, rel=0.02)
     lit = np.argwhere(r.data[..., 0] > 0)
