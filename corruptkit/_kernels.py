@@ -10,15 +10,19 @@ import functools
 import math
 import statistics
 import threading
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import cv2
 import numpy as np
 from corruptkit.rng import make_rng
 
-__all__ = ["scratch", "new_noise_seed", "gaussian_field", "normal_field8", "random_bytes", "noise_field8", "uniform_field"]
+__all__ = ["scratch", "last_result", "new_noise_seed", "gaussian_field", "normal_field8", "random_bytes", "noise_field8", "uniform_field"]
 
 
 _SCRATCH = threading.local()
+_LAST = threading.local()
+_T = TypeVar("_T")
 
 
 def scratch(slot: str, shape: tuple[int, ...], dtype: type | np.dtype) -> np.ndarray:
@@ -35,6 +39,25 @@ def scratch(slot: str, shape: tuple[int, ...], dtype: type | np.dtype) -> np.nda
     if buf is None or buf.size < n:
         buf = pool[slot] = np.empty(max(n, 1), np.uint8)
     return buf[:n].view(dtype).reshape(shape)
+
+
+def last_result(slot: str, same: tuple[Any, ...], key: Any, compute: Callable[[], _T]) -> _T:
+    """``compute()``, remembered for the last call on this thread under ``slot`` (a one-entry memo).
+
+    For a kernel that asks for what its sampler's last solver step computed on the same params: the
+    call hits when every object of ``same`` is the very object of the last call (read-only arrays the
+    caller caches per geometry or frame, so identity is exact and costs nothing) and ``key`` equals
+    the last key (exact values, e.g. the strength and ``peaks.tobytes()``). An array result is handed
+    back read-only; the entry, ``same`` included, is held until the slot's next miss.
+    """
+    last = getattr(_LAST, slot, None)
+    if last is not None and len(last[0]) == len(same) and all(a is b for a, b in zip(last[0], same)) and last[1] == key:
+        return last[2]
+    value = compute()
+    if isinstance(value, np.ndarray):
+        value.setflags(write=False)
+    setattr(_LAST, slot, (same, key, value))
+    return value
 
 
 def new_noise_seed(rng: np.random.Generator) -> int:

@@ -42,7 +42,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from corruptkit._kernels import scratch
+from corruptkit._kernels import last_result, scratch
 from corruptkit.camera._blobs import _TINY, LUMA, Lattice, add_light, cell_mean, frame_memo, light_code, linear_luminance, scene_luminance, solve_lattice, upsample_code
 from corruptkit.camera._ops import decode_lut, encode_code16_into
 from corruptkit.errors import SeverityError
@@ -263,9 +263,6 @@ def ghost_light(source: np.ndarray, lattice: Lattice, surfaces: list[dict[str, A
     return total
 
 
-_LAST_LIGHT = threading.local()
-
-
 def lens_inputs(image: np.ndarray, lattice: Lattice, surfaces: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
     """(G, scene), read-only: :func:`ghost_light` of the frame's highlights and the frame's
     :func:`scene_luminance` on the lattice. Both frame fields come from one :func:`frame_memo`
@@ -273,14 +270,10 @@ def lens_inputs(image: np.ndarray, lattice: Lattice, surfaces: list[dict[str, An
     on this thread: the sampler and the kernel of one corruption ask for the same."""
     source, scene = frame_memo(image, ("ghost.sources", lattice.shape), lambda: (_highlights(image, lattice), scene_luminance(image, lattice.shape)))
     key = tuple((f["magnification"], f["defocus"], f["blades"], f["rotation"], f["gain"], tuple(f["tint"])) for f in surfaces)
-    last = getattr(_LAST_LIGHT, "entry", None)
-    # (the entry holds the highlights array it was computed from, so an equal identity means the same frame)
-    if last is not None and last[0] is source and last[1] == key:
-        return last[2], scene
-    # (a frame without clipped highlights has no ghosts: the zeros ghost_light would add up)
-    G = ghost_light(source, lattice, surfaces) if source.any() else np.zeros((*lattice.shape, 3), np.float32)
-    G.setflags(write=False)
-    _LAST_LIGHT.entry = (source, key, G)
+    # (the entry holds the highlights array it was computed from, so an equal identity means the same
+    # frame; a frame without clipped highlights has no ghosts: the zeros ghost_light would add up)
+    G = last_result("ghost.light", (source,), key,
+                    lambda: ghost_light(source, lattice, surfaces) if source.any() else np.zeros((*lattice.shape, 3), np.float32))
     return G, scene
 
 

@@ -24,12 +24,12 @@ from __future__ import annotations
 
 import functools
 import math
-import threading
 from typing import Any
 
 import cv2
 import numpy as np
 
+from corruptkit._kernels import last_result
 from corruptkit.camera._blobs import LUMA, Lattice, add_light, area_guess, light_code, scene_luminance, solve_lattice, unit_rho2, upsample_code
 from corruptkit.params import Choice, Num, Records, Seq
 from corruptkit.mode import Mode
@@ -153,21 +153,11 @@ def _geometry(spots: list[dict[str, float]], H: int, W: int) -> tuple[Lattice, n
     return lattice, _rho2(key), peaks, tails
 
 
-_LAST = threading.local()
-
-
 def _glare_at(rho2: np.ndarray, scale: float, peaks: np.ndarray, tails: np.ndarray) -> np.ndarray:
-    """:func:`glare`, remembered for the last arguments on this thread (read-only): the solver's
-    last evaluation is the kernel's, at the scale it returns. ``rho2`` is one of :func:`_rho2`'s
-    read-only arrays (the same object for the same geometry, held here), the rest keyed exactly."""
-    key = (scale, peaks.tobytes(), tails.tobytes())
-    last = getattr(_LAST, "glare", None)
-    if last is not None and last[0] is rho2 and last[1] == key:
-        return last[2]
-    A = glare(rho2, scale, peaks, tails)
-    A.setflags(write=False)
-    _LAST.glare = (rho2, key, A)
-    return A
+    """:func:`glare`, remembered for the last arguments on this thread (read-only, :func:`last_result`):
+    the solver's last evaluation is the kernel's, at the scale it returns. ``rho2`` is one of
+    :func:`_rho2`'s read-only arrays (the same object for the same geometry), the rest keyed exactly."""
+    return last_result("exposure.glare", (rho2,), (scale, peaks.tobytes(), tails.tobytes()), lambda: glare(rho2, scale, peaks, tails))
 
 
 @functools.lru_cache(maxsize=16)

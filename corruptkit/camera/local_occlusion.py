@@ -29,13 +29,12 @@ splash, where the frame is bit-identical.
 from __future__ import annotations
 
 import math
-import threading
 from typing import Any
 
 import cv2
 import numpy as np
 
-from corruptkit._kernels import new_noise_seed, scratch
+from corruptkit._kernels import last_result, new_noise_seed, scratch
 from corruptkit.camera._blobs import _TINY, area_guess, blob_fields, blob_geometry, check_blobs, draw_blobs, solve_scale, value_noise
 from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, encode_code16_into, srgb_eotf
 from corruptkit.params import Int, Num, Records, Seq
@@ -76,10 +75,6 @@ GUESS_FACTOR = 1.23
 #: Sub-stream of ``noise_seed`` the outline grids are drawn from (a stream key: see corruptkit.rng).
 _OUTLINE_STREAM = 1
 
-#: Per-thread memory of the last outline noise and transmittance (the sampler's last evaluation
-#: is the kernel's).
-_LAST = threading.local()
-
 
 def outline_noise(blobs: list[dict[str, Any]], shape: tuple[int, int], H: int, W: int, noise_seed: int) -> np.ndarray:
     """float32 (n, gh, gw): each splash's roughness times its value noise on the lattice."""
@@ -101,12 +96,7 @@ def _outline_noise(image: np.ndarray, blobs: list[dict[str, Any]], shape: tuple[
     :func:`_transmittance_at` keys on."""
     H, W = image.shape[:2]
     key = (H, W, noise_seed, tuple(shape), tuple((b["a"], b["roughness"]) for b in blobs))
-    last = getattr(_LAST, "outline", None)
-    if last is not None and last[0] == key:
-        return last[1]
-    noise = outline_noise(blobs, shape, H, W, noise_seed)
-    _LAST.outline = (key, noise)
-    return noise
+    return last_result("occlusion.outline", (), key, lambda: outline_noise(blobs, shape, H, W, noise_seed))
 
 
 def transmittance(rho2: np.ndarray, scale: float, peaks: np.ndarray, noise: np.ndarray) -> np.ndarray:
@@ -129,18 +119,11 @@ def transmittance(rho2: np.ndarray, scale: float, peaks: np.ndarray, noise: np.n
 
 
 def _transmittance_at(rho2: np.ndarray, scale: float, peaks: np.ndarray, noise: np.ndarray) -> np.ndarray:
-    """:func:`transmittance`, remembered for the last arguments on this thread (read-only): the
-    solver's last evaluation is the kernel's, at the scale it returns. ``rho2`` and ``noise`` are
-    the cached read-only arrays of the geometry and the outline (the same objects for the same
-    blobs, held here), the rest keyed exactly."""
-    key = (scale, peaks.tobytes())
-    last = getattr(_LAST, "T", None)
-    if last is not None and last[0] is rho2 and last[1] is noise and last[2] == key:
-        return last[3]
-    T = transmittance(rho2, scale, peaks, noise)
-    T.setflags(write=False)
-    _LAST.T = (rho2, noise, key, T)
-    return T
+    """:func:`transmittance`, remembered for the last arguments on this thread (read-only,
+    :func:`last_result`): the solver's last evaluation is the kernel's, at the scale it returns.
+    ``rho2`` and ``noise`` are the cached read-only arrays of the geometry and the outline (the same
+    objects for the same blobs), the rest keyed exactly."""
+    return last_result("occlusion.T", (rho2, noise), (scale, peaks.tobytes()), lambda: transmittance(rho2, scale, peaks, noise))
 
 
 def mask_field(T: np.ndarray, g: float) -> np.ndarray:
