@@ -42,7 +42,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import shutil
 import statistics
 import subprocess
@@ -72,8 +71,10 @@ def kitti_layout(folder: Path, frames: int) -> str:
 
 
 def _own_cpu() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
+    """This process's CPU seconds (user + system), as the generate summary's accounting reads them."""
+    from corruptkit.shards.accounting import usage
+
+    return usage()["cpu_s"]
 
 
 def _config(source: str, n: int, phase: int, per_frame: int = 1, shards: int = SHARDS) -> Any:
