@@ -43,7 +43,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from corruptkit._kernels import new_noise_seed, scratch
+from corruptkit._kernels import last_result, new_noise_seed, scratch
 from corruptkit.datasets.bev import MAX_RANGE_M, PX_PER_M
 from corruptkit.errors import SeverityError
 from corruptkit.inputs import is_points
@@ -289,9 +289,9 @@ def interception(rho: np.ndarray, beta: float) -> np.ndarray:
     return tau
 
 
-#: The last lattice evaluation of each thread's solver, ``(key, (m, echo, cols))``: the kernel that
-#: follows the sampler asks for the same (blobs, scale, beta) and reuses it (a memo on the params'
-#: exact bytes, so the kernel stays a pure function of its params).
+#: The cloud binning the sampler hands to the kernel that follows it (:func:`_remember_cells`). The
+#: solver's lattice evaluations are remembered by :func:`last_result` under "speckle.parts", keyed on
+#: the params' exact bytes, so the kernel stays a pure function of its params.
 _LAST = threading.local()
 
 
@@ -315,9 +315,7 @@ def _parts(params: dict[str, Any]) -> np.ndarray:
     channel 0) and the part behind it (shadow, channel 1), float32 (N_RANGE, N_AZ, 2): each node
     holds one of the two."""
     blobs, scale, beta = _blob_key(params["blobs"]), float(params["scale"]), float(params["beta"])
-    last = getattr(_LAST, "parts", None)
-    key = _params_key(blobs, scale, beta)
-    m, echo, cols = last[1] if last is not None and last[0] == key else _lattice_parts(_blob_lattice(blobs), scale, beta)
+    m, echo, cols = last_result("speckle.parts", (), _params_key(blobs, scale, beta), lambda: _lattice_parts(_blob_lattice(blobs), scale, beta))
     parts = np.zeros((N_RANGE, N_AZ, 2), np.float32)
     parts[:, cols, 0] = echo
     np.subtract(m, echo, out=parts[:, cols, 1])
@@ -352,8 +350,8 @@ def _solve(blobs: list[list[float]], beta: float, occupied: np.ndarray, K: float
 
     def K_of(area: float) -> float:  # solved in scale^2: K is close to linear in it until blobs merge
         scale = math.sqrt(area)
-        m, echo, cols = got = _lattice_parts(lattice, scale, beta)
-        _LAST.parts = (_params_key(key, scale, beta), got)  # the kernel's, if this is the solution
+        # remembered: the kernel's, if this is the solution
+        m, echo, cols = last_result("speckle.parts", (), _params_key(key, scale, beta), lambda: _lattice_parts(lattice, scale, beta))
         k = float(np.einsum("ij,ij->", w_occ[:, cols], m))
         return k + float(np.einsum("ij,ij->", w_dust[:, cols], echo))
 
