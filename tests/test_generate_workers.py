@@ -70,6 +70,26 @@ def test_spawned_workers_where_there_is_no_fork_server_write_the_same_bytes(tmp_
     assert one["rows"] == two["rows"] == 3 and _shas(tmp_path / "one") == _shas(tmp_path / "two")
 
 
+def test_a_spawned_worker_outlives_the_thread_that_started_it():
+    # Linux sends PR_SET_PDEATHSIG when the *thread* that started a child ends; the generator starts
+    # its workers from a short-lived thread, so a spawned worker must not ask for that signal
+    import multiprocessing as mp
+    import threading
+    from concurrent.futures import ProcessPoolExecutor
+
+    gen = sys.modules["corruptkit.shards.generate"]
+    ex = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"), initializer=gen._worker_init, initargs=(os.getpid(), None))
+    try:
+        first: list[int] = []
+        starter = threading.Thread(target=lambda: first.append(ex.submit(os.getpid).result(timeout=60)))
+        starter.start()
+        starter.join()  # the worker is initialised and the thread that started it has ended
+        time.sleep(0.3)
+        assert first and ex.submit(os.getpid).result(timeout=60) == first[0]
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
+
+
 def test_the_manifest_is_rewritten_at_most_once_a_second_and_lists_what_finished_before_an_error(tmp_path, monkeypatch):
     gen = sys.modules["corruptkit.shards.generate"]
     cfg = GenerateConfig(source="synthetic", split="train", n=6, seed=2, phase=3, rows_per_shard=2, modalities=("lidar",))

@@ -201,13 +201,16 @@ def _process_stats(role: str, first: dict[str, Any], last: dict[str, Any], entri
 def _exit_with_parent(parent_pid: int) -> None:
     """End this worker process as soon as its parent is gone (a SIGKILLed parent cannot stop it).
 
-    Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)``, so the kernel kills the worker with its parent (for
-    a worker forked from the fork server that is the server, which exits when the process that
-    started it is gone). Everywhere (and for a parent that died before the prctl): a daemon thread
-    blocks on the parent sentinel of :mod:`multiprocessing` (a pipe whose far end the generating
-    process holds, closed when it dies) and exits the process when it fires.
+    Linux, for a worker forked from the fork server: ``prctl(PR_SET_PDEATHSIG, SIGKILL)``, so the
+    kernel kills the worker with the server (which exits when the process that started it is gone).
+    Not for a worker the generating process started itself (spawned): the kernel sends that signal
+    when the *thread* that started the child ends, and :func:`_run_shards` starts its workers from a
+    short-lived thread, so the worker would be killed mid-run. Everywhere (and for a parent that
+    died before the prctl): a daemon thread blocks on the parent sentinel of :mod:`multiprocessing`
+    (a pipe whose far end the generating process holds, closed when it dies) and exits the process
+    when it fires.
     """
-    if sys.platform.startswith("linux"):
+    if sys.platform.startswith("linux") and os.getppid() != parent_pid:
         try:
             import ctypes
 
