@@ -575,4 +575,5 @@ def _apply_points(pts: np.ndarray, params: dict[str, Any], seed: int) -> tuple[n
     keep = np.greater_equal(damage, np.float32(0.0))
     fake = _dust_points(echo_cells, seed, g, pts.shape[1])
     kept = _points.survivors_of(keep, cells, kept_in_grid)
-    return _points.finish(pts, keep, damage, echo_cells, None, DUST, g, mask, cells=cells, fake=fake, kept=kept)
+    # each dust point lies in its own echo cell, 0.05 cell or more from its edges, in that order
+    return _points.finish(pts, keep, damage, echo_cells, None, DUST, g, mask, cells=cells, fake=fake, kept=kept, fake_in_cells=True)
