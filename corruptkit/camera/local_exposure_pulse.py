@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import last_result
-from corruptkit.camera._blobs import LUMA, Lattice, add_light, area_guess, light_code, scene_luminance, solve_lattice, unit_rho2, upsample_code
+from corruptkit.camera._blobs import LUMA, Lattice, add_light, area_guess, frame_memo, light_code, scene_luminance, solve_lattice, unit_rho2, upsample_code
 from corruptkit.params import Choice, Num, Records, Seq
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
@@ -116,6 +116,17 @@ def find_sources(scene: np.ndarray, lattice: Lattice) -> tuple[np.ndarray, np.nd
     return xy, np.cumsum(w) / w.sum(), (1.0 / lattice.shape[1], 1.0 / lattice.shape[0])
 
 
+def _frame_fields(image: np.ndarray, lattice: Lattice) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, tuple[float, float]] | None]:
+    """The frame's lattice luminance (:func:`scene_luminance`) and its light sources (:func:`find_sources`),
+    remembered together for the last frame (:func:`frame_memo`: one frame compare for both; read-only)."""
+
+    def compute() -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, tuple[float, float]] | None]:
+        scene = scene_luminance(image, lattice.shape)
+        return scene, find_sources(scene, lattice)
+
+    return frame_memo(image, ("exposure.frame", lattice.shape), compute)
+
+
 def draw_spots(rng: np.random.Generator, sources: tuple[np.ndarray, np.ndarray, tuple[float, float]] | None, H: int, W: int) -> list[dict[str, float]]:
     """Spots on the light sources (or just outside the frame when there are none): 12 draws each."""
     n = int(rng.integers(N_SPOTS[0], N_SPOTS[1] + 1))
@@ -196,8 +207,7 @@ class LocalExposurePulse(Mode):
     def sample(image: np.ndarray, *, rng: np.random.Generator, K_target: float | None) -> dict[str, Any]:
         H, W = image.shape[:2]
         lattice = Lattice.for_frame(H, W, LATTICE)
-        scene = scene_luminance(image, lattice.shape)
-        sources = find_sources(scene, lattice)
+        scene, sources = _frame_fields(image, lattice)
         spots = draw_spots(rng, sources, H, W)
         tg, tb = rng.uniform(size=2)
         _, rho2, peaks, tails = _geometry(spots, H, W)
@@ -219,7 +229,7 @@ class LocalExposurePulse(Mode):
         spots, scale, tint = params["spots"], float(params["scale"]), [float(t) for t in params["tint"]]
         lattice, rho2, peaks, tails = _geometry(spots, H, W)
         A = _glare_at(rho2, scale, peaks, tails)
-        field = share(A, scene_luminance(image, lattice.shape))
+        field = share(A, _frame_fields(image, lattice)[0])
         mask = lattice.upsample(field)
         box = lattice.support(field)
         if box is None:

@@ -34,9 +34,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from corruptkit._kernels import _normal_lut8, new_noise_seed, scratch
+from corruptkit._kernels import _normal_lut8, last_result, new_noise_seed, scratch
 from corruptkit.camera._blobs import BLOB_FIELDS, area_guess, blob_geometry, check_blobs, draw_blobs, plateau, solve_scale
-from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_lut16, encode_code16_into
+from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_lut16, encode_code16_into, gather
 from corruptkit.params import Flag, Int, Num, Records
 from corruptkit.rng import make_rng
 from corruptkit.mode import Mode
@@ -69,6 +69,14 @@ def noise_mask_field(rho2: np.ndarray, scale: float, peaks: np.ndarray) -> np.nd
     f *= f
     m = np.sqrt(f.sum(axis=0))
     return np.minimum(m, 1.0, out=m)
+
+
+def _mask_field_at(rho2: np.ndarray, scale: float, peaks: np.ndarray) -> np.ndarray:
+    """:func:`noise_mask_field`, remembered for the last arguments on this thread (read-only,
+    :func:`corruptkit._kernels.last_result`): the solver's last evaluation is the kernel's, at the
+    scale it returns. ``rho2`` is :func:`blob_geometry`'s cached read-only array (the same object for
+    the same blobs), the scale and peaks are keyed exactly."""
+    return last_result("noise.field", (rho2,), (scale, peaks.tobytes()), lambda: noise_mask_field(rho2, scale, peaks))
 
 
 def sigma_lut(shot: float, read: float) -> np.ndarray:
@@ -201,7 +209,7 @@ def _add_noise(sub: np.ndarray, z: np.ndarray, m: np.ndarray, table: np.ndarray,
     # rounded and clipped to [0, 1], encoded to sRGB. Level 0 (M == 0) adds an exact zero and the
     # code of I encodes back to I: those pixels stay
     pair = cv2.merge([np.ascontiguousarray(sub).reshape(h, 3 * w), k.view(np.uint8).reshape(h, 3 * w)], dst=scratch("noise.pair", (h, 3 * w, 2), np.uint8))
-    np.take(table, pair.view(np.uint16).reshape(h, w, 3), out=out, mode="clip")  # (every uint16 is a row: 'clip' only skips the bounds check)
+    gather(table, pair.view(np.uint16).reshape(h, w, 3), out)  # (every uint16 is a row of the table)
 
 
 @register_mode("camera/local_noise")
@@ -223,7 +231,7 @@ class LocalNoise(Mode):
         log_read = READ_SLOPE * log_shot + READ_INTERCEPT + READ_SPREAD * rng.standard_normal()
         H, W = image.shape[:2]
         guess = area_guess(blobs, H, W, GUESS_FACTOR)
-        scale = solve_scale(LocalNoise, blobs, image.shape, noise_mask_field, rng=rng, K_target=K_target, scale_max=SCALE_MAX, guess=guess)
+        scale = solve_scale(LocalNoise, blobs, image.shape, _mask_field_at, rng=rng, K_target=K_target, scale_max=SCALE_MAX, guess=guess)
         return {
             "blobs": blobs,
             "scale": scale,
@@ -241,7 +249,7 @@ class LocalNoise(Mode):
         if not (shot >= 0 and read >= 0):
             raise ValueError(f"params['shot'] and params['read'] must be >= 0; got {shot}, {read}")
         lattice, rho2, peaks = blob_geometry(blobs, H, W)
-        field = noise_mask_field(rho2, scale, peaks)
+        field = _mask_field_at(rho2, scale, peaks)
         mask = lattice.upsample(field)
         out = image.copy()
         # noise only where the patches are: disjoint boxes that hold the support (one per group of
