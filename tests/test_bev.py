@@ -207,3 +207,13 @@ def test_point_cells_is_the_textbook_binning():
     rows, cols, valid = bev.cell_index(cloud)
     assert np.array_equal(valid, inside) and np.array_equal((rows * 256 + cols)[valid], flat)
     assert bev.point_occupancy(cloud).sum() == np.unique(flat).size
+
+
+def test_radial_map_is_the_gather_of_every_cell():
+    from corruptkit.lidar._grid import radial_map, radial_values
+
+    values, index = radial_values()
+    v = np.random.default_rng(0).random(values.size).astype(np.float32)
+    out = radial_map(v)
+    assert out.dtype == np.float32 and out.shape == (256, 256) and out.flags.c_contiguous
+    assert out.tobytes() == v[index].reshape(256, 256).tobytes()

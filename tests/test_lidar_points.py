@@ -10,7 +10,7 @@ import pytest
 
 import corruptkit as ck
 from corruptkit.datasets.bev import MAX_RANGE_M, cell_index, encode_bev, occupancy_of
-from corruptkit.lidar import _points
+from corruptkit.lidar import _points, _returns
 
 from _frames import REAL, point_cloud
 
@@ -301,3 +301,23 @@ def test_bad_points(mode, x, exc, needle):
     with pytest.raises(exc) as info:
         ck.corrupt(x, mode, seed=0)
     assert needle in str(info.value) and "\n" not in str(info.value)
+
+
+def test_encode_with_emptied_cells_is_the_encoding_of_the_kept_cells():
+    # a per-cell decision: encoding every in-grid return with the dropped cells cleared, then the
+    # false returns, is bit for bit the encoding of the kept returns followed by the false ones
+    pts = np.concatenate([point_cloud(7), point_cloud(8, 500) * np.float32([1, 1, 1, 0])])
+    cells = _points.cells_of(pts)
+    g = np.random.default_rng(0)
+    emptied = g.random(256 * 256) < 0.3
+    keep = np.ones(pts.shape[0], bool)
+    keep[cells.ins] = ~emptied[cells.flat]
+    fake_cells = np.flatnonzero(emptied)[:40]
+    look = _returns.Appearance((0.1, 2.0), (0.0, 1.0))
+    fake = _returns.false_points(fake_cells, 1, look, -1.73, 4)
+    mask = np.zeros((256, 256), np.float32)
+    a = _points.finish(pts, keep, 0.0, fake_cells, 1, look, -1.73, mask, cells=cells, fake=fake, fake_in_cells=True, emptied=emptied)[2]
+    b = _points.finish(pts, keep, 0.0, fake_cells, 1, look, -1.73, mask, cells=cells, fake=fake, fake_in_cells=True)[2]
+    ref, ref_occ = encode_bev(np.concatenate([pts[keep], fake]), ground_z=-1.73)
+    for r in (a, b):
+        assert r["bev"].tobytes() == ref.tobytes() and np.array_equal(r["occupancy"], ref_occ)

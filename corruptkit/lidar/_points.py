@@ -25,7 +25,9 @@ One binning per call. A mode bins its cloud once (:func:`cells_of`, the encoder'
 :func:`survivors` (or :func:`survivors_of` for a mode that decides per cell) hands the kept
 in-grid returns' cells and per-cell counts on, and :func:`finish` encodes the output from them and
 the false returns' known cells: the BEV ``encode_bev(data)`` would give, bit for bit, without
-binning the output again.
+binning the output again. A mode that decides per cell (every in-grid return of a cell kept or all
+dropped) needs no survivors: :func:`finish` (``emptied``) encodes all in-grid returns and clears
+the dropped cells.
 """
 
 from __future__ import annotations
@@ -176,6 +178,7 @@ def _encode(
     i: np.ndarray,
     counts: np.ndarray | None = None,
     extra: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    emptied: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The BEV of in-grid returns given as flat cells, heights above ground (float32, clamped here
     to >= 0, in place) and intensities (float32), in the encoder's order: max height, mean
@@ -183,7 +186,9 @@ def _encode(
 
     ``counts``: ``bincount(flat)`` where the caller has it. ``extra``: further returns (flat, h, i)
     that follow these in the cloud (false returns, few): accumulated after them, as the encoder
-    would, without concatenating the arrays.
+    would, without concatenating the arrays. ``emptied``: bool (65536,), cells whose returns are
+    all dropped: they are cleared before ``extra`` is added (the returns of every other cell are
+    all kept, so their sums are those of the kept returns alone, bit for bit).
     """
     bev = np.zeros((2, _N_CELLS), np.float32)
     np.maximum(h, np.float32(0.0), out=h)
@@ -194,14 +199,23 @@ def _encode(
         counts = np.bincount(flat, minlength=_N_CELLS)
     # (bincount of no points is int64 whatever the weights)
     sums = np.bincount(flat, weights=w, minlength=_N_CELLS) if flat.size else np.zeros(_N_CELLS)
-    total = counts.copy()  # the divisor, made >= 1 below; ``counts`` may be the caller's
+    # the divisor in float64 (counts are exact there): one unbuffered float64 divide and one cast
+    # to float32, the same values as dividing by the int64 counts straight into float32 (which
+    # runs through a buffered, mixed-type loop at ~3x the cost); ``counts`` may be the caller's
+    total = scratch("points.total", (_N_CELLS,), np.float64)
+    np.copyto(total, counts)
+    if emptied is not None:  # max(0, h) >= +0 and sums of intensities >= +0: cleared to +0 exactly
+        for a in (bev[0], sums, total):
+            np.copyto(a, 0.0, where=emptied)
     if extra is not None and extra[0].size:
         e_flat, e_h, e_i = extra
         np.maximum.at(bev[0], e_flat, np.maximum(e_h, np.float32(0.0)))
-        np.add.at(total, e_flat, 1)
+        np.add.at(total, e_flat, 1.0)
         np.add.at(sums, e_flat, e_i.astype(np.float64))  # sequential float64 adds, as bincount's
-    occupied = total > 0
-    np.divide(sums, np.maximum(total, 1, out=total), out=bev[1], casting="unsafe")
+    occupied = total > 0.0
+    np.maximum(total, 1.0, out=total)
+    np.divide(sums, total, out=sums)
+    np.copyto(bev[1], sums, casting="unsafe")
     return bev.reshape(2, GRID_SIZE, GRID_SIZE), occupied.reshape(GRID_SIZE, GRID_SIZE)
 
 
@@ -335,7 +349,9 @@ def survivors(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed: A
         prod = np.ones(_N_CELLS, np.float32)
         np.multiply.at(prod, f, pin)
         cell_lost = uniform16(_N_CELLS, cell_seed) < prod * np.float32(65536.0)
-        P = np.take(np.where(cell_lost, nan, prod), f, out=scratch("points.P", (m,), np.float32), mode="clip")
+        # (in place: below, prod is read only where cells survive)
+        np.copyto(prod, nan, where=cell_lost)
+        P = np.take(prod, f, out=scratch("points.P", (m,), np.float32), mode="clip")
         # conditional loss given the cell survives; P == 1 only where every p is 1 (the cell is lost)
         cond = np.subtract(pin, P, out=scratch("points.cond", (m,), np.float32))
         np.subtract(np.float32(1.0), P, out=P)
@@ -461,6 +477,7 @@ def finish(
     kept: Survivors | None = None,
     cols: np.ndarray | None = None,
     fake_in_cells: bool = False,
+    emptied: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """Assemble a point-level result.
 
@@ -487,6 +504,10 @@ def finish(
         fake_in_cells: ``fake`` holds one return in each of ``false_cells``, in that order (as
             :func:`corruptkit.lidar._returns.false_points` builds them, whatever their z): their
             cells are then known without binning them (always so when ``fake`` is None).
+        emptied: for a mode that decides per cell (``keep`` drops every in-grid return of these
+            cells and keeps every other in-grid return): bool (65536,) of the dropped cells. The BEV
+            is then encoded from all in-grid returns' cells (``cells``) with those cells cleared,
+            which needs no :class:`Survivors` (``kept`` is ignored).
 
     The BEV is encoded from the kept in-grid returns' known cells (``kept``) and the false returns
     after them, in the order :func:`corruptkit.datasets.bev.encode_bev` would read the output
@@ -499,7 +520,7 @@ def finish(
         raise ValueError(f"params['ground_z'] must be a finite number (z of the ground in the sensor frame); got {ground_z!r}")
     if cells is None:
         cells = cells_of(points, cols)
-    if kept is None:
+    if kept is None and emptied is None:
         kept = survivors_of(keep, cells)
     kept_idx = np.flatnonzero(keep)
     k = kept_idx.size
@@ -526,8 +547,12 @@ def finish(
         dmg[:k] = damage
     dmg[k:] = 1.0
     # the kept in-grid returns in input order (as data holds them), then the false returns
-    m = kept.kept_in.size
-    ins_k = np.take(cells.ins, kept.kept_in, out=scratch("points.ins_k", (m,), np.intp), mode="clip")
+    if kept is not None and emptied is None:
+        m = kept.kept_in.size
+        ins_k = np.take(cells.ins, kept.kept_in, out=scratch("points.ins_k", (m,), np.intp), mode="clip")
+        flat_k, counts_k = kept.flat, kept.counts
+    else:  # every in-grid return, the emptied cells cleared in the encoding
+        m, ins_k, flat_k, counts_k = cells.ins.size, cells.ins, cells.flat, None
     h, i = scratch("points.h", (m,), np.float32), scratch("points.i", (m,), np.float32)
     if cols is not None:
         np.take(cols[2], ins_k, out=h, mode="clip")
@@ -545,5 +570,5 @@ def finish(
         fc = cells_of(fake)
         fake_flat, fake_rows = fc.flat, np.take(fake, fc.ins, axis=0, mode="clip")
     h_fake = fake_rows[:, 2] - np.float32(ground_z)
-    bev, occupancy = _encode(kept.flat, h, i, kept.counts, (fake_flat, h_fake, fake_rows[:, 3]))
+    bev, occupancy = _encode(flat_k, h, i, counts_k, (fake_flat, h_fake, fake_rows[:, 3]), emptied)
     return data, mask, {"bev": bev, "occupancy": occupancy, "point_damage": dmg, "kept": keep}

@@ -116,6 +116,23 @@ def _in_wedge(x: np.ndarray, y: np.ndarray, azimuth0: float, half_width: float) 
     return ~hit
 
 
+def _out_of_grid_kept(cols: np.ndarray, inside: np.ndarray, azimuth0: float, half_width: float) -> np.ndarray:
+    """bool (N,): the returns outside the wedge at their own azimuth (what decides the returns outside
+    the grid; the caller overwrites the in-grid ones with their cells' decision), from the cloud's
+    contiguous columns. A wedge in the front half-plane misses x <= 0, so only the out-of-grid
+    returns ahead of the sensor (beyond 32 m or 16 m to a side: a small share of a scan) are
+    tested; a wider wedge is tested on every return."""
+    x, y = cols[0], cols[1]
+    if abs(azimuth0) + half_width >= 0.5 * math.pi:
+        return np.logical_not(_in_wedge(x, y, azimuth0, half_width))
+    ahead = np.greater(x, np.float32(0.0))
+    ahead &= ~inside
+    at = np.flatnonzero(ahead)
+    keep = np.ones(x.shape[0], bool)
+    keep[at] = ~_in_wedge(np.take(x, at, mode="clip"), np.take(y, at, mode="clip"), azimuth0, half_width)
+    return keep
+
+
 @functools.cache
 def _mud_profile() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     idx, r, dist = near_cells(4.0 * MUD_M)  # beyond, the mud's echo is below 1e-7 of its peak
@@ -181,19 +198,17 @@ class FrustumOcclusion(Mode):
             # in the grid the cell decides (M > 1/2 blocked), so M <= 1/2 cells keep every return;
             # outside it the wedge at the return's own azimuth does
             kept_in_grid = np.take(~blocked.ravel(), cells_pts.flat, mode="clip")
-            azimuth0, hw = float(params["azimuth"]), float(params["half_width"])
-            # the wedge test on every return (a few vector passes over the contiguous columns cost
-            # less than gathering the out-of-grid ones), then the cells' decision over the in-grid ones
-            blocked_pts = _in_wedge(cols[0], cols[1], azimuth0, hw)
-            if abs(azimuth0) + hw < 0.5 * math.pi:  # a wedge in the front half-plane misses x <= 0
-                blocked_pts &= cols[0] > 0
-            keep = np.logical_not(blocked_pts, out=blocked_pts)
+            keep = _out_of_grid_kept(cols, cells_pts.inside, float(params["azimuth"]), float(params["half_width"]))
             keep[cells_pts.inside] = kept_in_grid
-            kept = _points.survivors_of(keep, cells_pts, kept_in_grid)
             fake = _returns.false_points(cells, look_seed, _returns.MUD, ground_z, pts.shape[1])
             _points.beam_heights(fake, pts, ~keep)
             damage = functools.partial(_ramp_damage, mask, ~blocked.ravel(), cells_pts)
-            return _points.finish(pts, keep, damage, cells, look_seed, _returns.MUD, ground_z, mask, cells=cells_pts, fake=fake, fake_in_cells=True, kept=kept, cols=cols)
+            # a kept cell keeps all its returns: the BEV is the clean cells' encoding, the blocked
+            # ones cleared (no gather of the survivors' cells)
+            return _points.finish(
+                pts, keep, damage, cells, look_seed, _returns.MUD, ground_z, mask,
+                cells=cells_pts, fake=fake, fake_in_cells=True, cols=cols, emptied=blocked.ravel(),
+            )
         out_bev = x * ~blocked  # exact copy outside the wedge (x * 1), zeros inside
         _returns.write_cells(out_bev, cells, look_seed, _returns.MUD)
         return out_bev, mask

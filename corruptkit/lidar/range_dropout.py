@@ -54,7 +54,7 @@ from corruptkit._kernels import new_noise_seed, scratch
 from corruptkit.datasets.bev import MAX_RANGE_M, occupancy_of
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
-from corruptkit.lidar._grid import GRID_SIZE, grid, near_cells, radial_values
+from corruptkit.lidar._grid import grid, near_cells, radial_map, radial_values
 from corruptkit.mode import ApplyResult, Mode
 from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
@@ -188,8 +188,7 @@ def _cell_table_size() -> int:
 def _drop_mask(beta: float, gamma: float) -> np.ndarray:
     """``drop_probability`` of every cell centre, float32 (256, 256), computed once per distinct
     range (:func:`corruptkit.lidar._grid.radial_values`)."""
-    values, index = radial_values()
-    return np.take(drop_probability(values, beta, gamma), index).reshape(GRID_SIZE, GRID_SIZE)
+    return radial_map(drop_probability(radial_values()[0], beta, gamma))
 
 
 def _K_of(beta: float, gamma: float) -> float:
@@ -293,13 +292,14 @@ class RangeDropout(Mode):
             return x.copy(), mask
         a_table, fade_table = _range_tables(beta, gamma, _cell_table_size())
         occ = np.flatnonzero(occupancy_of(x))
-        b, rank = _rank_bins(x[1].ravel()[occ], "range_dropout.cell_bins")
-        at = _cell_index()[occ]
-        p_occ = a_table[at] - rank[b]
+        b, rank = _rank_bins(np.take(x[1].ravel(), occ), "range_dropout.cell_bins")
+        at = np.take(_cell_index(), occ)
+        p_occ = np.take(a_table, at, mode="clip")
+        p_occ -= cv2.LUT(b, rank)  # rank[b]
         np.clip(p_occ, 0.0, 1.0, out=p_occ)
-        fade = fade_table[at]
-        zero = np.take(mask.ravel(), occ) == 0
-        if zero.any():  # where M underflowed to 0 nothing is lost or dimmed
+        fade = np.take(fade_table, at, mode="clip")
+        if mask.min() == 0:  # where M underflowed to 0 nothing is lost or dimmed
+            zero = np.take(mask.ravel(), occ) == 0
             p_occ[zero] = 0.0
             fade[zero] = 1.0
         out = _points.lose_cells(x, occ, p_occ, float(params["returns_10m"]), [seed, _DROP])

@@ -89,3 +89,20 @@ def test_table_ii_target_and_full_block():
     assert abs(r.K - 64.0) <= 0.25
     full = ck.replay(x, {**r.params, "half_width": np.pi})
     assert full.K == 100.0
+
+
+def test_out_of_grid_decision_is_the_wedge_test_on_every_return():
+    # the front-wedge shortcut (only out-of-grid returns ahead are tested) against the full test;
+    # in-grid returns are the caller's to overwrite, so only the out-of-grid ones are compared
+    from corruptkit.lidar.frustum_occlusion import _in_wedge, _out_of_grid_kept
+
+    g = np.random.default_rng(3)
+    pts = g.uniform(-60, 60, (20000, 4)).astype(np.float32)
+    pts[:50, :2] = 0.0  # the sensor's own position
+    pts[50:100, 0] = -0.0
+    cols = _points.columns(pts)
+    inside = _points.cells_of(pts, cols).inside
+    for azimuth0, hw in ((0.0, 0.1), (1.2, 0.3), (-1.3, 0.27), (0.5, 1.2), (0.0, 3.1), (-1.0, 0.6)):
+        keep = _out_of_grid_kept(cols, inside, azimuth0, hw)
+        expect = ~_in_wedge(cols[0], cols[1], azimuth0, hw)
+        assert np.array_equal(keep[~inside], expect[~inside]), (azimuth0, hw)
