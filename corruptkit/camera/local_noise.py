@@ -88,9 +88,9 @@ def sigma_lut(shot: float, read: float) -> np.ndarray:
 #: cv2's 2x bilinear upsampling weighs every output by (3/4, 1/4) per axis, leaving (5/8)^2 of the
 #: source's variance: this gain restores unit variance.
 DEMOSAIC_GAIN = np.float32(1.0 / 0.625)
-#: The noise field is held as int16 in steps of 1 / (Z_SUB Q) sigma (Q: :func:`amplitude_steps`),
-#: finer than the amplitude level it is rounded to once M is applied; M as int16 in steps of 1 / M_ONE.
-Z_SUB, M_ONE = 64, 32767
+#: The amplitude M z is applied as one of 2 LEVELS + 1 levels k / Q, |k| <= LEVELS (Q:
+#: :func:`amplitude_steps`), held as the code ZERO + k in the low byte of a uint16 table index.
+LEVELS, ZERO = 63, 128
 
 
 @functools.cache
@@ -102,38 +102,41 @@ def _gained_levels() -> np.ndarray:
 
 
 def amplitude_steps(demosaic: bool) -> float:
-    """Q: levels per unit of noise amplitude, so that the largest |z| (M <= 1) is 127 levels."""
+    """Q: levels per unit of noise amplitude, so that the largest |z| (M <= 1) is LEVELS levels
+    (a step of ~0.07 sigma: the rounding adds 4e-4 of the noise's variance)."""
     levels = _gained_levels() if demosaic else _normal_lut8()
-    return 127.0 / float(np.abs(levels).max())
+    return LEVELS / float(np.abs(levels).max())
 
 
 @functools.cache
-def _level_codes(demosaic: bool) -> np.ndarray:
-    """(1, 256, 1) int16, read-only: the 256 normal levels of a random byte (times DEMOSAIC_GAIN when
-    ``demosaic``) in units of 1 / (Z_SUB Q): the largest is 127 Z_SUB."""
+def _level_values(demosaic: bool) -> np.ndarray:
+    """(1, 256, 1) float32, read-only: the 256 normal levels of a random byte (times DEMOSAIC_GAIN
+    when ``demosaic``) in units of 1 / Q: the largest is LEVELS."""
     levels = _gained_levels() if demosaic else _normal_lut8()
-    codes = np.rint(levels.astype(np.float64) * (amplitude_steps(demosaic) * Z_SUB)).astype(np.int16)
-    codes.setflags(write=False)
-    return codes
+    values = (levels.astype(np.float64) * amplitude_steps(demosaic)).astype(np.float32)
+    values.setflags(write=False)
+    return values
 
 
 def noise_table(shot: float, read: float, Q: float) -> np.ndarray:
-    """uint8 (65536,): entry r * 256 + I is the sRGB code of clean code I with the linear-light noise
-    sigma(I) k / Q added, k = r as a signed byte (r - 256 for r >= 128), sigma = sqrt(a x + b)
-    (:func:`sigma_lut`), on the 16-bit linear code (rounded, clipped to [0, 1]). Row 0 is exactly
-    the identity."""
-    level = (np.arange(256, dtype=np.uint8).view(np.int8).astype(np.float32) * np.float32(1.0 / Q))[:, None]
-    sigma = (sigma_lut(shot, read) * np.float32(LINEAR_LEVELS)).reshape(1, 256)
+    """uint8 (65536,): entry I * 256 + ZERO + k, |k| <= LEVELS, is the sRGB code of clean code I with
+    the linear-light noise sigma(I) k / Q added, sigma = sqrt(a x + b) (:func:`sigma_lut`), on the
+    16-bit linear code (rounded, clipped to [0, 1]); entries of larger |k| are never read (and not
+    set). Entry I * 256 + ZERO is exactly I (k = 0 adds an exact zero; the code encodes back)."""
+    level = (np.arange(-LEVELS, LEVELS + 1, dtype=np.float32) * np.float32(1.0 / Q)).reshape(1, -1)
+    sigma = (sigma_lut(shot, read) * np.float32(LINEAR_LEVELS)).reshape(256, 1)
     # (the outer product as a rank-1 matmul: the same float32 products as the broadcast, half the time)
-    step = np.dot(level, sigma, out=scratch("noise.tstep", (256, 256), np.float32))
-    code = cv2.add(_clean_codes(), step, dtype=cv2.CV_16U, dst=scratch("noise.tcode", (256, 256), np.uint16))
-    return encode_code16_into(code.ravel(), np.empty(65536, np.uint8))
+    step = np.dot(sigma, level, out=scratch("noise.tstep", (256, 2 * LEVELS + 1), np.float32))
+    code = cv2.add(_clean_codes(), step, dtype=cv2.CV_16U, dst=scratch("noise.tcode", (256, 2 * LEVELS + 1), np.uint16))
+    table = np.empty((256, 256), np.uint8)
+    encode_code16_into(code, table[:, ZERO - LEVELS : ZERO + LEVELS + 1])
+    return table.reshape(65536)
 
 
 @functools.cache
 def _clean_codes() -> np.ndarray:
-    """uint16 (256, 256), read-only: every row the 16-bit linear codes of the 256 clean codes."""
-    rows = np.ascontiguousarray(np.broadcast_to(decode_lut16().reshape(1, 256), (256, 256)))
+    """uint16 (256, 2 LEVELS + 1), read-only: row I the 16-bit linear code of clean code I."""
+    rows = np.ascontiguousarray(np.broadcast_to(decode_lut16().reshape(256, 1), (256, 2 * LEVELS + 1)))
     rows.setflags(write=False)
     return rows
 
@@ -153,63 +156,89 @@ def _field_rows(shape: tuple[int, int, int], r0: int, r1: int, noise_seed: int) 
     return words.view(np.uint8)[start - 8 * skip : stop - 8 * skip].reshape(r1 - r0, w, c)
 
 
-def sensor_noise(shape: tuple[int, int], box: tuple[int, int, int, int], noise_seed: int, demosaic: bool) -> np.ndarray:
-    """int16 (r1 - r0, c1 - c0, 3) unit-variance noise in steps of 1 / (Z_SUB Q) (:func:`_level_codes`):
-    the box of one full-frame field (a view of a per-thread scratch array: valid until the next call
-    on this thread).
+def _half_grid(H: int, W: int) -> tuple[int, int]:
+    """The (rows, columns) of the half-resolution demosaic field of an H x W frame: one padding
+    sample on every side keeps the borders at unit variance once upsampled."""
+    return (H + 1) // 2 + 2, (W + 1) // 2 + 2
+
+
+def half_mask(field: np.ndarray, H: int, W: int) -> np.ndarray:
+    """float32 (h2, w2) (:func:`_half_grid`): the mask at the centres of the half-resolution field's
+    samples (sample j sits at frame coordinate 2 j - 1, between pixels 2 j - 2 and 2 j - 1: the
+    lattice field resized to half the frame, the same bilinear map as the full mask, one sample
+    replicated on every side)."""
+    h2, w2 = _half_grid(H, W)
+    half = cv2.resize(np.asarray(field, np.float32), (max(1, W // 2), max(1, H // 2)), interpolation=cv2.INTER_LINEAR)
+    return cv2.copyMakeBorder(half, 1, h2 - 1 - half.shape[0], 1, w2 - 1 - half.shape[1], cv2.BORDER_REPLICATE)
+
+
+def amplitude_codes(shape: tuple[int, int], box: tuple[int, int, int, int], noise_seed: int, demosaic: bool, m: np.ndarray) -> np.ndarray:
+    """uint16 (r1 - r0, c1 - c0, 3): ZERO + k, k = round(Q M z) the noise amplitude in levels of
+    1 / Q sigma (:func:`amplitude_steps`), for the box of one full-frame unit-variance field z (a view
+    of a per-thread scratch array: valid until the next call on this thread).
 
     The field covers the whole (H, W) frame, so the noise of a pixel never depends on the box asked
-    for. ``demosaic``: a white field at half resolution upsampled bilinearly, the 2-pixel
-    correlation (0.9 and 0.6 between neighbours, alternating, as the interpolation of a Bayer mosaic
-    leaves it) of a demosaiced sensor; one padding sample on every side keeps the borders at unit
-    variance. Else white per pixel. Each sample is one random byte through a 256-level inverse-CDF
-    table (tails cut at +-2.9 sigma); only the rows of the box are drawn.
+    for. Each sample is one random byte through a 256-level inverse-CDF table (tails cut at
+    +-2.9 sigma); only the rows of the box are drawn. ``demosaic``: a white field at half resolution
+    upsampled bilinearly, the 2-pixel correlation (0.9 and 0.6 between neighbours, alternating, as
+    the interpolation of a Bayer mosaic leaves it) of a demosaiced sensor; M is applied at that
+    resolution (``m`` float32 (h2, w2), :func:`half_mask`), before the upsampling: the mask is smooth
+    over tens of pixels, so up(M z) is M up(z) to within its change over 2 pixels. Else white per
+    pixel, ``m`` the box's (r1 - r0, c1 - c0) mask.
     """
     H, W = shape
     r0, r1, c0, c1 = box
     if not demosaic:
         bits = _field_rows((H, W, 3), r0, r1, noise_seed)[:, c0:c1]
-        return cv2.LUT(bits, _level_codes(False), dst=scratch("noise.z", bits.shape, np.int16))
-    h2, w2 = (H + 1) // 2 + 2, (W + 1) // 2 + 2
+        return _scaled_codes(bits, _level_values(False), m, "noise.k")
+    h2, w2 = _half_grid(H, W)
     # rows / columns 2 .. 2 + H of the 2x field are interior (never the replicated border)
     R0, C0 = r0 // 2, c0 // 2
     R1, C1 = min(h2, (r1 + 1) // 2 + 3), min(w2, (c1 + 1) // 2 + 3)
     # the block of the half-resolution field, the demosaic gain folded into its table (before the
     # upsampling, which is linear)
     bits = _field_rows((h2, w2, 3), R0, R1, noise_seed)[:, C0:C1]
-    block = cv2.LUT(bits, _level_codes(True), dst=scratch("noise.z2", bits.shape, np.int16))
-    up = cv2.resize(block, (2 * (C1 - C0), 2 * (R1 - R0)), dst=scratch("noise.up", (2 * (R1 - R0), 2 * (C1 - C0), 3), np.int16), interpolation=cv2.INTER_LINEAR)
+    block = _scaled_codes(bits, _level_values(True), m[R0:R1, C0:C1], "noise.k2")
+    up = cv2.resize(block, (2 * (C1 - C0), 2 * (R1 - R0)), dst=scratch("noise.up", (2 * (R1 - R0), 2 * (C1 - C0), 3), np.uint16), interpolation=cv2.INTER_LINEAR)
     oy, ox = 2 + r0 - 2 * R0, 2 + c0 - 2 * C0
     return up[oy : oy + r1 - r0, ox : ox + c1 - c0]
+
+
+def _scaled_codes(bits: np.ndarray, values: np.ndarray, m: np.ndarray, slot: str) -> np.ndarray:
+    """uint16 (h, w, 3): ZERO + round(m z), z the level of each random byte (``values``, in 1 / Q)."""
+    h, w, _ = bits.shape
+    z = cv2.LUT(bits, values, dst=scratch(slot + "z", bits.shape, np.float32))
+    if h * w <= 4:  # (cv2 reads arrays of at most 4 elements as scalars): the same arithmetic in numpy
+        return np.rint(z * m[..., None] + np.float32(ZERO)).astype(np.uint16)
+    m3 = cv2.merge([m, m, m], dst=scratch(slot + "m", bits.shape, np.float32))
+    cv2.multiply(z, m3, dst=z)
+    # (m z + ZERO, rounded: addWeighted's float-to-uint16 path is 4x faster than cv2.add's with a scalar)
+    return cv2.addWeighted(z, 1.0, z, 0.0, float(ZERO), dtype=cv2.CV_16U, dst=scratch(slot, bits.shape, np.uint16))
 
 
 #: Elements (pixels x channels) per strip of :func:`_add_noise`'s work.
 STRIP = 131072
 
 
-def _add_noise(sub: np.ndarray, z: np.ndarray, m: np.ndarray, table: np.ndarray, out: np.ndarray) -> None:
-    """Rows of the box: ``out = table[k, sub]`` with k = round(Q M z) (:func:`noise_table`).
+def _add_noise(sub: np.ndarray, codes: np.ndarray, m: np.ndarray, table: np.ndarray, out: np.ndarray) -> None:
+    """Rows of the box: ``out = table[I * 256 + ZERO + k]`` (:func:`noise_table`), and ``out = sub``
+    wherever M == 0.
 
-    ``sub`` uint8 (h, w, 3) clean codes, ``z`` int16 (h, w, 3) the noise (:func:`sensor_noise`),
-    ``m`` float32 (h, w) the mask, ``out`` uint8 (h, w, 3) (a view into the output frame)."""
+    ``sub`` uint8 (h, w, 3) clean codes I, ``codes`` uint16 (h, w, 3) ZERO + k
+    (:func:`amplitude_codes`; its high bytes are overwritten), ``m`` float32 (h, w) the mask,
+    ``out`` uint8 (h, w, 3) (a view into the output frame)."""
     h, w, _ = sub.shape
     if h * w <= 4:
         # (cv2 reads arrays of at most 4 elements as scalars): the same arithmetic in numpy
-        m_codes = np.rint(m * np.float32(M_ONE)).astype(np.int16)
-        levels = np.rint(z * (m_codes[..., None] * np.float32(1.0 / (Z_SUB * M_ONE)))).astype(np.int8)
-        out[...] = table[levels.view(np.uint8).astype(np.intp) * 256 + sub]
+        index = (sub.astype(np.intp) << 8) | (codes & 0xFF)
+        out[...] = np.where(m[..., None] == 0, sub, table[index])
         return
-    # the noise amplitude M z in units of the sensor noise, as one of 255 levels k / Q, k a signed
-    # byte (a step of 1/Q ~ 0.037 sigma; |M z| never exceeds the largest level, so nothing clips):
-    # int16 M z products rounded straight to int8
-    m16 = cv2.multiply(m, float(M_ONE), dtype=cv2.CV_16S, dst=scratch("noise.m", (h, w), np.int16))
-    m3 = cv2.merge([m16, m16, m16], dst=scratch("noise.m3", (h, w, 3), np.int16))
-    k = cv2.multiply(z, m3, scale=1.0 / (Z_SUB * M_ONE), dtype=cv2.CV_8S, dst=scratch("noise.k", (h, w, 3), np.int8))
-    # one table over (level k, clean code I): the 16-bit linear code of I plus sigma(I) k / Q,
-    # rounded and clipped to [0, 1], encoded to sRGB. Level 0 (M == 0) adds an exact zero and the
-    # code of I encodes back to I: those pixels stay
-    pair = cv2.merge([np.ascontiguousarray(sub).reshape(h, 3 * w), k.view(np.uint8).reshape(h, 3 * w)], dst=scratch("noise.pair", (h, 3 * w, 2), np.uint8))
-    gather(table, pair.view(np.uint16).reshape(h, w, 3), out)  # (every uint16 is a row of the table)
+    # the clean code into the high byte of each index: I * 256 + ZERO + k
+    cv2.mixChannels([sub], [codes.view(np.uint8)], [0, 1, 1, 3, 2, 5])
+    gather(table, codes, out)
+    # a pixel with M == 0 may lie within 2 px of the half-resolution samples of a patch's edge:
+    # it stays bit-identical
+    cv2.copyTo(sub, cv2.compare(m, 0.0, cv2.CMP_EQ), out)
 
 
 @register_mode("camera/local_noise")
@@ -259,13 +288,15 @@ class LocalNoise(Mode):
             return out, mask
         demosaic = bool(params["demosaic"])
         table = noise_table(shot, read, amplitude_steps(demosaic))
+        half = half_mask(field, H, W) if demosaic else None
         for r0, r1, c0, c1 in boxes:
             sub = image[r0:r1, c0:c1]
-            z = sensor_noise((H, W), (r0, r1, c0, c1), int(params["noise_seed"]), demosaic)
+            m = half if half is not None else mask[r0:r1, c0:c1]
+            codes = amplitude_codes((H, W), (r0, r1, c0, c1), int(params["noise_seed"]), demosaic, m)
             h, w, _ = sub.shape
             # in strips of rows, so the temporaries stay in cache (the frame's box is streamed once)
             rows = max(1, STRIP // (3 * w))
             for a in range(0, h, rows):
                 b = min(h, a + rows)
-                _add_noise(sub[a:b], z[a:b], mask[r0 + a : r0 + b, c0:c1], table, out[r0 + a : r0 + b, c0:c1])
+                _add_noise(sub[a:b], codes[a:b], mask[r0 + a : r0 + b, c0:c1], table, out[r0 + a : r0 + b, c0:c1])
         return out, mask

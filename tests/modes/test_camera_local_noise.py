@@ -2,6 +2,7 @@
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -129,15 +130,34 @@ def test_field_rows_are_the_rows_of_the_whole_stream():
 
 @pytest.mark.parametrize("demosaic", [True, False])
 def test_the_noise_of_a_box_is_the_crop_of_the_full_frame_field(demosaic):
-    from corruptkit.camera.local_noise import sensor_noise
+    from corruptkit.camera.local_noise import ZERO, _half_grid, amplitude_codes
 
     H, W = 47, 61
-    full = sensor_noise((H, W), (0, H, 0, W), 5, demosaic).copy()
     rng = np.random.default_rng(0)
+    # any amplitude field: on the half-resolution grid (demosaic) or per pixel
+    m = rng.uniform(0.0, 1.0, _half_grid(H, W) if demosaic else (H, W)).astype(np.float32)
+    full = amplitude_codes((H, W), (0, H, 0, W), 5, demosaic, m).copy()
+    assert full.min() < ZERO < full.max()
     for _ in range(20):
         r0, c0 = int(rng.integers(0, H - 1)), int(rng.integers(0, W - 1))
         r1, c1 = int(rng.integers(r0 + 1, H + 1)), int(rng.integers(c0 + 1, W + 1))
-        assert np.array_equal(sensor_noise((H, W), (r0, r1, c0, c1), 5, demosaic), full[r0:r1, c0:c1])
+        box_m = m if demosaic else m[r0:r1, c0:c1]
+        assert np.array_equal(amplitude_codes((H, W), (r0, r1, c0, c1), 5, demosaic, box_m), full[r0:r1, c0:c1])
+
+
+def test_zero_amplitude_adds_nothing_and_the_half_mask_follows_the_mask():
+    from corruptkit.camera.local_noise import ZERO, amplitude_codes, half_mask
+
+    H, W = 40, 50
+    zero = amplitude_codes((H, W), (0, H, 0, W), 3, True, np.zeros((H // 2 + 2, W // 2 + 2), np.float32))
+    assert np.all(zero == ZERO)
+    # the half-resolution mask samples the same bilinear field as the full mask, between pixel pairs
+    field = np.random.default_rng(1).uniform(0.0, 1.0, (6, 8)).astype(np.float32)
+    mask = cv2.resize(field, (W, H), interpolation=cv2.INTER_LINEAR)
+    half = half_mask(field, H, W)
+    pairs = 0.5 * (mask[0::2] + mask[1::2])
+    pairs = 0.5 * (pairs[:, 0::2] + pairs[:, 1::2])
+    assert np.abs(half[1:-1, 1:-1] - pairs).max() < 0.05
 
 
 def test_output_does_not_depend_on_the_strip_size(monkeypatch):
