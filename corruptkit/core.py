@@ -64,6 +64,15 @@ class Corruption:
         }
 
 
+def _corruption(**fields: Any) -> Corruption:
+    """``Corruption(**fields)`` with every field given (the callers pass all ten), without the frozen
+    dataclass ``__init__``'s ten ``object.__setattr__`` calls (0.5 against 1.6 us): the same frozen
+    instance, its fields written straight into its ``__dict__``."""
+    out = object.__new__(Corruption)
+    out.__dict__.update(fields)
+    return out
+
+
 def normalise_params(params: dict[str, Any], *, source: str | None = None) -> dict[str, Any]:
     """Params as JSON will store them, so what is applied is exactly what a replay will read.
 
@@ -248,7 +257,7 @@ def corrupt(
     if K_target is not None and not abs(K_achieved - K_target) <= K_TOLERANCE:
         # a solver that misses is a bug in the mode, never something to hand back silently
         raise RuntimeError(f"{cls.qualified} reached K={K_achieved:.3f}% for a target of {K_target}%")
-    return Corruption(
+    return _corruption(
         data=data,
         mask=mask,
         K=K_achieved,
@@ -290,7 +299,7 @@ def replay(x: np.ndarray, params: dict[str, Any]) -> Corruption:
     except KeyError as exc:
         raise ValueError(f"params for {cls.qualified} are incomplete: missing {exc.args[0]!r} (pass Corruption.params as returned)") from None
     mask, K_replayed = settle_mask(mask)
-    return Corruption(
+    return _corruption(
         data=data,
         mask=mask,
         K=K_replayed,

@@ -49,10 +49,20 @@ def settle_mask(mask: np.ndarray) -> tuple[np.ndarray, float]:
     k * m of the float64 mean is exact below 2**29 cells), and it is handed back as a fresh
     writable fill. Any other mask is returned as it is with :func:`severity_of`.
     """
-    if mask.ndim and mask.size and not any(mask.strides) and mask.dtype == np.float32 and mask.size < 2**29:
-        value = mask[(0,) * mask.ndim]
-        return np.full(mask.shape, value, np.float32), float(100.0 * np.float64(value))
+    if not any(mask.strides) and mask.ndim and mask.size and mask.dtype == np.float32 and mask.size < 2**29:
+        value = float(mask[(0,) * mask.ndim])  # the float32 exactly, as a double
+        return _fill(mask.shape, value), 100.0 * value
     return mask, severity_of(mask)
+
+
+def _fill(shape: tuple[int, ...], value: float) -> np.ndarray:
+    """A fresh writable C-contiguous float32 array of ``shape`` holding ``value`` (a float32 value).
+
+    The bytes of one float32 repeated by ``bytearray`` (memcpy doubling: 10.3 against 12.4-13.0 us
+    for ``np.full`` / ``fill`` at 160 x 704, warm), viewed as float32: the array owns no memory of its
+    own (``base`` is the bytearray) but is aligned, writable and C-contiguous like any other."""
+    n = math.prod(shape)
+    return np.frombuffer(bytearray(np.float32(value).tobytes()) * n, np.float32, n).reshape(shape)
 
 
 def check_K(K: object, name: str = "K") -> float:
