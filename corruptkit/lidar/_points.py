@@ -41,7 +41,7 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import scratch
-from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, check_points, estimate_ground_z, point_cells
+from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, PX_PER_M, check_points, estimate_ground_z, point_cells
 from corruptkit.lidar._grid import grid
 from corruptkit.lidar._returns import Appearance, false_points
 from corruptkit.rng import make_rng
@@ -197,8 +197,11 @@ def _encode(
     np.copyto(w, i)
     if counts is None:
         counts = np.bincount(flat, minlength=_N_CELLS)
-    # (bincount of no points is int64 whatever the weights)
-    sums = np.bincount(flat, weights=w, minlength=_N_CELLS) if flat.size else np.zeros(_N_CELLS)
+    # np.add.at accumulates in input order like np.bincount (the same float64 sums, bit for bit),
+    # into a reused array: a fresh grid-sized result a call is faulted in again on every call
+    sums = scratch("points.sums", (_N_CELLS,), np.float64)
+    sums[:] = 0.0
+    np.add.at(sums, flat, w)
     # the divisor in float64 (counts are exact there): one unbuffered float64 divide and one cast
     # to float32, the same values as dividing by the int64 counts straight into float32 (which
     # runs through a buffered, mixed-type loop at ~3x the cost); ``counts`` may be the caller's
@@ -262,11 +265,18 @@ def estimate_returns_10m(points: np.ndarray) -> float:
     sub = np.take(sub, np.flatnonzero(box), axis=0, mode="clip")  # a row gather, ~10x faster than sub[box]
     if sub.shape[0] == 0:
         return RETURNS_10M
-    # 6 < x < 14 puts every return in rows 144-207 (row = 255 - floor(8 x), 8 x exact): count
-    # over those 64 rows only, the same cells in the same order
+    # 6 < x < 14 puts every return in rows 144-207 (row = 255 - floor(8 x), 8 x exact) and
+    # |y| < 6 in columns 80-175: count over those 64 rows only, binned as point_cells bins (the
+    # same float32 products and sums, positive here, so truncation is the floor)
+    v = np.trunc(sub[:, 0] * np.float32(PX_PER_M))
+    u = sub[:, 1] * np.float32(-PX_PER_M)
+    u += np.float32(GRID_SIZE // 2)
+    np.trunc(u, out=u)
+    rel = (111 - v.astype(np.intp)) * GRID_SIZE  # row - 144
+    rel += u.astype(np.intp)
     first = (GRID_SIZE - 1 - 111) * GRID_SIZE
-    counts = np.bincount(cells_of(sub).flat - first, minlength=64 * GRID_SIZE)
-    occ = np.flatnonzero(counts > 0)
+    counts = np.bincount(rel, minlength=64 * GRID_SIZE)
+    occ = np.flatnonzero(counts)
     counts = counts[occ]
     occ += first
     est = float(np.mean(counts * grid().r_flat[occ].astype(np.float64) * (MAX_RANGE_M / 10.0)))
@@ -346,12 +356,11 @@ def survivors(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed: A
         pin = None
     else:
         pin = np.take(p, ins, out=scratch("points.pin", (m,), np.float32), mode="clip")
-        prod = np.ones(_N_CELLS, np.float32)
+        prod = scratch("points.prod", (_N_CELLS,), np.float32)
+        prod[:] = 1.0
         np.multiply.at(prod, f, pin)
         cell_lost = uniform16(_N_CELLS, cell_seed) < prod * np.float32(65536.0)
-        # (in place: below, prod is read only where cells survive)
-        np.copyto(prod, nan, where=cell_lost)
-        P = np.take(prod, f, out=scratch("points.P", (m,), np.float32), mode="clip")
+        P = np.take(np.where(cell_lost, nan, prod), f, out=scratch("points.P", (m,), np.float32), mode="clip")
         # conditional loss given the cell survives; P == 1 only where every p is 1 (the cell is lost)
         cond = np.subtract(pin, P, out=scratch("points.cond", (m,), np.float32))
         np.subtract(np.float32(1.0), P, out=P)
