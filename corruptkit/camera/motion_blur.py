@@ -119,7 +119,8 @@ def _square(rows: list[int], cols: list[int], weights: list[float], R: int) -> t
 def _line(length: float, angle: float) -> tuple[np.ndarray, tuple[int, int, int, int]]:
     """:func:`line_kernel` and the bounding box (r_lo, r_hi, c_lo, c_hi) of its non-zero taps.
 
-    The taps are worked out on Python floats (a few dozen) and written into the square at once."""
+    The taps are worked out on Python floats (a few dozen) and written into the square at once; the
+    loop inlines :func:`_tent_cdf` and :func:`_across` (the same arithmetic: it runs on every call)."""
     major_is_x, Lm, slope = _axes(length, angle)
     half = 0.5 * Lm
     R = int(math.ceil(half)) + 1
@@ -131,13 +132,23 @@ def _line(length: float, angle: float) -> tuple[np.ndarray, tuple[int, int, int,
         if Lm < 1e-6:
             w = max(0.0, 1.0 - abs(u))
         else:
-            w = (_tent_cdf(half - u) - _tent_cdf(-half - u)) / Lm
+            hi, lo = half - u, -half - u
+            cdf_hi = 0.0 if hi <= -1.0 else 0.5 * (hi + 1.0) ** 2 if hi <= 0.0 else 1.0 - 0.5 * (1.0 - hi) ** 2 if hi <= 1.0 else 1.0
+            cdf_lo = 0.0 if lo <= -1.0 else 0.5 * (lo + 1.0) ** 2 if lo <= 0.0 else 1.0 - 0.5 * (1.0 - lo) ** 2 if lo <= 1.0 else 1.0
+            w = (cdf_hi - cdf_lo) / Lm
         if w <= 1e-7:
             continue
-        for dv, wv in _across(u, slope):
+        v = u * slope  # split between the two nearest rows (columns) across: _across
+        v0 = math.floor(v)
+        f = v - v0
+        if 1.0 - f > 1e-7:
             major.append(R + u)
-            minor.append(R + dv)
-            weight.append(w * wv)
+            minor.append(R + v0)
+            weight.append(w * (1.0 - f))
+        if f > 1e-7:
+            major.append(R + u)
+            minor.append(R + v0 + 1)
+            weight.append(w * f)
     rows, cols = (minor, major) if major_is_x else (major, minor)
     # distinct cells: one column (row) per tap u, two rows (columns) apart
     return _square(rows, cols, weight, R)
@@ -227,30 +238,35 @@ def _plan(length: float, angle: float, pixels: int = _FACTOR_MIN_PIXELS) -> list
 def _pieces(kernel: np.ndarray) -> list[tuple[int, int, np.ndarray]]:
     """Split a kernel into (row, col, sub-kernel) rectangles of area < :data:`_DFT_AREA` covering
     all its non-zero taps (greedy along whichever axis the taps spread over more: each piece takes
-    the next line of taps while its bounding box stays below the area)."""
-    nz = kernel != 0
-    rows, cols = np.flatnonzero(nz.any(axis=1)), np.flatnonzero(nz.any(axis=0))
-    along_cols = bool(cols[-1] - cols[0] >= rows[-1] - rows[0])
-    lines = nz.T if along_cols else nz  # lines[j]: the taps at major index j, along the minor axis
-    present = lines.any(axis=1).tolist()
-    first = np.argmax(lines, axis=1).tolist()
-    last = (lines.shape[1] - 1 - np.argmax(lines[:, ::-1], axis=1)).tolist()
-    j_max = int((cols if along_cols else rows)[-1])
+    the next line of taps while its bounding box stays below the area). The sub-kernels are
+    C-contiguous copies (what ``filter2D`` takes without a copy of its own).
+
+    The taps' extent per line is read from one ``np.nonzero`` in Python (a few dozen taps: a numpy
+    reduction per statistic costs more)."""
+    rows, cols = np.nonzero(kernel)
+    rows_l, cols_l = rows.tolist(), cols.tolist()
+    along_cols = bool(cols_l and max(cols_l) - min(cols_l) >= max(rows_l) - min(rows_l))
+    majors, minors = (cols_l, rows_l) if along_cols else (rows_l, cols_l)
+    first: dict[int, int] = {}  # major index -> first and last minor index of its taps
+    last: dict[int, int] = {}
+    for j, m in zip(majors, minors):
+        if j not in first or m < first[j]:
+            first[j] = m
+        if j not in last or m > last[j]:
+            last[j] = m
     pieces = []
-    start = int((cols if along_cols else rows)[0])
+    start, j_max = min(majors), max(majors)
     while start <= j_max:
-        lo, hi = (first[start], last[start]) if present[start] else (kernel.size, -1)
+        lo, hi = (first[start], last[start]) if start in first else (kernel.size, -1)
         end = start
         while end + 1 <= j_max:
-            nlo, nhi = (min(lo, first[end + 1]), max(hi, last[end + 1])) if present[end + 1] else (lo, hi)
+            nlo, nhi = (min(lo, first[end + 1]), max(hi, last[end + 1])) if end + 1 in first else (lo, hi)
             if (end + 2 - start) * (nhi - nlo + 1) >= _DFT_AREA:
                 break
             lo, hi, end = nlo, nhi, end + 1
         if lo <= hi:
-            if along_cols:
-                pieces.append((lo, start, kernel[lo : hi + 1, start : end + 1]))
-            else:
-                pieces.append((start, lo, kernel[start : end + 1, lo : hi + 1]))
+            sub = kernel[lo : hi + 1, start : end + 1] if along_cols else kernel[start : end + 1, lo : hi + 1]
+            pieces.append((lo, start, sub.copy()) if along_cols else (start, lo, sub.copy()))
         start = end + 1
     return pieces
 
@@ -286,7 +302,7 @@ def _sum_pieces(padded: np.ndarray, crop: np.ndarray, shape: tuple[int, int, int
         # tap (r0 + a, c0 + b) of the crop reads padded(p + (r0 + a, c0 + b)) for output pixel p
         src = padded[r0 : r0 + H + sh - 1, c0 : c0 + W + sw - 1]
         part = scratch(f"{slot}.acc" if i == 0 else f"{slot}.part", src.shape, np.float32)
-        cv2.filter2D(src, -1, np.ascontiguousarray(sub), dst=part, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT)
+        cv2.filter2D(src, -1, sub, dst=part, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT)
         if acc is None:
             acc = part[:H, :W]
         elif code16 is not None and i == len(pieces) - 1:
@@ -327,18 +343,22 @@ def _padded_linear(image: np.ndarray, margins: tuple[int, int, int, int]) -> np.
     return cv2.LUT(padded8, decode_lut(), dst=scratch("blur.pad", shape, np.float32))
 
 
+def _blur_linear(image: np.ndarray, crop: np.ndarray, margins: tuple[int, int, int, int]) -> np.ndarray:
+    """:func:`blur_srgb` on a kernel already cropped by :func:`_crop` (``crop`` and its ``margins``)."""
+    if crop.size < _DFT_AREA:
+        out = scratch("blur.acc", image.shape, np.float32)
+        linear = decode_srgb(image, slot="blur.lin")
+        return cv2.filter2D(linear, -1, crop, dst=out, anchor=(margins[2], margins[0]), borderType=cv2.BORDER_REFLECT_101)
+    return _sum_pieces(_padded_linear(image, margins), crop, image.shape)
+
+
 def blur_srgb(image: np.ndarray, kernel: np.ndarray, box: tuple[int, int, int, int] | None = None) -> np.ndarray:
     """:func:`directional_blur` of a uint8 sRGB (H, W, 3) frame's linear light, float32 (H, W, 3).
 
     The same values as ``directional_blur(decode_srgb(image), kernel)``, the padding of long kernels
     done on the 8-bit frame (:func:`_padded_linear`). ``box`` as for :func:`_crop`. Returns a
     scratch array (or a view into one)."""
-    crop, margins = _crop(kernel, box)
-    if crop.size < _DFT_AREA:
-        out = scratch("blur.acc", image.shape, np.float32)
-        linear = decode_srgb(image, slot="blur.lin")
-        return cv2.filter2D(linear, -1, crop, dst=out, anchor=(margins[2], margins[0]), borderType=cv2.BORDER_REFLECT_101)
-    return _sum_pieces(_padded_linear(image, margins), crop, image.shape)
+    return _blur_linear(image, *_crop(kernel, box))
 
 
 def blur_encode(image: np.ndarray, kernel: np.ndarray, box: tuple[int, int, int, int] | None = None) -> np.ndarray:
@@ -349,7 +369,7 @@ def blur_encode(image: np.ndarray, kernel: np.ndarray, box: tuple[int, int, int,
     scaling after, which moves about one 16-bit code in 10**4 by one (1.5e-5 in linear light)."""
     crop, margins = _crop(kernel, box)
     if crop.size < _DFT_AREA:
-        return encode_srgb(blur_srgb(image, kernel, box))
+        return encode_srgb(_blur_linear(image, crop, margins))
     H, W, _ = image.shape
     code = _sum_pieces(_padded_linear(image, margins), crop, image.shape, code16=scratch("blur.code16", (H, 3 * W), np.uint16))
     return encode_code16_into(code, np.empty(image.shape, np.uint8).reshape(H, -1)).reshape(image.shape)
