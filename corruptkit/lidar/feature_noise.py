@@ -49,7 +49,7 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import _normal_lut8, new_noise_seed, random_bytes, scratch
-from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, PX_PER_M, cell_centres, normalised_range, occupancy_of
+from corruptkit.datasets.bev import GRID_SIZE, MAX_RANGE_M, PX_PER_M, cell_centres, normalised_range
 from corruptkit.errors import SeverityError
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points
@@ -210,17 +210,27 @@ def _slots(returns_10m: float) -> tuple[np.ndarray, np.ndarray]:
     return px, py
 
 
+def _occupied(x: np.ndarray) -> np.ndarray:
+    """Flat indices of the occupied cells of a checked (2, 256, 256) BEV (any channel non-zero, as
+    :func:`corruptkit.datasets.bev.occupancy_of`): channel by channel into one work array."""
+    occ = np.not_equal(x[0], 0.0, out=scratch("feature_noise.occ", (GRID_SIZE, GRID_SIZE), np.bool_))
+    occ |= np.not_equal(x[1], 0.0, out=scratch("feature_noise.occ1", (GRID_SIZE, GRID_SIZE), np.bool_))
+    return np.flatnonzero(occ)
+
+
 def _bev_returns(x: np.ndarray, returns_10m: float) -> tuple[np.ndarray, ...]:
     """The pseudo-returns an occupied-cell BEV stands for, in N_SUB_MAX slots per occupied cell of
     which the first n = min(N_SUB_MAX, round(n(r))) are used (the others lie far outside the grid):
     x, y in cells (8 x, 8 y), float32 (n_occ, 3) each, the cell's z (ground at z = -SENSOR_HEIGHT),
-    float32 (n_occ,), and the cells (flat indices, (n_occ,))."""
-    occ = np.flatnonzero(occupancy_of(x))
-    # np.take, not fancy indexing: ~6x faster for these row gathers
+    float32 (n_occ,), and the cells (flat indices, (n_occ,)). x, y and z are work arrays (valid until
+    the next call on this thread)."""
+    occ = _occupied(x)
+    n = occ.size
+    # np.take, not fancy indexing: ~6x faster for these row gathers (mode="clip": unbuffered with out=)
     slot_x, slot_y = _slots(float(returns_10m))
-    px = np.take(slot_x, occ, axis=0)
-    py = np.take(slot_y, occ, axis=0)
-    pz = np.take(x.reshape(2, -1)[0], occ)
+    px = np.take(slot_x, occ, axis=0, out=scratch("feature_noise.px", (n, N_SUB_MAX), np.float32), mode="clip")
+    py = np.take(slot_y, occ, axis=0, out=scratch("feature_noise.py", (n, N_SUB_MAX), np.float32), mode="clip")
+    pz = np.take(x.reshape(2, -1)[0], occ, out=scratch("feature_noise.pz", (n,), np.float32), mode="clip")
     pz -= np.float32(SENSOR_HEIGHT)
     return px, py, pz, occ
 
@@ -263,14 +273,17 @@ def _bev_form(x: np.ndarray, s: float, noise_seed: int, returns_10m: float) -> n
     rel *= f
     shape = px.shape
     z_r, d_az, d_el = (v.reshape(shape) for v in _normals(px.size, noise_seed, (1.0, s * ANGLE, s * ANGLE)))
-    # per-cell values repeated to the slots, then flat products: a broadcast over rows of 3 costs ~3x
-    k = z_r * _repeat(rel)
+    # per-cell values repeated to the slots, then flat products (a broadcast over rows of 3 costs
+    # ~3x), in place on the work arrays: x' = x k - d_az y, y' = y k + d_az x, z' = k z + d_el rho
+    k = np.multiply(z_r, _repeat(rel), out=z_r)
     k += np.float32(1.0)
-    mx = px * k
-    mx -= d_az * py
-    my = py * k
-    my += d_az * px
-    mz = k * _repeat(z)
+    turn_y = np.multiply(d_az, py, out=scratch("feature_noise.turn", shape, np.float32))
+    np.multiply(d_az, px, out=d_az)  # d_az x, the turn's part along y
+    mx = np.multiply(px, k, out=px)
+    mx -= turn_y
+    my = np.multiply(py, k, out=py)
+    my += d_az
+    mz = np.multiply(k, _repeat(z), out=k)
     d_el *= _repeat(rho)
     mz += d_el
     return _encode(mx, my, mz, intensity)

@@ -109,11 +109,20 @@ def _block_map() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     return fa.astype(np.float32), fr.astype(np.float32), idx, w
 
 
+@functools.cache
+def _remap_maps() -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_block_map`'s cv2.remap maps in cv2's own fixed-point form (``cv2.convertMaps``: whole
+    node and 1/32 fraction, which is what remap turns float maps into on every call): the same
+    blocks, bit for bit, without the conversion."""
+    map_a, map_r, _, _ = _block_map()
+    return cv2.convertMaps(map_a, map_r, cv2.CV_16SC2)
+
+
 def _up(parts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Polar lattice values float32 (N_RANGE, N_AZ, 2) -> the grid, float32 (256, 256) per channel:
     resampled at the block centres, then upsampled 4x (both bilinear, cv2 half-pixel centres)."""
-    map_a, map_r, _, _ = _block_map()
-    blocks = cv2.remap(parts, map_a, map_r, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    nodes, fractions = _remap_maps()
+    blocks = cv2.remap(parts, nodes, fractions, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     up = lambda b: cv2.resize(b, (GRID_SIZE, GRID_SIZE), interpolation=cv2.INTER_LINEAR)  # noqa: E731
     return up(np.ascontiguousarray(blocks[..., 0])), up(np.ascontiguousarray(blocks[..., 1]))
 
@@ -207,8 +216,8 @@ def _lattice_q(blobs: list[list[float]]) -> tuple[tuple[Any, ...], ...]:
 def _blob_lattice(blobs: tuple[tuple[float, ...], ...]) -> tuple[tuple[Any, ...], ...]:
     """Per blob: half its unit-scale squared Mahalanobis distance at every lattice node, float32
     (N_RANGE, N_AZ) (read-only), the log of its amplitude over the bump's normaliser and that
-    amplitude times the cut level, and its centre's range (m), azimuth (rad) and major axis (cells per
-    unit scale), which bound its support at a scale."""
+    amplitude times the cut level (both float32, as the density adds them), and its centre's range
+    (m), azimuth (rad) and major axis (cells per unit scale), which bound its support at a scale."""
     row, col = _nodes()
     axes = [_blob_axes(list(blob)) for blob in blobs]
     # all blobs at once (the same float32 operations per node, one pass each over the stack)
@@ -229,7 +238,7 @@ def _blob_lattice(blobs: tuple[tuple[float, ...], ...]) -> tuple[tuple[Any, ...]
     for k, (r0, c0, a_major, _, _, amp) in enumerate(axes):
         x, y = (GRID_SIZE - 0.5 - r0) / PX_PER_M, (GRID_SIZE / 2 - 0.5 - c0) / PX_PER_M
         a = amp / (1.0 - _E_T)
-        out.append((u[k], math.log(a), a * _E_T, math.hypot(x, y), math.atan2(y, x), a_major))
+        out.append((u[k], np.float32(math.log(a)), np.float32(a * _E_T), math.hypot(x, y), math.atan2(y, x), a_major))
     return tuple(out)
 
 
@@ -262,9 +271,9 @@ def _density(lattice: tuple[tuple[Any, ...], ...], scale: float) -> tuple[np.nda
         rows, cols = _window(R, az, TRUNCATE * scale * a_major / PX_PER_M)
         c0, c1 = min(c0, cols.start), max(c1, cols.stop)
         t = np.multiply(half_q[rows, cols], c)
-        t += np.float32(log_amp)  # amp * exp(-q / 2 s^2) as one exp
+        t += log_amp  # amp * exp(-q / 2 s^2) as one exp
         np.exp(t, out=t)
-        t -= np.float32(amp_cut)
+        t -= amp_cut
         np.maximum(t, 0.0, out=t)
         rho[rows, cols] += t
     return np.minimum(rho, 1.0, out=rho), slice(c0, max(c0, c1))
@@ -403,8 +412,8 @@ def _decide(mask: np.ndarray, echo: np.ndarray, seed: int) -> tuple[np.ndarray, 
 def echo_values(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Heights above ground (m) and intensities of ``n`` dust echoes, uniform in ``DUST``'s ranges,
     float32 (n,) each, from 16-bit uniforms of the seed (the same in both forms)."""
-    u = _points.uniform16(2 * n, [seed, _LOOK]).reshape(2, n).astype(np.float32)
-    u *= np.float32(1.0 / 65536.0)
+    # the 16-bit values are exact in float32 and the scale a power of two: one exact pass
+    u = np.multiply(_points.uniform16(2 * n, [seed, _LOOK]).reshape(2, n), np.float32(1.0 / 65536.0), dtype=np.float32)
     h = u[0] * np.float32(DUST.height[1] - DUST.height[0])
     h += np.float32(DUST.height[0])
     i = u[1] * np.float32(DUST.intensity[1] - DUST.intensity[0])
