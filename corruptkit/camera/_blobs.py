@@ -674,13 +674,25 @@ def light_table() -> np.ndarray:
     return table.ravel()
 
 
+def _rows(a: np.ndarray, slot: str) -> np.ndarray:
+    """uint8 (h, w, 3) -> its (h, 3 w) rows, C-contiguous: a box of a frame reshapes to them without a
+    copy, but cv2.merge takes twice as long on strided rows as a copy into a contiguous per-thread
+    array and a merge of that (0.10 against 0.05 ms for a 160 x 564 box of a 160 x 704 frame)."""
+    h, w, _ = a.shape
+    rows = a.reshape(h, 3 * w)
+    if rows.flags.c_contiguous:
+        return rows
+    dst = _scratch(slot, rows.shape, np.uint8)
+    np.copyto(dst, rows)
+    return dst
+
+
 def add_light(sub: np.ndarray, code: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """uint8 (h, w, 3): the frame box ``sub`` with light added, ``code`` uint8 (h, w, 3) the rows of
     the light table (:func:`light_code`, :func:`upsample_code`); code 0 leaves the pixel untouched.
     With ``out`` (uint8 (h, w, 3), e.g. the box of the output frame) the result lands there."""
     h, w, _ = sub.shape
-    # (a box of a frame reshapes to (h, 3 w) rows without a copy; cv2.merge reads strided rows)
-    pair = cv2.merge([sub.reshape(h, 3 * w), code.reshape(h, 3 * w)], dst=_scratch("light.pair", (h, 3 * w, 2), np.uint8))
+    pair = cv2.merge([_rows(sub, "light.sub"), _rows(code, "light.code")], dst=_scratch("light.pair", (h, 3 * w, 2), np.uint8))
     # (every uint16 is a row of the 65536-entry table: 'clip' only skips numpy's bounds check)
     from corruptkit.camera._ops import gather
 

@@ -130,30 +130,29 @@ def _frame_fields(image: np.ndarray, lattice: Lattice) -> tuple[np.ndarray, tupl
 def draw_spots(rng: np.random.Generator, sources: tuple[np.ndarray, np.ndarray, tuple[float, float]] | None, H: int, W: int) -> list[dict[str, float]]:
     """Spots on the light sources (or just outside the frame when there are none): 12 draws each."""
     n = int(rng.integers(N_SPOTS[0], N_SPOTS[1] + 1))
-    spots = []
-    for pick, along, off, size, peak, tail, angle, length, width, speak, jx, jy in rng.uniform(size=(n, 12)).tolist():  # (the stream of n draws of 12)
-        if sources is not None:
-            xy, cdf, (cw, ch) = sources
-            x, y = xy[min(int(np.searchsorted(cdf, pick)), len(cdf) - 1)]
-            x, y = x + (jx - 0.5) * cw, y + (jy - 0.5) * ch
-        else:
-            d = OFFSET[0] + off * (OFFSET[1] - OFFSET[0])
-            side = int(3 * pick)  # above the frame, or beyond its left or right edge (upper half)
-            x, y = [(along, -d), (-d, 0.5 * along), (1.0 + d, 0.5 * along)][min(side, 2)]
-        spots.append(
-            {
-                "x": float(x),
-                "y": float(y),
-                "a": float(SIZE[0] + size * (SIZE[1] - SIZE[0])),
-                "peak": float(PEAK[0] + peak * (PEAK[1] - PEAK[0])),
-                "tail": float(TAIL[0] + tail * (TAIL[1] - TAIL[0])),
-                "streak_angle": float(math.pi * angle),
-                "streak_length": float(STREAK_LENGTH[0] + length * (STREAK_LENGTH[1] - STREAK_LENGTH[0])),
-                "streak_width": float(STREAK_WIDTH[0] + width * (STREAK_WIDTH[1] - STREAK_WIDTH[0])),
-                "streak_peak": float(STREAK_PEAK[0] + speak * (STREAK_PEAK[1] - STREAK_PEAK[0])),
-            }
-        )
-    return spots
+    u = rng.uniform(size=(n, 12))  # (the stream of n draws of 12)
+    pick, along, off, jx, jy = u[:, 0], u[:, 1], u[:, 2], u[:, 10], u[:, 11]
+    if sources is not None:
+        # (the source cells of all spots at once: the same float64 operations as spot by spot)
+        xy, cdf, (cw, ch) = sources
+        cell = xy[np.minimum(np.searchsorted(cdf, pick), len(cdf) - 1)]
+        centres = zip((cell[:, 0] + (jx - 0.5) * cw).tolist(), (cell[:, 1] + (jy - 0.5) * ch).tolist())
+    else:
+        centres = []
+        for p, a, d in zip(pick.tolist(), along.tolist(), (OFFSET[0] + off * (OFFSET[1] - OFFSET[0])).tolist()):
+            side = int(3 * p)  # above the frame, or beyond its left or right edge (upper half)
+            centres.append([(a, -d), (-d, 0.5 * a), (1.0 + d, 0.5 * a)][min(side, 2)])
+    size, peak, tail, angle, length, width, speak = (u[:, 3:10] * _SPAN + _LOW).T.tolist()
+    return [
+        {"x": float(x), "y": float(y), "a": a, "peak": pk, "tail": t, "streak_angle": ang, "streak_length": ln, "streak_width": wd, "streak_peak": sp}
+        for (x, y), a, pk, t, ang, ln, wd, sp in zip(centres, size, peak, tail, angle, length, width, speak)
+    ]
+
+
+#: The ranges of the seven shape draws of a spot (size, peak, tail, streak angle, length, width,
+#: peak): a draw u in [0, 1) maps to LOW + u SPAN.
+_LOW = np.array([SIZE[0], PEAK[0], TAIL[0], 0.0, STREAK_LENGTH[0], STREAK_WIDTH[0], STREAK_PEAK[0]])
+_SPAN = np.array([SIZE[1] - SIZE[0], PEAK[1] - PEAK[0], TAIL[1] - TAIL[0], math.pi, STREAK_LENGTH[1] - STREAK_LENGTH[0], STREAK_WIDTH[1] - STREAK_WIDTH[0], STREAK_PEAK[1] - STREAK_PEAK[0]])
 
 
 def _geometry(spots: list[dict[str, float]], H: int, W: int) -> tuple[Lattice, np.ndarray, np.ndarray, np.ndarray]:
