@@ -35,7 +35,10 @@ padded frame it reads, and summed in float32. On frames of 250 000 pixels or mor
 chosen per call, by an estimate of taps and calls, to run as a line of L / n followed by n copies
 of it end to end (two passes, about half the taps; :func:`_plan`), which keeps its length, weight
 and centroid and adds at most 0.27 px**2 of spread across it. The last sum is scaled to the 16-bit
-linear code that the sRGB encode looks up, in the same pass.
+linear code that the sRGB encode looks up, in the same pass. On frames of 10**6 pixels or more a
+plan of several calls runs in bands of 128 output rows, each decoded, blurred and encoded from the
+padded rows it reads (the same sums, so the same bytes), which keeps its intermediates in cache:
+0.82-0.91x the whole-frame run at 900 x 1600 (mid and Table II K).
 """
 
 from __future__ import annotations
@@ -47,7 +50,7 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import scratch
-from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_srgb, encode_code16_into, encode_srgb
+from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, decode_srgb, encode_code16_into, encode_srgb, encode_srgb_into
 from corruptkit.params import Num
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
@@ -69,6 +72,11 @@ _CALL_TAPS, _ADD_TAPS, _MAX_SEGMENTS = 9, 6, 6
 #: there (160 x 704: 1.00x of the line kernel at the Table II K, against 0.73-0.93x at 375 x 1242
 #: and 900 x 1600; CPU time, A/B in one process).
 _FACTOR_MIN_PIXELS = 250_000
+#: Frames of at least this many pixels run a plan of more than one ``filter2D`` call in bands of this
+#: many output rows (:func:`streak`), each band's float intermediates a few MB instead of the frame's
+#: 17-50 MB: 0.84-0.93x at 900 x 1600 (mid and Table II K), where 375 x 1242 ran 0.97-1.15x (the
+#: margin rows each band recomputes cost more there than the cache saves; CPU time, A/B in one process).
+_BAND_MIN_PIXELS, _BAND_ROWS = 1_000_000, 128
 
 
 def max_length(width: int) -> float:
@@ -375,35 +383,62 @@ def blur_encode(image: np.ndarray, kernel: np.ndarray, box: tuple[int, int, int,
     return encode_code16_into(code, np.empty(image.shape, np.uint8).reshape(H, -1)).reshape(image.shape)
 
 
+def _run_stages(region: np.ndarray, stages: list[tuple[np.ndarray, tuple[int, int, int, int]]], margins: list[tuple[int, int, int, int]],
+                rows: int, W: int, code16: np.ndarray | None) -> np.ndarray:
+    """The cropped ``stages`` run in turn on ``region`` (the float32 linear light of ``rows`` output
+    rows padded by ``margins[0]``), each on the region the next one reads (``margins[j]``: what
+    stages j onward reach). Returns the float32 (rows, W, 3) result, or with ``code16`` (uint16
+    (rows, 3 W)) the 16-bit linear codes where the last stage runs in pieces (:func:`_sum_pieces`)."""
+    for j, (crop, _) in enumerate(stages):
+        last = j == len(stages) - 1
+        rest = (0, 0, 0, 0) if last else margins[j + 1]
+        shape = (rows + rest[0] + rest[1], W + rest[2] + rest[3], 3)
+        region = _sum_pieces(region, crop, shape, code16=code16 if last else None, slot=f"blur.stage{j % 2}")
+    return region
+
+
 def streak(image: np.ndarray, length: float, angle: float, encode: bool = True) -> np.ndarray:
     """Blur a uint8 sRGB (H, W, 3) frame along a line of ``length`` px at ``angle``, in linear light.
 
     Runs the stages of :func:`_plan` as direct taps on one frame padded (as 8-bit) by all their
-    margins, each stage on the region the next one reads. Returns uint8 (H, W, 3) (a new array), or
-    with ``encode=False`` the float32 linear light (a scratch array or a view into one)."""
-    plan = _plan(length, angle, image.shape[0] * image.shape[1])
-    if len(plan) == 1:
-        return blur_encode(image, *plan[0]) if encode else blur_srgb(image, *plan[0])
-    stages = [_crop(*stage) for stage in plan]
+    margins, each stage on the region the next one reads; on frames of :data:`_BAND_MIN_PIXELS` or
+    more, a plan of more than one ``filter2D`` call runs band by band (:data:`_BAND_ROWS` output rows,
+    each band decoded, blurred and encoded from the rows of the padded frame it reads: the same sums,
+    so the same bytes). Returns uint8 (H, W, 3) (a new array), or with ``encode=False`` the float32
+    linear light (a scratch array or a view into one)."""
     H, W, _ = image.shape
+    stages = [_crop(*stage) for stage in _plan(length, angle, H * W)]
+    if len(stages) == 1 and stages[0][0].size < _DFT_AREA:  # one filter2D call on the unpadded frame
+        linear = _blur_linear(image, *stages[0])
+        return encode_srgb(linear) if encode else linear
     margins: list[tuple[int, int, int, int]] = [
         (sum(m[0] for _, m in stages[j:]), sum(m[1] for _, m in stages[j:]), sum(m[2] for _, m in stages[j:]), sum(m[3] for _, m in stages[j:]))
         for j in range(len(stages))
     ]
-    region = _padded_linear(image, margins[0])
-    for j, (crop, _) in enumerate(stages):
-        last = j == len(stages) - 1
-        rest = (0, 0, 0, 0) if last else margins[j + 1]
-        shape = (H + rest[0] + rest[1], W + rest[2] + rest[3], 3)
-        code16 = scratch("blur.code16", (H, 3 * W), np.uint16) if last and encode else None
-        region = _sum_pieces(region, crop, shape, code16=code16, slot=f"blur.stage{j % 2}")
     if not encode:
-        return region
+        return _run_stages(_padded_linear(image, margins[0]), stages, margins, H, W, None)
     out = np.empty(image.shape, np.uint8)
-    if region.dtype == np.uint16:
-        encode_code16_into(region, out.reshape(H, -1))
-        return out
-    return encode_srgb(region)
+    rows = _BAND_ROWS if H * W >= _BAND_MIN_PIXELS else H
+    if rows >= H:
+        bands = [(0, H, _padded_linear(image, margins[0]))]
+    else:
+        top, bottom, left, right = margins[0]
+        padded8 = cv2.copyMakeBorder(image, top, bottom, left, right, cv2.BORDER_REFLECT_101,
+                                     dst=scratch("blur.pad8", (H + top + bottom, W + left + right, 3), np.uint8))
+
+        def band(y0: int) -> tuple[int, int, np.ndarray]:
+            n = min(rows, H - y0)
+            src = padded8[y0 : y0 + n + top + bottom]  # the padded rows this band's outputs read
+            return y0, n, cv2.LUT(src, decode_lut(), dst=scratch("blur.pad", src.shape, np.float32))
+
+        bands = (band(y0) for y0 in range(0, H, rows))
+    for y0, n, region in bands:
+        result = _run_stages(region, stages, margins, n, W, scratch("blur.code16", (n, 3 * W), np.uint16))
+        if result.dtype == np.uint16:
+            encode_code16_into(result, out[y0 : y0 + n].reshape(n, -1))
+        else:
+            encode_srgb_into(result, out[y0 : y0 + n])
+    return out
 
 
 def radial_blur(linear: np.ndarray, zoom: float, vp: tuple[float, float]) -> np.ndarray:

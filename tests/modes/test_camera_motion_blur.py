@@ -170,3 +170,20 @@ def test_mask_is_the_uniform_blur_extent():
     r = ck.corrupt(camera_frame(3), MODE, K=50.0, seed=1)
     assert np.all(r.mask == np.float32(0.5)) and r.K == pytest.approx(50.0, abs=1e-4)
     assert r.data.std() < camera_frame(3).std()  # blur removes high-frequency energy
+
+
+@pytest.mark.parametrize("angle", [0.05, 0.6, math.pi / 4, 1.3, 2.5])
+@pytest.mark.parametrize("length", [21.0, 45.0])
+def test_banded_stages_give_the_same_bytes_as_the_whole_frame(angle, length, monkeypatch):
+    # bands of 7 rows (the last one short) read the padded rows their outputs need: the same sums
+    x = camera_frame(6, 61, 150)
+    monkeypatch.setattr(motion_blur, "_FACTOR_MIN_PIXELS", 0)  # two stages, as on large frames
+    monkeypatch.setattr(motion_blur, "_BAND_MIN_PIXELS", 10**9)
+    whole = streak(x, length, angle)
+    monkeypatch.setattr(motion_blur, "_BAND_MIN_PIXELS", 0)
+    monkeypatch.setattr(motion_blur, "_BAND_ROWS", 7)
+    assert np.array_equal(streak(x, length, angle), whole)
+    monkeypatch.setattr(motion_blur, "_FACTOR_MIN_PIXELS", 10**9)  # one stage in pieces
+    banded = streak(x, length, angle)
+    monkeypatch.setattr(motion_blur, "_BAND_MIN_PIXELS", 10**9)
+    assert np.array_equal(banded, streak(x, length, angle))
