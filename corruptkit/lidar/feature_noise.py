@@ -133,16 +133,15 @@ def jitter(
     """
     n = x.shape[0]
     buf = lambda name: scratch(f"feature_noise.{name}", (n,), np.float32)  # noqa: E731
-    # contiguous copies: each coordinate is read three times, and a strided column costs 3x a pass;
-    # x always (it is read after x' is written), y and h where strided (each is last read by the
-    # operation that writes its primed value, element by element)
-    x = _contiguous(x, buf("x"))
-    y, h = (v if v.flags.c_contiguous else _contiguous(v, buf(name)) for v, name in ((y, "y"), (h, "h")))
+    # contiguous copies where strided: each coordinate is read several times, and a strided column
+    # costs 3x a pass (each is last read before, or by, the operation that writes its primed value)
+    x, y, h = (v if v.flags.c_contiguous else _contiguous(v, buf(name)) for v, name in ((x, "x"), (y, "y"), (h, "h")))
     z_r, d_az, d_el = _normals(n, noise_seed, (1.0, s * ANGLE, s * ANGLE))
-    rho = np.multiply(x, x, out=buf("rho"))
+    # np.square reads its input once: half the memory traffic of x * x, the same values
+    rho = np.square(x, out=buf("rho"))
     t = buf("t")
-    rho += np.multiply(y, y, out=t)
-    k = np.multiply(h, h, out=buf("k"))
+    rho += np.square(y, out=t)
+    k = np.square(h, out=buf("k"))
     k += rho
     np.sqrt(k, out=k)
     np.sqrt(rho, out=rho)
@@ -162,10 +161,13 @@ def jitter(
     np.divide(d_el, tilt, out=tilt)
     tilt *= h
     np.subtract(k, tilt, out=tilt)
+    # x' = x tilt - d_az y, y' = y tilt + d_az x: both turns first (x and y may be overwritten by x', y')
+    np.multiply(d_az, y, out=t)
+    np.multiply(d_az, x, out=d_az)
     x2 = np.multiply(x, tilt, out=buf("x2") if out is None else out[0])
-    x2 -= np.multiply(d_az, y, out=t)
+    x2 -= t
     y2 = np.multiply(y, tilt, out=tilt if out is None else out[1])
-    y2 += np.multiply(d_az, x, out=t)
+    y2 += d_az
     z2 = np.multiply(h, k, out=k if out is None else out[2])
     z2 += np.multiply(d_el, rho, out=t)
     return x2, y2, z2, rho
@@ -248,8 +250,8 @@ def _hypot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     half the time of numpy's float32 loop."""
     a64 = a.astype(np.float64)
     b64 = b.astype(np.float64)
-    a64 *= a64
-    b64 *= b64
+    np.square(a64, out=a64)  # reads its input once: half the traffic of a64 *= a64, the same values
+    np.square(b64, out=b64)
     a64 += b64
     np.sqrt(a64, out=a64)
     return a64.astype(np.float32)
