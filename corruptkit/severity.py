@@ -26,8 +26,18 @@ SOLVE_TOLERANCE = 0.05
 
 
 def severity_of(mask: np.ndarray) -> float:
-    """K = 100 * mean(M), computed in float64 from the mask exactly as given."""
-    return float(100.0 * np.mean(mask, dtype=np.float64))
+    """K = 100 * mean(M), computed in float64 from the mask exactly as given.
+
+    numpy's float64 sum of the mask divided by its size, which is what ``np.mean(mask,
+    dtype=np.float64)`` computes (the same bits), without ``np.mean``'s Python-level wrapper
+    (~3-5 us a call, on every non-uniform mask)."""
+    mask = np.asarray(mask)
+    if not mask.size:  # NaN, with numpy's warning
+        return float(100.0 * np.mean(mask, dtype=np.float64))
+    return 100.0 * (float(_SUM(mask, axis=None, dtype=np.float64)) / mask.size)
+
+
+_SUM = np.add.reduce
 
 
 def uniform_mask(shape: tuple[int, int], value: float) -> np.ndarray:
