@@ -9,9 +9,10 @@ and the read-out variance on their log-linear ISO relation ``log b = 2.18 log a 
 The noise is spatially correlated over 2 px (white noise at half resolution, upsampled bilinearly
 and renormalised to unit variance), as demosaicing interpolates each colour from its Bayer
 neighbours; the result is re-encoded to sRGB (the sum is rounded and clipped to [0, 1] as a 16-bit
-linear code). The amplitude M z is applied as one of 255 levels (steps of ~0.037 sigma, a quantisation
-variance of 1e-4 of the noise's), rounded once from int16 products (z in 1/64 of a level, M in
-1/32767), through one (level, clean code) table per call. Encoded, the noise is strongest in the
+linear code). The amplitude M z is formed on the half-resolution field (M sampled at its samples:
+the mask varies over tens of pixels, so this is M times the upsampled z to within M's change over
+2 px) and applied as one of 127 levels (steps of 0.073 sigma, a quantisation variance of 4.5e-4 of the
+noise's), through one (clean code, level) table per call. Encoded, the noise is strongest in the
 shadows, as real low-light noise is.
 
 One noise realisation per ``noise_seed``: a full-frame standard-normal field (one random byte per
@@ -29,6 +30,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from typing import Any
 
 import cv2
@@ -103,7 +105,7 @@ def _gained_levels() -> np.ndarray:
 
 def amplitude_steps(demosaic: bool) -> float:
     """Q: levels per unit of noise amplitude, so that the largest |z| (M <= 1) is LEVELS levels
-    (a step of ~0.07 sigma: the rounding adds 4e-4 of the noise's variance)."""
+    (demosaiced: a step of 0.073 sigma, the rounding adds 4.5e-4 of the noise's variance)."""
     levels = _gained_levels() if demosaic else _normal_lut8()
     return LEVELS / float(np.abs(levels).max())
 
@@ -147,13 +149,31 @@ def _field_rows(shape: tuple[int, int, int], r0: int, r1: int, noise_seed: int) 
     _, w, c = shape
     start, stop = r0 * w * c, r1 * w * c
     skip = start // 8
-    bits = make_rng(noise_seed).bit_generator
+    bits = _stream(noise_seed)
     if skip and isinstance(bits, np.random.PCG64):  # (rng.BIT_GENERATOR; any other: draw and drop)
         bits.advance(skip)
     elif skip:
         bits.random_raw(skip)
     words = bits.random_raw(-(-stop // 8) - skip)
     return words.view(np.uint8)[start - 8 * skip : stop - 8 * skip].reshape(r1 - r0, w, c)
+
+
+_STREAM = threading.local()
+
+
+def _stream(noise_seed: int) -> np.random.BitGenerator:
+    """The bit generator of ``make_rng(noise_seed)`` at the start of its stream.
+
+    The boxes of one corruption read the same stream: the generator of the last seed on this thread
+    is kept with its initial state and reset to it (2 us) instead of seeded afresh (~12 us of
+    SeedSequence hashing and PCG64 set-up per box)."""
+    last = getattr(_STREAM, "last", None)
+    if last is None or last[0] != noise_seed:
+        bits = make_rng(noise_seed).bit_generator
+        _STREAM.last = last = (noise_seed, bits, bits.state)
+    else:
+        last[1].state = last[2]
+    return last[1]
 
 
 def _half_grid(H: int, W: int) -> tuple[int, int]:
