@@ -240,7 +240,10 @@ class LocalExposurePulse(Mode):
         # the lattice and upsampled: a smooth field, so bilinear interpolation of the code is exact enough
         t = np.asarray(tint, np.float32)
         t /= np.float32(t @ LUMA)
-        code = upsample_code(light_code(A[..., None] * t, zero=field < 1e-6), H, W, box, slot="flare.code")
+        # (no light where the share is below 1e-6: A zeroed there first, which codes to 0 as light_code's
+        # zero= does; the channels as three products merged, the same float32 values as a broadcast)
+        lit = np.where(field < np.float32(1e-6), np.float32(0.0), A)
+        code = upsample_code(light_code(cv2.merge([lit * t[0], lit * t[1], lit * t[2]])), H, W, box, slot="flare.code")
         # where the mask calls the scene lost the flare has saturated the pixel; so it has within
         # MARGIN px of it (the shoulder is within ~1 % of white there already). Looked for only
         # in the box of lattice cells near saturation, MARGIN px wider (every lost pixel and its
