@@ -43,6 +43,8 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
+import weakref
 from typing import Any
 
 import cv2
@@ -332,6 +334,81 @@ def _encode(x8: np.ndarray, y8: np.ndarray, z: np.ndarray, intensity: np.ndarray
     return bev
 
 
+_X6_BITS = np.float32(6.0).view(np.uint32)
+_X14_BITS = np.float32(14.0).view(np.uint32)
+
+
+def _returns_10m(cols: np.ndarray) -> float:
+    """:func:`corruptkit.lidar._points.estimate_returns_10m` of a cloud from its contiguous columns
+    (float32 (C, N), ``cols[0]`` x): the same returns of the same box in the same order, so the
+    same value bit for bit, without the strided copy of x (the columns are what :meth:`FeatureNoise.apply`
+    jitters, made once for both)."""
+    n = cols.shape[1]
+    if n == 0:
+        return _points.RETURNS_10M
+    # 6 < x < 14 in one unsigned test of x's bit pattern (as estimate_returns_10m), then |y| < 6
+    x_bits = np.subtract(cols[0].view(np.uint32), _X6_BITS + np.uint32(1), out=scratch("feature_noise.x_bits", (n,), np.uint32))
+    box = np.less(x_bits, _X14_BITS - _X6_BITS - np.uint32(1), out=scratch("feature_noise.box", (n,), np.bool_))
+    cand = cv2.findNonZero(box.view(np.uint8).reshape(1, n))
+    if cand is None:
+        return _points.RETURNS_10M
+    idx = np.asarray(cand).reshape(-1, 2)[:, 0]  # (column, row) pairs of a 1 x n image
+    y = np.take(cols[1], idx, mode="clip")
+    near = np.flatnonzero(np.abs(y) < np.float32(6.0))
+    if near.size == 0:
+        return _points.RETURNS_10M
+    # the encoder's binning (point_cells: row = 255 - trunc(8 x), col = trunc(128 - 8 y), in float32),
+    # every return of the box in the grid's rows 144-207: counted over those 64 rows, as the original
+    v = np.take(cols[0], np.take(idx, near, mode="clip"), mode="clip")
+    v *= np.float32(PX_PER_M)
+    np.trunc(v, out=v)
+    u = np.take(y, near, mode="clip")
+    u *= np.float32(-PX_PER_M)
+    u += np.float32(GRID_SIZE // 2)
+    np.trunc(u, out=u)
+    first = (GRID_SIZE - 1 - 111) * GRID_SIZE
+    np.subtract(np.float32(111), v, out=v)  # the row within the 64, exact (integers below 2^24)
+    v *= np.float32(GRID_SIZE)
+    v += u
+    counts = np.bincount(v.astype(np.intp), minlength=64 * GRID_SIZE)
+    occ = np.flatnonzero(counts > 0)
+    counts = counts[occ]
+    occ += first
+    est = float(np.mean(counts * grid().r_flat[occ].astype(np.float64) * (MAX_RANGE_M / 10.0)))
+    return float(min(max(est, _points.RETURNS_10M_RANGE[0]), _points.RETURNS_10M_RANGE[1]))
+
+
+#: The cloud's columns the sampler made, handed to the kernel that follows it (:func:`_recall_columns`).
+_LAST = threading.local()
+
+
+def _layout(pts: np.ndarray) -> tuple[Any, ...]:
+    """Where and how a cloud's buffer lies, and a strided sample of its rows (512)."""
+    sample = pts[:: max(1, pts.shape[0] // 512)].copy()
+    return pts.__array_interface__["data"][0], pts.shape, pts.strides, sample
+
+
+def _columns(pts: np.ndarray) -> np.ndarray:
+    """The cloud's columns, contiguous, float32 (C, N), in this thread's work array (one blocked
+    transpose; strided column passes read the whole cloud)."""
+    return cv2.transpose(pts, dst=scratch("feature_noise.cols", pts.shape[::-1], np.float32))
+
+
+def _recall_columns(pts: np.ndarray, noise_seed: int) -> np.ndarray:
+    """:func:`_columns` of ``pts``: the sampler's, when it transposed this very array (the same
+    object, buffer, shape, strides and sampled rows) for these params' ``noise_seed`` and the work
+    array still holds them; else transposed now. Either way the same values, so ``apply`` stays a
+    pure function of (x, params). Taken once: ``apply`` overwrites them."""
+    last, _LAST.cols = getattr(_LAST, "cols", None), None
+    if last is not None and last[0]() is pts and last[2] == noise_seed:
+        (ptr, shape, strides, sample), now = last[1], _layout(pts)
+        cols = last[3]
+        held = scratch("feature_noise.cols", pts.shape[::-1], np.float32)
+        if (ptr, shape, strides) == now[:3] and np.array_equal(sample, now[3]) and np.shares_memory(cols, held) and cols.shape == held.shape:
+            return cols
+    return _columns(pts)
+
+
 @register_mode("lidar/feature_noise")
 class FeatureNoise(Mode):
     params_schema = {
@@ -349,24 +426,30 @@ class FeatureNoise(Mode):
         s = K / (100.0 * mean_g)
         if s > 1.0 + 1e-9:
             raise SeverityError(FeatureNoise.qualified, K, (0.0, 100.0 * mean_g))
-        points = is_points(x)
-        return {
+        _LAST.cols = None
+        if not is_points(x):
+            return {"strength": min(s, 1.0), "noise_seed": noise_seed, "returns_10m": _points.RETURNS_10M, "ground_z": None}
+        cols = _columns(x)
+        params = {
             "strength": min(s, 1.0),
             "noise_seed": noise_seed,
             # the sensor's returns per cell, which the BEV form's emulation needs (a BEV has the default)
-            "returns_10m": _points.estimate_returns_10m(x) if points else _points.RETURNS_10M,
-            "ground_z": _points.ground_of(x, ground_z) if points else None,
+            "returns_10m": _returns_10m(cols),
+            "ground_z": _points.ground_of(x, ground_z),
         }
+        # ck.corrupt applies these params to this array next: the kernel jitters these columns
+        _LAST.cols = (weakref.ref(x), _layout(x), noise_seed, cols)
+        return params
 
     @staticmethod
     def apply(x: np.ndarray, params: dict[str, Any]) -> ApplyResult:
         s, seed = float(params["strength"]), int(params["noise_seed"])
         mask = _level_grid()[0] * np.float32(s)
         if is_points(x):
-            # the cloud's columns, contiguous (one blocked transpose; strided column passes read the
-            # whole cloud): jitter reads them and writes x', y', z' back over them, and the
-            # transpose back is the output cloud, its other columns unchanged
-            cols = cv2.transpose(x, dst=scratch("feature_noise.cols", x.shape[::-1], np.float32))  # _points.columns, into a work array
+            # the cloud's columns, contiguous (the sampler's, or one blocked transpose): jitter reads
+            # them and writes x', y', z' back over them, and the transpose back is the output cloud,
+            # its other columns unchanged
+            cols = _recall_columns(x, seed)
             pts = _points.checked_points(x, cols)
             g = params["ground_z"]
             if g is None:

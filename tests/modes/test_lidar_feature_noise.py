@@ -186,3 +186,36 @@ def test_bev_helpers_match_numpy():
     # an empty BEV: nothing to move, nothing returned
     out = ck.corrupt(np.zeros((2, 256, 256), np.float32), "lidar/feature_noise", K=20, seed=1)
     assert not out.data.any()
+
+
+def test_returns_estimate_from_columns_is_the_shared_one():
+    # _returns_10m reads the columns the kernel jitters; it must give _points.estimate_returns_10m's
+    # value bit for bit: synthetic scans, returns on cell edges and box edges, signed zeros, an
+    # empty box, an empty cloud
+    import cv2
+
+    from corruptkit.lidar import _points
+
+    g = np.random.default_rng(11)
+    box = np.stack([g.uniform(5.5, 14.5, 3000), g.uniform(-6.5, 6.5, 3000), g.uniform(-2, 1, 3000), g.uniform(0, 1, 3000)], 1)
+    edges = np.array([[6.0, 0.0, 0, 0.5], [6.125, -6.0, 0, 0.5], [14.0, 5.875, 0, 0.5], [13.875, 0.125, 0, 0.5], [8.0, -0.0, 0, 0.5]])
+    clouds = [point_cloud(s, 20000) for s in range(3)] + [np.concatenate([box, edges]).astype(np.float32)]
+    clouds += [np.array([[20.0, 0.0, -1.7, 0.5], [-8.0, 1.0, -1.7, 0.5]], np.float32), np.zeros((0, 4), np.float32)]
+    for pts in clouds:
+        assert fn._returns_10m(cv2.transpose(pts) if pts.size else pts.T.copy()) == _points.estimate_returns_10m(pts)
+
+
+def test_kernel_reuses_the_samplers_columns_only_for_the_same_cloud():
+    # sample hands its transposed columns to the apply that follows; apply gives the same bytes
+    # with them as without, and a cloud changed in between (or another cloud) is transposed afresh
+    pts = point_cloud(4, 6000)
+    mode = ck.get_mode("lidar/feature_noise")
+    params = mode.sample(pts, rng=np.random.default_rng(3), K_target=40.0, ground_z=-1.73)
+    fresh = mode.apply(pts.copy(), params)
+    handed = mode.apply(pts, params)
+    assert handed[0].tobytes() == fresh[0].tobytes() and handed[2]["bev"].tobytes() == fresh[2]["bev"].tobytes()
+    changed = pts.copy()
+    params = mode.sample(changed, rng=np.random.default_rng(3), K_target=40.0, ground_z=-1.73)
+    changed[:, 0] += np.float32(0.5)  # every row moves, the sampled ones included
+    out = mode.apply(changed, params)
+    assert out[0].tobytes() == mode.apply(changed.copy(), params)[0].tobytes()
