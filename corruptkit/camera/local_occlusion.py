@@ -8,8 +8,9 @@ away (edge darkening). Each outline is irregular: the splash is the level set
 fixed fraction of the splash's axis (the same at every image resolution, and fixed as the splash
 grows with K). Where the film is thin it is semi-transparent and *scatters*: of the light it
 transmits, a share beta = g * alpha is forward-scattered, i.e. gathered from around the pixel (the
-scene blurred over a drawn fraction of the frame diagonal), which both blurs and veils the scene
-behind it (the soiled-lens model of e.g. Uricar et al. 2021, "Let's get dirty", WoodScape soiling).
+scene blurred over a drawn fraction of the frame diagonal, at least 0.65 of a mask-lattice cell),
+which both blurs and veils the scene behind it (the soiled-lens model of e.g. Uricar et al. 2021,
+"Let's get dirty", WoodScape soiling).
 The same noise makes the thin film blotchy (its thickness, so its opacity, varies at that grain);
 thick mud is flat, as a defocused blot is. All compositing is in linear light (inverse sRGB, then
 re-encoded)::
@@ -17,8 +18,11 @@ re-encoded)::
     out = T ((1 - beta) I + beta blur(I)) + a (1 - 4 d a T) C,   a = 1 - T,  beta = g a
 
 with T = prod(1 - alpha_i) the debris transmittance, C the mud colour and d the rim darkening. Where
-M comes within RAMP of 1 - OPAQUE the rendered transmittance ramps to 0, and it is 0 within MARGIN
-px of any pixel at M >= 1 - OPAQUE.
+the film, dilated by MARGIN px, comes within RAMP of 1 - OPAQUE the transmittance ramps to 0 (the
+mask includes the ramp), and every pixel within MARGIN px of one at M >= 1 - OPAQUE shows the flat
+mud colour. T, beta and the debris term are smooth at the mask lattice's stride, so they are
+composed there, with the blurred scene sampled at the lattice points, and upsampled bilinearly as
+the mask is: per pixel only ``(1 - M) I`` plus that layer (``T (1 - beta)`` is ``1 - M`` exactly).
 
 Mask: M is the share of the pixel's signal that is no longer the sharp scene point behind it,
 ``M = 1 - T (1 - beta)``: the debris plus the scattered light. M = 1 hides the scene (nothing of it is
@@ -36,7 +40,7 @@ import numpy as np
 
 from corruptkit._kernels import last_result, new_noise_seed, scratch
 from corruptkit.camera._blobs import _TINY, area_guess, blob_fields, blob_geometry, check_blobs, draw_blobs, solve_scale, value_noise
-from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, encode_code16_into, srgb_eotf
+from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, encode_code16, encode_code16_into, srgb_eotf
 from corruptkit.params import Int, Num, Records, Seq
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
@@ -60,8 +64,8 @@ ROUGHNESS, OUTLINE_CELL = (0.3, 0.6), 0.12
 SCATTER, SCATTER_SIGMA = (0.3, 0.7), (0.006, 0.02)
 #: Thin-film texture: relative depth and grain (noise cell as a fraction of the mean splash axis).
 TEXTURE, TEXTURE_CELL = 0.3, 0.05
-#: Where M >= 1 - OPAQUE the mask calls the scene lost: the rendered transmittance ramps to 0 over
-#: the last RAMP of M below that (a film passing < 2 % of the light is taken as opaque).
+#: Where M >= 1 - OPAQUE the mask calls the scene lost: the transmittance ramps to 0 where the film,
+#: dilated by MARGIN px, is within RAMP of that (a film passing < 2 % of the light is taken as opaque).
 OPAQUE, RAMP = 0.005, 0.03
 #: ... and every pixel within MARGIN px of such a pixel is opaque (the 7 x 7 neighbourhood that the
 #: leakage measure of corruptkit.fidelity reads).
@@ -93,7 +97,7 @@ def _outline_noise(image: np.ndarray, blobs: list[dict[str, Any]], shape: tuple[
     remembered for the last arguments on this thread. The noise is a function of the frame's size,
     never its content, so the key is exact without comparing frames (``_blobs.frame_memo``'s
     full-frame compare cost ~15 us a call) and the same array object comes back, which
-    :func:`_transmittance_at` keys on."""
+    :func:`_film_at` keys on."""
     H, W = image.shape[:2]
     key = (H, W, noise_seed, tuple(shape), tuple((b["a"], b["roughness"]) for b in blobs))
     return last_result("occlusion.outline", (), key, lambda: outline_noise(blobs, shape, H, W, noise_seed))
@@ -117,66 +121,97 @@ def transmittance(rho2: np.ndarray, scale: float, peaks: np.ndarray, noise: np.n
     return t.prod(axis=0)
 
 
-
-def _transmittance_at(rho2: np.ndarray, scale: float, peaks: np.ndarray, noise: np.ndarray) -> np.ndarray:
-    """:func:`transmittance`, remembered for the last arguments on this thread (read-only,
-    :func:`last_result`): the solver's last evaluation is the kernel's, at the scale it returns.
-    ``rho2`` and ``noise`` are the cached read-only arrays of the geometry and the outline (the same
-    objects for the same blobs), the rest keyed exactly."""
-    return last_result("occlusion.T", (rho2, noise), (scale, peaks.tobytes()), lambda: transmittance(rho2, scale, peaks, noise))
-
-
 def mask_field(T: np.ndarray, g: float) -> np.ndarray:
     """(gh, gw) M = 1 - T (1 - g (1 - T)): what is left is the sharp share of the transmitted light."""
     return 1.0 - T * (1.0 - np.float32(g) * (1.0 - T))
 
 
-#: The scatter blur runs on the frame reduced f-fold, f chosen so that the Gaussian there has about
-#: this standard deviation in reduced pixels (a short kernel on few pixels).
-SMALL_SIGMA = 1.2
-#: ... and reads the scene this many standard deviations around each box (a splash scatters the
-#: light of the scene beside it, not a mirror image of its own box).
-HALO = 3.0
+def film(T: np.ndarray, g: float, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """(gh, gw) the rendered transmittance and its mask field (:func:`mask_field`): ``T`` times a
+    ramp that reaches 0 where the largest field of ``T`` within ``reach`` lattice steps (MARGIN px)
+    comes within RAMP of 1 - OPAQUE.
+
+    A film passing under 2 % of the light is taken as opaque, and so is a band of about MARGIN px
+    around it: no scene light is left there, not even scattered, and the mask, made from this
+    transmittance, says so (M = 1). The largest field within a fraction t of a step is read as
+    (1 - t) f + t max(3 x 3 neighbours of f), a dilation by t steps along the lattice's bilinear
+    field (a whole-step dilation would square the outlines off at the lattice's stride); it is
+    monotone in f, so a thicker film never gives a higher rendered transmittance."""
+    field = mask_field(T, g)
+    if float(field.max()) <= 1.0 - OPAQUE - RAMP:
+        return T, field  # (the ramp is 1 everywhere: thin films only)
+    steps = max(1, math.ceil(reach))
+    t = np.float32(min(1.0, reach - (steps - 1)))
+    inner = field if steps == 1 else cv2.dilate(field, np.ones((2 * steps - 1, 2 * steps - 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
+    near = cv2.dilate(field, np.ones((2 * steps + 1, 2 * steps + 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
+    near *= t
+    near += (np.float32(1.0) - t) * inner
+    ramp = np.subtract(np.float32(1.0 - OPAQUE), near, out=near)
+    ramp *= np.float32(1.0 / RAMP)
+    np.maximum(ramp, 0.0, out=ramp)  # (the clip as two ufuncs: np.clip's Python wrapper costs more than the work)
+    np.minimum(ramp, 1.0, out=ramp)
+    ramp *= T
+    return ramp, mask_field(ramp, g)
 
 
-def _scatter_blur(image: np.ndarray, box: tuple[int, int, int, int], sigma: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """The scene in linear light over ``box`` (r0, r1, c0, c1) of the uint8 frame, sharp and blurred
-    by a Gaussian of ``sigma`` px: two lists of three float32 (r1 - r0, c1 - c0) planes (R, G, B;
-    per-thread scratch arrays, valid until the next call).
+def _reach(H: int, W: int, shape: tuple[int, int]) -> float:
+    """MARGIN px in lattice steps on an (H, W) frame with a ``shape`` lattice (the larger of the two axes')."""
+    return MARGIN * max(shape[0] / H, shape[1] / W)
 
-    The frame around the box (HALO sigma, inside the frame) is decoded, averaged f x f
-    (``cv2.INTER_AREA``, an exact integer reduction), blurred there and interpolated back
-    bilinearly: the box average and the bilinear step add (f^2 / 12 + f^2 / 6) px^2 of variance,
-    which the reduced Gaussian leaves out, so the whole is a blur of variance sigma^2. Planes, not
-    interleaved pixels: the per-pixel weights of :func:`_render` then apply without a 3-channel copy."""
+
+def _film_at(rho2: np.ndarray, scale: float, peaks: np.ndarray, noise: np.ndarray, g: float, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`film` of the :func:`transmittance` at ``scale``, remembered for the last arguments on
+    this thread (read-only arrays, :func:`last_result`): the solver's last evaluation is the
+    kernel's, at the scale it returns. ``rho2`` and ``noise`` are the cached read-only arrays of the
+    geometry and the outline (the same objects for the same blobs), the rest keyed exactly."""
+
+    def compute() -> tuple[np.ndarray, np.ndarray]:
+        T, field = film(transmittance(rho2, scale, peaks, noise), g, reach)
+        for a in (T, field):
+            a.setflags(write=False)
+        return T, field
+
+    return last_result("occlusion.film", (rho2, noise), (scale, peaks.tobytes(), g, reach), compute)
+
+
+#: The scene blur runs on the frame reduced f-fold (f a power of 2, at most this many times the
+#: blur's standard deviation: the 2 x 2 averages and the bilinear reading carry up to f^2 / 4 of its
+#: variance, the Gaussian there the rest, at least 0.44 reduced px: a short kernel on few pixels).
+REDUCTION = 1.5
+
+
+def scene_cells(image: np.ndarray, shape: tuple[int, int], sigma: float) -> np.ndarray:
+    """float32 (gh, gw, 3): the scene in linear light blurred and sampled at the points of a
+    ``shape`` lattice, so that once upsampled bilinearly (as the mask is) it is the scene blurred by
+    about a Gaussian of ``sigma`` px, or of 0.65 lattice cells where ``sigma`` is smaller than that
+    (a finer blur sampled at the lattice stride would alias).
+
+    The frame is reduced f-fold by exact 2 x 2 averages (``cv2.INTER_LINEAR`` at scale 1/2, faster
+    than ``cv2.INTER_AREA`` for the same mean; the first in 8 bits
+    before decoding, a quarter of the decoding: the sRGB average of two neighbours departs from the
+    linear one only across sharp edges, by less than the blur moves), blurred there and read at the
+    lattice points bilinearly. The reduction and that reading add about f^2 / 4 px^2 of variance and
+    the upsampling to pixels c^2 / 6 for a c px cell, which the Gaussian leaves out."""
     H, W = image.shape[:2]
-    r0, r1, c0, c1 = box
-    h, w = r1 - r0, c1 - c0
-    pad = int(math.ceil(HALO * sigma))
-    R0, R1, C0, C1 = max(0, r0 - pad), min(H, r1 + pad), max(0, c0 - pad), min(W, c1 + pad)
-    region = image[R0:R1, C0:C1]
-    linear = cv2.LUT(region, decode_lut(), dst=scratch("occ.halo", region.shape, np.float32))
-    hh, ww = linear.shape[:2]
-    # (every temporary in one per-thread scratch block: fresh arrays cost more in page faults
-    # than the arithmetic on them; cv2.mixChannels fills given planes, cv2.split allocates)
-    planes = scratch("occ.planes", (6, h, w), np.float32)
-    sharp = list(planes[:3])
-    cv2.mixChannels([linear[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]], sharp, [0, 0, 1, 1, 2, 2])
-    f = max(1, min(int(sigma / SMALL_SIGMA), hh, ww))
-    if f == 1:
-        whole = cv2.GaussianBlur(linear, (0, 0), max(sigma, 1e-3), borderType=cv2.BORDER_REFLECT)
-        return sharp, list(cv2.split(whole[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0], list(planes[3:])))
-    # (the last hh mod f rows and ww mod f columns are left out of the reduction and read from
-    # their neighbours on the way back up)
-    small = cv2.resize(linear[: hh // f * f, : ww // f * f], (ww // f, hh // f), interpolation=cv2.INTER_AREA)
-    small = cv2.GaussianBlur(small, (0, 0), math.sqrt(max(sigma * sigma - f * f / 4.0, 0.0)) / f, borderType=cv2.BORDER_REFLECT)
-    # box pixel (x, y) is region pixel (x + c0 - C0, y + r0 - R0), at reduced coordinate (u + 0.5) / f - 0.5
-    back = np.array([[1.0 / f, 0, (c0 - C0 + 0.5) / f - 0.5], [0, 1.0 / f, (r0 - R0 + 0.5) / f - 0.5]], np.float32)
-    blurred: list[np.ndarray] = [
-        cv2.warpAffine(plane, back, (w, h), dst=planes[3 + c], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
-        for c, plane in enumerate(cv2.split(small, list(scratch("occ.small", (3, *small.shape[:2]), np.float32))))
-    ]
-    return sharp, blurred
+    gh, gw = shape
+    cells = (W / gw, H / gh)
+    var = [max(sigma * sigma - c * c / 6.0, c * c / 4.0) for c in cells]  # what the blur on the frame must add
+    f = 1
+    while 2 * f <= REDUCTION * math.sqrt(min(var)) and min(H, W) >= 4 * f:
+        f *= 2
+    small = image
+    if f > 1:
+        small = cv2.resize(image[: H // 2 * 2, : W // 2 * 2], (W // 2, H // 2), interpolation=cv2.INTER_LINEAR)
+    small = cv2.LUT(small, decode_lut(), dst=scratch("occ.scene", small.shape, np.float32))
+    for _ in range(int(math.log2(f)) - 1):
+        h, w = small.shape[:2]
+        small = cv2.resize(small[: h // 2 * 2, : w // 2 * 2], (w // 2, h // 2), interpolation=cv2.INTER_LINEAR)
+    sx, sy = (max(math.sqrt(v - f * f / 4.0) / f, 1e-3) for v in var)  # (1e-3: the 1-tap identity)
+    small = cv2.GaussianBlur(small, (0, 0), sx, sigmaY=sy, borderType=cv2.BORDER_REFLECT)
+    # lattice point i is frame coordinate (i + 0.5) H / gh, reduced coordinate (i + 0.5) H / (gh f) - 0.5
+    h, w = small.shape[:2]
+    to_small = np.array([[W / (gw * f), 0.0, 0.5 * W / (gw * f) - 0.5], [0.0, H / (gh * f), 0.5 * H / (gh * f) - 0.5]])
+    return cv2.warpAffine(small, to_small, (gw, gh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
 
 
 @register_mode("camera/local_occlusion")
@@ -205,8 +240,10 @@ class LocalOcclusion(Mode):
         noise_seed = new_noise_seed(rng)
         noise = _outline_noise(image, blobs, blob_geometry(blobs, H, W)[0].shape, noise_seed)
 
+        reach = _reach(H, W, noise.shape[1:])
+
         def field(rho2: np.ndarray, scale: float, peaks: np.ndarray) -> np.ndarray:
-            return mask_field(_transmittance_at(rho2, scale, peaks, noise), scatter)
+            return _film_at(rho2, scale, peaks, noise, scatter, reach)[1]
 
         scale = solve_scale(
             LocalOcclusion, blobs, image.shape, field, rng=rng, K_target=K_target, scale_max=SCALE_MAX, guess=area_guess(blobs, H, W, GUESS_FACTOR)
@@ -225,33 +262,38 @@ class LocalOcclusion(Mode):
     def apply(image: np.ndarray, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         H, W, _ = image.shape
         blobs, scale = check_blobs(params, 1.0)
-        g, noise_seed = float(params["scatter"]), int(params["noise_seed"])
+        g, darkening, noise_seed = float(params["scatter"]), float(params["darkening"]), int(params["noise_seed"])
         lattice, rho2, peaks = blob_geometry(blobs, H, W)
-        T = _transmittance_at(rho2, scale, peaks, _outline_noise(image, blobs, lattice.shape, noise_seed))
-        field = mask_field(T, g)
-        T = T.copy()  # (the rendered transmittance is edited below)
+        noise = _outline_noise(image, blobs, lattice.shape, noise_seed)
+        T, field = _film_at(rho2, scale, peaks, noise, g, _reach(H, W, lattice.shape))
         mask = lattice.upsample(field)
         out = image.copy()
         boxes = lattice.supports(field)
         if not boxes:
             return out, mask
-        # rendered transmittance: 1 exactly where there is no debris, and ramped to 0 as M nears
-        # 1 - OPAQUE, so that where the mask calls the scene lost the film is opaque
-        T[(1.0 - T < _TINY) | (field < _TINY)] = 1.0
-        # (frame-sized temporaries in per-thread scratch arrays: fresh ones cost more in page faults;
-        # _render edits each box of Tfull in place)
-        Tfull = T if T.shape == (H, W) else cv2.resize(T, (W, H), dst=scratch("occ.Tfull", (H, W), np.float32), interpolation=cv2.INTER_LINEAR)
-        # the pixels the ramp can touch: M above 1 - OPAQUE - RAMP, and MARGIN px around them
-        near = lattice.above(field, 1.0 - OPAQUE - RAMP, MARGIN)
-        color = srgb_eotf(np.asarray(params["color"], np.float64) / 255.0).astype(np.float32).tolist()
-        sigma = float(params["scatter_sigma"]) * math.hypot(H, W)
+        # the film on the lattice (smooth at its stride, so upsampled bilinearly like the mask): the
+        # sharp scene weighs T (1 - beta) = 1 - M; the rest is a layer of linear light, the
+        # scattered scene T beta = g a T plus the debris a (1 - 4 d a T), a = 1 - T: one mud
+        # colour, darker at the rim where the film is half opaque
+        color = srgb_eotf(np.asarray(params["color"], np.float64) / 255.0).astype(np.float32)
+        a = np.float32(1.0) - T
+        film = a * T
+        clear = field < _TINY  # (no debris: weight 1 and no layer, exactly)
+        sharp = np.float32(1.0) - field
+        sharp[clear] = 1.0
+        shade = a * (np.float32(1.0) - np.float32(4.0 * darkening) * film)
+        shade[clear] = 0.0
+        film *= np.float32(g)
+        film[clear] = 0.0
+        # (per channel plane and cv2.merge: numpy broadcasting over a trailing axis of 3 costs ~10x more)
+        scene = cv2.split(scene_cells(image, lattice.shape, float(params["scatter_sigma"]) * math.hypot(H, W)))
+        layer = cv2.merge([film * scene[c] + shade * color[c] for c in range(3)])
+        sharp3 = cv2.merge([sharp, sharp, sharp])
+        lost = lattice.above(field, 1.0 - OPAQUE, MARGIN)
+        mud = encode_code16(np.rint(np.float32(LINEAR_LEVELS) * color).astype(np.uint16))  # (cv2's rounding: half to even)
         # each group of splashes in its own box (the pixels between groups have M == 0)
-        for r0, r1, c0, c1 in boxes:
-            ramp = None
-            if near is not None and near[0] < r1 and r0 < near[1] and near[2] < c1 and c0 < near[3]:
-                ramp = (max(near[0], r0) - r0, min(near[1], r1) - r0, max(near[2], c0) - c0, min(near[3], c1) - c0)
-            sharp, blurred = _scatter_blur(image, (r0, r1, c0, c1), sigma)
-            _render(sharp, blurred, Tfull[r0:r1, c0:c1], mask[r0:r1, c0:c1], out[r0:r1, c0:c1], g, float(params["darkening"]), color, ramp)
+        for box in boxes:
+            _render(image, out, mask, box, sharp3, layer, mud, lost)
         return out, mask
 
 
@@ -260,45 +302,41 @@ _MARGIN_KERNEL = np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8)
 
 
 def _render(
-    sharp: list[np.ndarray], blurred: list[np.ndarray], T: np.ndarray, m: np.ndarray, dst: np.ndarray, g: float, darkening: float, color: list[float],
-    ramp_box: tuple[int, int, int, int] | None,
+    image: np.ndarray, out: np.ndarray, mask: np.ndarray, box: tuple[int, int, int, int], sharp3: np.ndarray, layer: np.ndarray, mud: np.ndarray,
+    lost: tuple[int, int, int, int] | None,
 ) -> None:
-    """Composite the debris over one box: ``sharp`` and ``blurred`` the box in linear light (three
-    float32 (h, w) planes each, from :func:`_scatter_blur`; ``sharp`` is overwritten), ``T`` (h, w)
-    its transmittance (overwritten: the kernel's own scratch box) and ``m`` its mask, ``dst`` the uint8 (h, w, 3) output box (written);
-    ``ramp_box`` (r0, r1, c0, c1) within the box: where M may exceed 1 - OPAQUE - RAMP, with
-    MARGIN px around (there the ramp and margin apply; None: nowhere)."""
-    Tpx = T  # (edited in place: the boxes of one frame are disjoint)
-    alpha, film, w_blur = scratch("occ.weights", (3, *T.shape), np.float32)
-    if ramp_box is not None:
-        # the largest M within MARGIN px: every pixel near one the mask calls lost is opaque too,
-        # so no neighbourhood of a lost pixel holds scene light (every pixel above the ramp's
-        # start and its MARGIN neighbourhood lie in ramp_box: the dilation there is the box's)
-        a0, a1, b0, b1 = ramp_box
-        mr = m[a0:a1, b0:b1]
-        near = cv2.dilate(mr, _MARGIN_KERNEL, dst=scratch("occ.near", mr.shape, np.float32), borderType=cv2.BORDER_REPLICATE)
-        ramp = np.subtract(np.float32(1.0 - OPAQUE), near, out=near)
-        ramp *= np.float32(1.0 / RAMP)
-        np.maximum(ramp, 0.0, out=ramp)  # (the clip as two ufuncs: np.clip's Python wrapper costs more than the work)
-        np.minimum(ramp, 1.0, out=ramp)
-        ramp[mr == 0] = 1.0  # (never where M == 0: those pixels stay untouched)
-        Tpx[a0:a1, b0:b1] *= ramp
-    # per pixel: the sharp and the scattered scene weigh T (1 - beta) and T beta, beta = g (1 - T);
-    # the debris a (1 - 4 d a T), a = 1 - T: one mud colour, darker at the rim where the film
-    # is half opaque
-    np.subtract(np.float32(1.0), Tpx, out=alpha)
-    np.multiply(alpha, Tpx, out=film)  # a T
-    np.multiply(film, np.float32(g), out=w_blur)
-    w_sharp = np.subtract(Tpx, w_blur, out=Tpx)
-    film *= alpha
-    film *= np.float32(-4.0 * darkening)
-    shade = np.add(alpha, film, out=alpha)  # a - 4 d a^2 T
-    # per channel, on the 16-bit linear code of corruptkit.camera._ops.encode_srgb: sharp and
-    # scattered scene, then the debris added and the code rounded in one cv2.addWeighted; no
-    # debris: the weights are exactly (1, 0) and the shade 0, so encode(decode(I)) == I
-    codes = scratch("occ.codes", (3, *T.shape), np.uint16)
-    for c in range(3):
-        lin = cv2.multiply(sharp[c], w_sharp, dst=sharp[c])
-        cv2.accumulateProduct(blurred[c], w_blur, lin)
-        cv2.addWeighted(lin, float(LINEAR_LEVELS), shade, float(LINEAR_LEVELS) * color[c], 0.0, dst=codes[c], dtype=cv2.CV_16U)
-    encode_code16_into(cv2.merge(list(codes), dst=scratch("occ.code", (*T.shape, 3), np.uint16)), dst)
+    """Composite the film over one (r0, r1, c0, c1) box of ``out`` (uint8 (H, W, 3), written in place):
+    ``image`` the frame, ``mask`` its (H, W) mask, ``sharp3`` (gh, gw, 3) the weight of the sharp
+    scene on the lattice (three equal channels) and ``layer`` (gh, gw, 3) the film's linear light,
+    both upsampled as the mask is; ``mud`` the uint8 (3,) mud colour and ``lost`` a box holding every
+    pixel within MARGIN px of one at M >= 1 - OPAQUE (None: there is none): those show the flat mud."""
+    H, W = mask.shape
+    r0, r1, c0, c1 = box
+    h, w = r1 - r0, c1 - c0
+    gh, gw = sharp3.shape[:2]
+    # box pixel (x, y) is frame pixel (x + c0, y + r0), read at lattice coordinate (u + 0.5) gw / W - 0.5,
+    # as cv2.resize maps it
+    to_lattice = np.array([[gw / W, 0.0, (c0 + 0.5) * gw / W - 0.5], [0.0, gh / H, (r0 + 0.5) * gh / H - 0.5]])
+
+    def upsampled(field: np.ndarray, slot: str) -> np.ndarray:
+        return cv2.warpAffine(field, to_lattice, (w, h), dst=scratch(slot, (h, w, 3), np.float32),
+                              flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+
+    # in linear light: the sharp scene times its weight, plus the layer; on the 16-bit linear code of
+    # corruptkit.camera._ops.encode_srgb, rounded in one cv2.addWeighted
+    src = image[r0:r1, c0:c1]
+    lin = cv2.LUT(src, decode_lut(), dst=scratch("occ.lin", (h, w, 3), np.float32))
+    cv2.multiply(lin, upsampled(sharp3, "occ.sharp"), dst=lin)
+    codes = cv2.addWeighted(lin, float(LINEAR_LEVELS), upsampled(layer, "occ.layer"), float(LINEAR_LEVELS), 0.0,
+                            dst=scratch("occ.codes", (h, w, 3), np.uint16), dtype=cv2.CV_16U)
+    dst = out[r0:r1, c0:c1]
+    encode_code16_into(codes, dst)
+    m = mask[r0:r1, c0:c1]
+    if lost is not None and lost[0] < r1 and r0 < lost[1] and lost[2] < c1 and c0 < lost[3]:
+        # nothing of the scene within MARGIN px of a pixel the mask calls lost (the 7 x 7
+        # neighbourhood corruptkit.fidelity's leakage reads): the flat mud of a thick blot
+        a0, a1, b0, b1 = max(lost[0], r0) - r0, min(lost[1], r1) - r0, max(lost[2], c0) - c0, min(lost[3], c1) - c0
+        hit = cv2.dilate(cv2.compare(m[a0:a1, b0:b1], 1.0 - OPAQUE, cv2.CMP_GE), _MARGIN_KERNEL)
+        cv2.copyTo(cv2.repeat(mud.reshape(1, 1, 3), a1 - a0, b1 - b0), hit, dst[a0:a1, b0:b1])
+    # and M == 0: the frame as it was (bit-identical; cv2.copyTo writes into the view in place)
+    cv2.copyTo(src, cv2.compare(m, 0.0, cv2.CMP_EQ), dst)

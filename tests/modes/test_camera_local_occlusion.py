@@ -124,3 +124,34 @@ def test_bad_params_name_the_key():
         ck.replay(camera_frame(0, 20, 20), dict(_params(), scatter=2.0))
     with pytest.raises(ValueError, match=r"params\['color'\]"):
         ck.replay(camera_frame(0, 20, 20), dict(_params(), color=[1.0, 2.0]))
+
+
+def test_nothing_of_the_scene_within_the_margin_of_a_lost_pixel():
+    # every pixel within 3 px (the 7 x 7 neighbourhood the leakage measure reads) of one at M >= 0.995
+    # is the flat mud, whatever the scene behind; and the mask includes the opaque ramp (M = 1 there)
+    p = _params(roughness=0.4, scatter=0.6)
+    r_black = ck.replay(np.zeros((150, 150, 3), np.uint8), p)
+    r_white = ck.replay(np.full((150, 150, 3), 255, np.uint8), p)
+    near = cv2.dilate((r_black.mask >= 0.995).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    assert near.sum() > (r_black.mask >= 0.995).sum() > 500
+    assert np.array_equal(r_black.data[near], r_white.data[near])
+    assert np.all(r_black.data[near] == r_black.data[near][0])
+    assert (r_black.mask == 1.0).sum() > 300
+
+
+def test_scattered_light_is_conserved_and_the_mask_counts_it():
+    # behind a scattering film a flat scene keeps weight T (sharp share T (1 - beta) = 1 - M plus the
+    # scattered share T beta, the blur of a flat scene being itself): two flat scenes differ by
+    # T (I1 - I2) in linear light, T the root of M = 1 - T (1 - g (1 - T))
+    g = 0.6
+    p = _params(peak=0.7, scatter=g, roughness=0.3)
+    x1, x2 = np.full((120, 120, 3), 200, np.uint8), np.full((120, 120, 3), 40, np.uint8)
+    r1, r2 = ck.replay(x1, p), ck.replay(x2, p)
+    m = r1.mask.astype(np.float64)
+    sel = (m > 0.05) & (m < 0.6)
+    assert sel.sum() > 500
+    T = (-(1.0 - g) + np.sqrt((1.0 - g) ** 2 + 4.0 * g * (1.0 - m[sel]))) / (2.0 * g)
+    lhs = DEC[r1.data[sel]] - DEC[r2.data[sel]]
+    err = np.abs(lhs - T[:, None] * (DEC[200] - DEC[40]))  # (8-bit steps and the lattice's bilinear weights)
+    assert np.percentile(err, 90) < 0.015 and err.max() < 0.04  # 0.012 and 0.033 measured
+    assert np.all(T > 1.0 - m[sel])  # the scattered share is counted as lost, yet is scene light
