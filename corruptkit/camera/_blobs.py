@@ -153,10 +153,13 @@ class Lattice:
             out = cv2.resize(field, (self.W, self.H), interpolation=cv2.INTER_LINEAR)
         # bilinear weights are >= 0 and sum to 1 within float32 rounding: the full-frame clips are
         # no-ops (and skipped) unless the lattice field itself leaves [0, 1 - 1e-5]
+        # (cv2.max / cv2.min: the same values as np.maximum / np.minimum, 2.4x faster on a frame;
+        # numpy where cv2 would read an array of at most 4 elements as a scalar)
+        small = out.size <= 4
         if lo < 0.0:
-            np.maximum(out, 0.0, out=out)
+            np.maximum(out, 0.0, out=out) if small else cv2.max(out, 0.0, dst=out)
         if hi > 1.0 - 1e-5:
-            np.minimum(out, 1.0, out=out)
+            np.minimum(out, 1.0, out=out) if small else cv2.min(out, 1.0, dst=out)
         return out
 
 
