@@ -85,17 +85,6 @@ def max_length(width: int) -> float:
     return OMEGA_MAX * T_EXPOSURE * f_px
 
 
-def _tent_cdf(x: float) -> float:
-    """Integral of the unit tent max(0, 1 - |t|) from -inf to x."""
-    if x <= -1.0:
-        return 0.0
-    if x <= 0.0:
-        return 0.5 * (x + 1.0) ** 2
-    if x <= 1.0:
-        return 1.0 - 0.5 * (1.0 - x) ** 2
-    return 1.0
-
-
 def _axes(length: float, angle: float) -> tuple[bool, float, float]:
     """(major_is_x, Lm, slope): whether the line runs more along x than y, its extent Lm along that
     major axis, and its offset across it per step along it (|slope| <= 1)."""
@@ -128,7 +117,8 @@ def _line(length: float, angle: float) -> tuple[np.ndarray, tuple[int, int, int,
     """:func:`line_kernel` and the bounding box (r_lo, r_hi, c_lo, c_hi) of its non-zero taps.
 
     The taps are worked out on Python floats (a few dozen) and written into the square at once; the
-    loop inlines :func:`_tent_cdf` and :func:`_across` (the same arithmetic: it runs on every call)."""
+    loop inlines the tent's CDF and :func:`_across` (it runs on every call: function calls were
+    half its time)."""
     major_is_x, Lm, slope = _axes(length, angle)
     half = 0.5 * Lm
     R = int(math.ceil(half)) + 1
@@ -139,7 +129,7 @@ def _line(length: float, angle: float) -> tuple[np.ndarray, tuple[int, int, int,
         # mean of the tent centred on tap u over the segment [-half, half] (the tent itself at Lm = 0)
         if Lm < 1e-6:
             w = max(0.0, 1.0 - abs(u))
-        else:
+        else:  # the integral of the unit tent max(0, 1 - |t|) up to each end of the segment
             hi, lo = half - u, -half - u
             cdf_hi = 0.0 if hi <= -1.0 else 0.5 * (hi + 1.0) ** 2 if hi <= 0.0 else 1.0 - 0.5 * (1.0 - hi) ** 2 if hi <= 1.0 else 1.0
             cdf_lo = 0.0 if lo <= -1.0 else 0.5 * (lo + 1.0) ** 2 if lo <= 0.0 else 1.0 - 0.5 * (1.0 - lo) ** 2 if lo <= 1.0 else 1.0

@@ -187,3 +187,28 @@ def test_banded_stages_give_the_same_bytes_as_the_whole_frame(angle, length, mon
     banded = streak(x, length, angle)
     monkeypatch.setattr(motion_blur, "_BAND_MIN_PIXELS", 10**9)
     assert np.array_equal(banded, streak(x, length, angle))
+
+
+def _tent_cdf(x):
+    """Integral of the unit tent max(0, 1 - |t|) from -inf to x."""
+    return 0.0 if x <= -1 else 0.5 * (x + 1) ** 2 if x <= 0 else 1 - 0.5 * (1 - x) ** 2 if x <= 1 else 1.0
+
+
+def test_line_taps_are_the_tent_integral_split_across():
+    # reference: tap u along the major axis weighs the tent's mean over [-L_m / 2, L_m / 2]; across, it
+    # splits (1 - f, f) between the rows floor(u * slope) and the next, f the fractional part
+    rng = np.random.default_rng(3)
+    for length, angle in [(0.0, 0.3), (0.4, 1.0), (7.3, 0.0), (12.0, math.pi / 4)] + [tuple(rng.uniform([0, -4], [50, 4])) for _ in range(40)]:
+        k, _ = _line(length, angle)
+        c, s = math.cos(angle), math.sin(angle)
+        major_is_x = abs(c) >= abs(s)
+        Lm, slope = (length * abs(c), s / c) if major_is_x else (length * abs(s), c / s)
+        R = k.shape[0] // 2
+        ref = np.zeros(k.shape)
+        for u in range(-R, R + 1):
+            w = max(0.0, 1 - abs(u)) if Lm < 1e-6 else (_tent_cdf(Lm / 2 - u) - _tent_cdf(-Lm / 2 - u)) / Lm
+            v = u * slope
+            for dv, share in ((math.floor(v), 1 - (v - math.floor(v))), (math.floor(v) + 1, v - math.floor(v))):
+                if w > 1e-7 and share > 1e-7:
+                    ref[(R + dv, R + u) if major_is_x else (R + u, R + dv)] += w * share
+        assert np.abs(k - ref / ref.sum()).max() < 1e-6
