@@ -238,11 +238,14 @@ def _scaled_codes(bits: np.ndarray, values: np.ndarray, m: np.ndarray, slot: str
 
 #: Elements (pixels x channels) per strip of :func:`_add_noise`'s work.
 STRIP = 131072
+#: Below this M, |M z| is under half a level for every z (|Q z| <= LEVELS): the pixel-exact amplitude
+#: would round to no noise, so such pixels stay clean whatever their half-resolution neighbours add.
+QUIET = np.float32(0.5 / LEVELS)
 
 
 def _add_noise(sub: np.ndarray, codes: np.ndarray, m: np.ndarray, table: np.ndarray, out: np.ndarray) -> None:
     """Rows of the box: ``out = table[I * 256 + ZERO + k]`` (:func:`noise_table`), and ``out = sub``
-    wherever M == 0.
+    wherever M < :data:`QUIET` (M == 0 included).
 
     ``sub`` uint8 (h, w, 3) clean codes I, ``codes`` uint16 (h, w, 3) ZERO + k
     (:func:`amplitude_codes`; its high bytes are overwritten), ``m`` float32 (h, w) the mask,
@@ -251,14 +254,14 @@ def _add_noise(sub: np.ndarray, codes: np.ndarray, m: np.ndarray, table: np.ndar
     if h * w <= 4:
         # (cv2 reads arrays of at most 4 elements as scalars): the same arithmetic in numpy
         index = (sub.astype(np.intp) << 8) | (codes & 0xFF)
-        out[...] = np.where(m[..., None] == 0, sub, table[index])
+        out[...] = np.where(m[..., None] < QUIET, sub, table[index])
         return
     # the clean code into the high byte of each index: I * 256 + ZERO + k
     cv2.mixChannels([sub], [codes.view(np.uint8)], [0, 1, 1, 3, 2, 5])
     gather(table, codes, out)
-    # a pixel with M == 0 may lie within 2 px of the half-resolution samples of a patch's edge:
-    # it stays bit-identical
-    cv2.copyTo(sub, cv2.compare(m, 0.0, cv2.CMP_EQ), out)
+    # a pixel with M == 0 (or too small to add a level) may lie within 2 px of the half-resolution
+    # samples of a patch's edge: it stays bit-identical
+    cv2.copyTo(sub, cv2.compare(m, float(QUIET), cv2.CMP_LT), out)
 
 
 @register_mode("camera/local_noise")

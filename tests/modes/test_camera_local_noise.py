@@ -100,6 +100,20 @@ def test_patches_have_soft_edges_and_bounded_support():
     assert np.abs(np.diff(m, axis=1)).max() < 0.2
 
 
+def test_pixels_too_faint_for_a_level_stay_clean():
+    # the amplitude is formed at half resolution, so an edge pixel's neighbours could lend it noise:
+    # below QUIET (M == 0 included) the pixel-exact amplitude rounds to nothing, and the pixel stays
+    from corruptkit.camera.local_noise import QUIET
+
+    x = camera_frame(3)
+    for seed in range(4):
+        r = ck.corrupt(x, MODE, K=25.0, seed=seed)
+        faint = r.mask < QUIET
+        assert (faint & (r.mask > 0)).sum() > 50  # the soft edges have such pixels
+        assert np.array_equal(r.data[faint], x[faint])
+        assert not np.array_equal(r.data[~faint], x[~faint])
+
+
 def test_zero_target_is_the_identity_and_tiny_frames_work():
     x = camera_frame(1, 5, 7)
     r = ck.corrupt(x, MODE, K=0.0, seed=2)
