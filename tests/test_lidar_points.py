@@ -229,7 +229,7 @@ def test_finish_encodes_the_output_cloud():
     table = np.linspace(0.2, 1.0, 50, dtype=np.float32)
     index = np.random.default_rng(5).integers(0, 50, pts.shape[0]).astype(np.intp)
     look = _points.Appearance(height=(0.1, 1.0), intensity=(0.1, 0.9))
-    for kw in ({}, {"kept": _points.survivors_of(keep, cells), "cols": _points.columns(pts)}, {"scale": (table, index)}):
+    for kw in ({}, {"kept": _points.survivors_of(keep, cells), "cols": _points.columns(pts)}, {"scale": table[index]}):
         data, _, extras = _points.finish(pts, keep, 0.5, false_cells, [9, 9], look, -1.73, np.zeros((256, 256), np.float32), cells=cells, **kw)
         bev, occ = encode_bev(data, ground_z=-1.73)
         assert bev.tobytes() == extras["bev"].tobytes() and np.array_equal(occ, extras["occupancy"])

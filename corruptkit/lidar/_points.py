@@ -207,9 +207,15 @@ def _encode(
     # runs through a buffered, mixed-type loop at ~3x the cost); ``counts`` may be the caller's
     total = scratch("points.total", (_N_CELLS,), np.float64)
     np.copyto(total, counts)
-    if emptied is not None:  # max(0, h) >= +0 and sums of intensities >= +0: cleared to +0 exactly
-        for a in (bev[0], sums, total):
-            np.copyto(a, 0.0, where=emptied)
+    if emptied is not None:
+        # max(0, h), the sums of intensities and the counts are finite and >= +0: times 1 they keep
+        # their bits, times 0 they are +0 (plain multiplies: a masked copyto is ~10x slower)
+        kept32 = np.logical_not(emptied, out=scratch("points.kept32", (_N_CELLS,), np.float32), casting="unsafe")
+        kept64 = scratch("points.kept64", (_N_CELLS,), np.float64)
+        np.copyto(kept64, kept32)
+        bev[0] *= kept32
+        sums *= kept64
+        total *= kept64
     if extra is not None and extra[0].size:
         e_flat, e_h, e_i = extra
         np.maximum.at(bev[0], e_flat, np.maximum(e_h, np.float32(0.0)))
@@ -351,7 +357,7 @@ def survivors(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed: A
         prod = np.take(power, counts_in, mode="clip")
         cell_lost = uniform16(_N_CELLS, cell_seed) < prod * np.float32(65536.0)
         cond_cell = np.take(cond_of, counts_in, mode="clip")
-        np.copyto(cond_cell, nan, where=cell_lost)
+        np.putmask(cond_cell, cell_lost, nan)  # (a masked copyto is ~1.7x slower)
         cond = np.take(cond_cell, f, out=scratch("points.cond", (m,), np.float32), mode="clip")
         pin = None
     else:
@@ -482,7 +488,7 @@ def finish(
     *,
     cells: Cells | None = None,
     fake: np.ndarray | None = None,
-    scale: tuple[np.ndarray, np.ndarray] | None = None,
+    scale: np.ndarray | None = None,
     kept: Survivors | None = None,
     cols: np.ndarray | None = None,
     fake_in_cells: bool = False,
@@ -505,8 +511,8 @@ def finish(
         fake: the false returns as points (n, C), when the mode built them itself (e.g. on beams,
             :func:`beam_heights`); by default :func:`corruptkit.lidar._returns.false_points` of
             ``false_cells``.
-        scale: ``(table, index)``: the kept points' intensity is multiplied by ``table[index[j]]``
-            (float32 table, intp (N,) index; e.g. the fog's attenuation by range).
+        scale: float32 (N,): the kept points' intensity is multiplied by ``scale[j]`` (e.g. the
+            fog's attenuation at each return's range).
         kept: the :class:`Survivors` of ``keep`` where the mode has them (:func:`survivors`,
             :func:`survivors_of`); the encoding then reuses their cells and counts.
         cols: the cloud's :func:`columns` where the mode has them (read instead of strided columns).
@@ -543,9 +549,7 @@ def finish(
     intensity = points[:, 3] if cols is None else cols[3]
     if scale is not None:
         # the scaled intensity of every return, contiguous: the kept rows and the encoding read it
-        table, index = scale
-        scaled = np.take(table, index, out=scratch("points.scale", (points.shape[0],), np.float32), mode="clip")
-        intensity = np.multiply(intensity, scaled, out=scaled)
+        intensity = np.multiply(intensity, scale, out=scratch("points.scale", (points.shape[0],), np.float32))
         data[:k, 3] = np.take(intensity, kept_idx, out=scratch("points.scale_k", (k,), np.float32), mode="clip")
     dmg = np.empty(data.shape[0], np.float32)
     if callable(damage):

@@ -171,6 +171,22 @@ def _point_index(cols: np.ndarray) -> np.ndarray:
     return index
 
 
+def _point_tables(cols: np.ndarray, beta: float, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_range_tables` read at every return's planar range (:func:`_point_index`): the loss
+    before the rank term and the fade, float32 (N,) each, in work arrays. The two tables are
+    interleaved so that one gather of 8-byte pairs reads both (half the gathers of two tables)."""
+    index = _point_index(cols)
+    a_table, fade_table = _range_tables(beta, gamma, int(index.max()) + 1)  # the entries the returns read
+    pair = np.stack([a_table, fade_table], axis=1)
+    n = index.shape[0]
+    both = np.take(pair, index, axis=0, out=scratch("range_dropout.pair", (n, 2), np.float32), mode="clip")
+    p = scratch("range_dropout.p", (n,), np.float32)
+    fade = scratch("range_dropout.fade", (n,), np.float32)
+    np.copyto(p, both[:, 0])
+    np.copyto(fade, both[:, 1])
+    return p, fade
+
+
 @functools.cache
 def _cell_index() -> np.ndarray:
     """Index of every cell centre's planar range into :func:`_range_tables`, intp (65536,)."""
@@ -270,23 +286,21 @@ class RangeDropout(Mode):
             pts = _points.checked_points(x, cols)
             ground_z = float(params["ground_z"])
             cells_pts = _points.cells_of(pts, cols)
-            index = _point_index(cols)
-            a_table, fade_table = _range_tables(beta, gamma, int(index.max()) + 1)  # the entries the returns read
+            p, fade = _point_tables(cols, beta, gamma)
             b, rank = _rank_bins(cols[3], "range_dropout.bins")
             # p_j = clip((T^-1(p(R_j)) - (1 - SPECKLE) q_j) / SPECKLE, 0, 1)
-            p = np.take(a_table, index, out=scratch("range_dropout.p", (pts.shape[0],), np.float32), mode="clip")
             p -= cv2.LUT(b, rank, dst=scratch("range_dropout.q", (pts.shape[0],), np.float32))  # rank[b], 8-bit gather
             np.clip(p, 0.0, 1.0, out=p)
             untouched = _untouched(mask, cells_pts)
             if untouched is not None:  # cells where M underflowed to 0 keep every return as it was
                 p[untouched] = 0.0
-                index[untouched] = 0  # the fade at range 0 is exactly 1
+                fade[untouched] = 1.0  # (the table's fade at range 0)
             kept = _points.survivors(p, cells_pts, [seed, _DROP], [seed, _POINT])
             fake = _returns.false_points(cells, look_seed, _returns.BACKSCATTER, ground_z, pts.shape[1])
             _points.beam_heights(fake, pts, ~kept.keep)
             return _points.finish(
                 pts, kept.keep, p, cells, look_seed, _returns.BACKSCATTER, ground_z, mask,
-                cells=cells_pts, fake=fake, fake_in_cells=True, scale=(fade_table, index), kept=kept, cols=cols,
+                cells=cells_pts, fake=fake, fake_in_cells=True, scale=fade, kept=kept, cols=cols,
             )
         if beta == 0.0:
             return x.copy(), mask
