@@ -68,11 +68,14 @@ def settle_mask(mask: np.ndarray) -> tuple[np.ndarray, float]:
 def _fill(shape: tuple[int, ...], value: float) -> np.ndarray:
     """A fresh writable C-contiguous float32 array of ``shape`` holding ``value`` (a float32 value).
 
-    The bytes of one float32 repeated by ``bytearray`` (memcpy doubling: 10.3 against 12.4-13.0 us
-    for ``np.full`` / ``fill`` at 160 x 704, warm), viewed as float32: the array owns no memory of its
-    own (``base`` is the bytearray) but is aligned, writable and C-contiguous like any other."""
-    n = math.prod(shape)
-    return np.frombuffer(bytearray(np.float32(value).tobytes()) * n, np.float32, n).reshape(shape)
+    ``np.empty`` + ``fill``: what ``np.full`` does without its Python wrapper. Measured right after a
+    kernel, as ``ck.corrupt`` runs it (160 x 704, 600 interleaved calls, CPU time): the fixed cost
+    with this fill 48-76 / 74-95 us for color_shift / night_lowlight against 52-90 / 76-105 with
+    ``np.full`` and 52-92 / 84-109 with one float32's bytes repeated by ``bytearray`` (the fastest
+    warm: 10.3 against 12.4 us, but it touches more code)."""
+    out = np.empty(shape, np.float32)
+    out.fill(value)
+    return out
 
 
 def check_K(K: object, name: str = "K") -> float:

@@ -44,7 +44,8 @@ def test_uniform_mask_K_is_severity_of_its_fill(shape):
     rng = np.random.default_rng(1)
     for v in [0.0, 1.0, 1e-45, 0.07, 0.45, *rng.uniform(0, 1, 40)]:
         mask, K = settle_mask(uniform_mask(shape, v))
-        assert mask.flags.writeable and mask.flags.c_contiguous and mask.dtype == np.float32
+        assert mask.flags.writeable and mask.flags.c_contiguous and mask.flags.aligned and mask.flags.owndata
+        assert mask.dtype == np.float32
         assert np.array_equal(mask, np.full(shape, np.float32(v)))
         assert K == severity_of(mask) == 100.0 * np.mean(mask, dtype=np.float64)
 
@@ -101,3 +102,30 @@ def test_get_mode_fast_path_and_names():
         ck.get_mode(["camera/night_lowlight"])
     with pytest.raises(ValueError, match="unknown mode"):
         ck.get_mode("camera/nightlowlight")
+
+
+def test_corrupt_and_replay_records_are_whole_frozen_corruptions():
+    # ck.corrupt / replay write the record's fields straight into its __dict__: every field is there,
+    # equal to what the dataclass constructor makes of them, and the record stays frozen
+    import dataclasses
+
+    from corruptkit.core import Corruption
+
+    x = np.random.default_rng(5).integers(0, 256, (24, 40, 3), dtype=np.uint8)
+    c = ck.corrupt(x, "camera/color_shift", K=4.0, seed=1)
+    for r in (c, ck.replay(x, c.params)):
+        assert type(r) is Corruption and set(vars(r)) == {f.name for f in dataclasses.fields(Corruption)}
+        built = Corruption(**vars(r))
+        assert all(getattr(built, f) is getattr(r, f) for f in vars(r))
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            r.K = 0.0
+
+
+def test_make_rng_is_numpys_seeded_generator():
+    # make_rng's SeedSequence skips numpy's np.errstate wrapper: the same state for ints, big ints and lists
+    from corruptkit.rng import make_rng
+
+    for seed in [0, 1, 3, 2**32, 2**63 - 1, 2**70 + 5, [7, 1, 2], [2**40, 3, 2**33, 5, 6]]:
+        ours, theirs = make_rng(seed), np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed)))
+        assert ours.bit_generator.state == theirs.bit_generator.state
+        assert ours.spawn(1)[0].random() == theirs.spawn(1)[0].random()

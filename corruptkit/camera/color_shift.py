@@ -131,6 +131,10 @@ def shift_lut(s: float, p: dict[str, Any]) -> np.ndarray:
     return e.astype(np.uint8).reshape(1, 256, 3)
 
 
+#: Channel index of each entry of a table repeated over groups of 1, 2, 4 or 8 pixels (0 1 2 0 1 2 ...).
+_CHANNELS = {g: np.tile(np.arange(3), g) for g in (1, 2, 4, 8)}
+
+
 @register_mode("camera/color_shift")
 class ColorShift(Mode):
     params_schema = {
@@ -173,8 +177,9 @@ class ColorShift(Mode):
         if s == 0.0:
             return image.copy(), mask
         lut = shift_lut(s, params)
-        # the same per-channel table over groups of 4 (or 2) pixels as 12 (6) channels: cv2.LUT's
-        # per-channel loop runs 10-15 % faster on the longer groups (0.169 -> 0.143 ms at 160 x 704)
-        group = 4 if H * W % 4 == 0 else 2 if H * W % 2 == 0 else 1
+        # the same per-channel table over groups of 8 (4, 2) pixels as 24 (12, 6) channels: cv2.LUT's
+        # per-channel loop runs faster on the longer groups (0.169 -> 0.143 ms at 160 x 704 for 4;
+        # 8 another 6 % in 400 interleaved calls, the table repeated by one fancy index, not np.tile)
+        group = math.gcd(H * W, 8)
         flat = np.ascontiguousarray(image).reshape(1, H * W // group, 3 * group)
-        return cv2.LUT(flat, np.tile(lut, (1, 1, group))).reshape(H, W, 3), mask
+        return cv2.LUT(flat, lut[:, :, _CHANNELS[group]]).reshape(H, W, 3), mask

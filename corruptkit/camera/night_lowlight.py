@@ -67,6 +67,8 @@ Z_LEVELS = 2**Z_BITS
 
 _NAMES = ("floor", "gamma", "warm_r", "warm_g", "warm_b", "contrast", "lift")
 _RANGES = (FLOOR, GAMMA, WARM_R, WARM_G, WARM_B, CONTRAST, LIFT)
+#: The log-uniform draws: name, log of the low end and the log span (the same doubles each call).
+_LOG_RANGES = tuple((name, math.log(lo), math.log(hi) - math.log(lo)) for name, (lo, hi) in (("max_gain", MAX_GAIN), ("electrons", ELECTRONS)))
 
 
 def sensor_model(s: float, p: dict[str, Any]) -> tuple[float, np.ndarray, float, float]:
@@ -156,10 +158,10 @@ class NightLowlight(Mode):
         # the seven ranges, then log max_gain and log electrons, as nine consecutive doubles in one call
         u = rng.random(len(_NAMES) + 2).tolist()
         params: dict[str, Any] = {n: lo + v * (hi - lo) for n, (lo, hi), v in zip(_NAMES, _RANGES, u)}
-        for (name, (lo, hi)), v in zip((("max_gain", MAX_GAIN), ("electrons", ELECTRONS)), u[len(_NAMES):]):
-            log_lo = math.log(lo)
-            params[name] = math.exp(log_lo + (math.log(hi) - log_lo) * v)
-        params["read_offset"] = min(max(rng.normal(0.0, READ_SPREAD), -3 * READ_SPREAD), 3 * READ_SPREAD)
+        for (name, log_lo, log_span), v in zip(_LOG_RANGES, u[len(_NAMES):]):
+            params[name] = math.exp(log_lo + log_span * v)
+        # rng.normal(0, sd) is 0 + sd * the standard normal it draws: the same double, one call cheaper
+        params["read_offset"] = min(max(0.0 + READ_SPREAD * rng.standard_normal(), -3 * READ_SPREAD), 3 * READ_SPREAD)
         params["noise_seed"] = new_noise_seed(rng)
         params["strength"] = draw_target(NightLowlight.spec.train_K, rng, K_target) / 100.0
         return params

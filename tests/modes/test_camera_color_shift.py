@@ -92,9 +92,9 @@ def test_shift_lut_is_the_textbook_pipeline_bit_for_bit():
         assert np.array_equal(shift_lut(s, p), ref)
 
 
-@pytest.mark.parametrize("shape", [(1, 1), (3, 5), (7, 2), (2, 2), (160, 704), (375, 1242)])
+@pytest.mark.parametrize("shape", [(1, 1), (3, 5), (7, 2), (2, 2), (4, 6), (160, 704), (375, 1242)])
 def test_grouped_lut_is_the_per_pixel_table(shape):
-    # the kernel reads groups of 4 / 2 / 1 pixels as 12 / 6 / 3 channels: the same bytes as the plain LUT
+    # the kernel reads groups of 8 / 4 / 2 / 1 pixels as 24 / 12 / 6 / 3 channels: the same bytes as the plain LUT
     import cv2
 
     from corruptkit.camera.color_shift import ColorShift

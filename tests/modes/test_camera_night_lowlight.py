@@ -118,3 +118,20 @@ def test_each_sample_reads_its_channel_level_and_code_from_the_table():
     k = uniform_field(x.shape, P["noise_seed"]) >> (8 - Z_BITS)
     c = np.arange(3)[None, None, :]
     assert np.array_equal(out, table[(c * Z_LEVELS + k.astype(int)) * 256 + x])
+
+
+def test_sampler_draws_are_numpys_uniform_log_uniform_and_normal():
+    # the sampler reads rng.random() doubles and 0 + sd * standard_normal() for what
+    # rng.uniform / exp(rng.uniform(log lo, log hi)) / rng.normal(0, sd) draw: the same values
+    from corruptkit.camera.night_lowlight import _NAMES, _RANGES, ELECTRONS, MAX_GAIN, READ_SPREAD, NightLowlight
+    from corruptkit.rng import make_rng
+
+    for seed in range(200):
+        ref = make_rng(seed)
+        want = {n: ref.uniform(lo, hi) for n, (lo, hi) in zip(_NAMES, _RANGES)}
+        want["max_gain"] = math.exp(ref.uniform(math.log(MAX_GAIN[0]), math.log(MAX_GAIN[1])))
+        want["electrons"] = math.exp(ref.uniform(math.log(ELECTRONS[0]), math.log(ELECTRONS[1])))
+        want["read_offset"] = float(np.clip(ref.normal(0.0, READ_SPREAD), -3 * READ_SPREAD, 3 * READ_SPREAD))
+        got = NightLowlight.sample(np.zeros((4, 4, 3), np.uint8), rng=make_rng(seed), K_target=30.0)
+        for k, v in want.items():
+            assert got[k] == v, k  # the same doubles, not merely close
