@@ -147,16 +147,25 @@ def _false_cells(params: dict[str, Any], blocked: np.ndarray) -> np.ndarray:
     return idx[hit]
 
 
-def _ramp_damage(mask: np.ndarray, kept_cells: np.ndarray, cells: _points.Cells, kept_idx: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:
+def _cell_kinds(mask: np.ndarray, blocked: np.ndarray, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """What the cell of each in-grid return (flat cells ``flat``) decides, from one gather of a byte
+    per cell (0 blocked: M > 1/2; 1 kept, M == 0; 2 kept on the edge ramp, 0 < M <= 1/2): which
+    returns are kept, bool (m,), and the positions of those in ramp cells, intp (few)."""
+    kept_cells = ~blocked.ravel()
+    kind = kept_cells.view(np.uint8) + (mask.ravel() > 0).view(np.uint8)  # 0, 1 or 2 (blocked cells have M > 0)
+    kind &= kept_cells.view(np.uint8) * np.uint8(3)  # blocked: 0
+    at = np.take(kind, flat, mode="clip")
+    return at != 0, np.flatnonzero(at == 2)
+
+
+def _ramp_damage(mask: np.ndarray, cells: _points.Cells, ramp_at: np.ndarray, kept_idx: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:
     """``point_damage`` of the surviving returns (finish's callable form): M at the cell of an
     in-grid return, 0 outside the grid. Survivors' cells have M <= 1/2, and M > 0 only on the
-    wedge's edge ramp, so only the returns in those few cells are looked up."""
+    wedge's edge ramp, so only the returns in those few cells (positions ``ramp_at`` among the
+    in-grid returns, :func:`_cell_kinds`) are looked up."""
     out.fill(0.0)
-    ramp = mask.ravel() > 0
-    ramp &= kept_cells
-    at = np.flatnonzero(np.take(ramp, cells.flat, mode="clip"))  # in-grid returns in ramp cells
-    if at.size:
-        out[np.searchsorted(kept_idx, cells.ins[at])] = mask.ravel()[cells.flat[at]]
+    if ramp_at.size:
+        out[np.searchsorted(kept_idx, cells.ins[ramp_at])] = mask.ravel()[cells.flat[ramp_at]]
 
 
 @register_mode("lidar/frustum_occlusion")
@@ -197,12 +206,12 @@ class FrustumOcclusion(Mode):
             cells_pts = _points.cells_of(pts, cols)
             # in the grid the cell decides (M > 1/2 blocked), so M <= 1/2 cells keep every return;
             # outside it the wedge at the return's own azimuth does
-            kept_in_grid = np.take(~blocked.ravel(), cells_pts.flat, mode="clip")
+            kept_in_grid, ramp_at = _cell_kinds(mask, blocked, cells_pts.flat)
             keep = _out_of_grid_kept(cols, cells_pts.inside, float(params["azimuth"]), float(params["half_width"]))
             keep[cells_pts.inside] = kept_in_grid
             fake = _returns.false_points(cells, look_seed, _returns.MUD, ground_z, pts.shape[1])
             _points.beam_heights(fake, pts, ~keep)
-            damage = functools.partial(_ramp_damage, mask, ~blocked.ravel(), cells_pts)
+            damage = functools.partial(_ramp_damage, mask, cells_pts, ramp_at)
             # a kept cell keeps all its returns: the BEV is the clean cells' encoding, the blocked
             # ones cleared (no gather of the survivors' cells)
             return _points.finish(
