@@ -31,10 +31,10 @@ light of the 8-bit frame padded once: a DFT (what ``filter2D`` switches to from 
 area, and what ``A.MotionBlur`` pays for its longer kernels) costs more than the direct sum at
 every length this cap allows (a 900 x 1600 frame: 14.5 ms per channel against 20-30 ms for all
 three as taps), so a longer kernel is cut into pieces under that size, each run on the view of the
-padded frame it reads, and summed in float32. On frames of 250 000 pixels or more a long line is
-chosen per call, by an estimate of taps and calls, to run as a line of L / n followed by n copies
-of it end to end (two passes, about half the taps; :func:`_plan`), which keeps its length, weight
-and centroid and adds at most 0.27 px**2 of spread across it. The last sum is scaled to the 16-bit
+padded frame it reads, and summed in float32. A long line is chosen per call, by an estimate of
+taps and calls, to run as a line of L / n followed by n copies of it end to end (two passes, about
+half the taps; :func:`_plan`), which keeps its length, weight and centroid and adds at most
+0.27 px**2 of spread across it. The last sum is scaled to the 16-bit
 linear code that the sRGB encode looks up, in the same pass. On frames of 10**6 pixels or more a
 plan of several calls runs in bands of 128 output rows, each decoded, blurred and encoded from the
 padded rows it reads (the same sums, so the same bytes), which keeps its intermediates in cache:
@@ -68,10 +68,6 @@ _RADIAL_STEPS = 4
 #: value, a call's own pass over the frame about 9 taps' worth, an add about 6; CPU time, 160 x 704 to
 #: 900 x 1600), and the most segments a long kernel is factored into (:func:`_plan`).
 _CALL_TAPS, _ADD_TAPS, _MAX_SEGMENTS = 9, 6, 6
-#: Frames below this many pixels keep the line kernel: the second stage's own costs eat the saving
-#: there (160 x 704: 1.00x of the line kernel at the Table II K, against 0.73-0.93x at 375 x 1242
-#: and 900 x 1600; CPU time, A/B in one process).
-_FACTOR_MIN_PIXELS = 250_000
 #: Frames of at least this many pixels run a plan of more than one ``filter2D`` call in bands of this
 #: many output rows (:func:`streak`), each band's float intermediates a few MB instead of the frame's
 #: 17-50 MB: 0.84-0.93x at 900 x 1600 (mid and Table II K), where 375 x 1242 ran 0.97-1.15x (the
@@ -200,17 +196,20 @@ def _calls(major: float, slope: float) -> int:
     return math.ceil(width / p)
 
 
-def _plan(length: float, angle: float, pixels: int = _FACTOR_MIN_PIXELS) -> list[tuple[np.ndarray, tuple[int, int, int, int]]]:
+def _plan(length: float, angle: float) -> list[tuple[np.ndarray, tuple[int, int, int, int]]]:
     """The stages (kernel, tap box) that blur along a line of ``length`` at ``angle``, chosen per call:
     the line kernel alone, or, for long lines where it costs less (fewer taps and ``filter2D``
-    calls, estimated in taps: :data:`_CALL_TAPS`) on frames of at least :data:`_FACTOR_MIN_PIXELS`
-    ``pixels``, the line of ``length / n`` followed by :func:`_comb` of n copies end to end.
+    calls, estimated in taps: :data:`_CALL_TAPS`), the line of ``length / n`` followed by
+    :func:`_comb` of n copies end to end. The estimate holds on frames of every size: 160 x 704 ran
+    0.90-0.93x of the line kernel alone at the Table II K (``ck.corrupt``, seeds cycling; 0.80-0.83x
+    for lines 10-15 degrees off an axis, never above 1.00x at any of 16 angles), 375 x 1242 and
+    900 x 1600 0.73-0.93x, frames of 64 x 256 to 128 x 512 0.97-1.01x (CPU time, A/B in one process).
 
     The factored blur has the line's length, weight and centroid; where the copies fall between
     pixels their spreading adds up to 0.27 px**2 of variance across the streak (0.42 px**2 in all, a
     0.65 px std, where the line's own anti-aliasing has up to 0.25 px**2; nothing at 0 and 45
-    degrees) and up to 0.51 px**2 along it (against the line's L**2 / 12): the extremes over lengths
-    20-53 px at every degree."""
+    degrees) and up to 0.54 px**2 along it (against the line's L**2 / 12): the extremes over lengths
+    5-53.5 px (steps of 0.25) at every degree."""
     c, s = math.cos(angle), math.sin(angle)
     Lm, slope = (length * abs(c), s / c) if abs(c) >= abs(s) else (length * abs(s), c / s)
 
@@ -220,8 +219,8 @@ def _plan(length: float, angle: float, pixels: int = _FACTOR_MIN_PIXELS) -> list
 
     line = _line(length, angle)
     r_lo, r_hi, c_lo, c_hi = line[1]
-    if (r_hi - r_lo + 1) * (c_hi - c_lo + 1) < _DFT_AREA or pixels < _FACTOR_MIN_PIXELS:
-        return [line]  # one call, or a small frame: nothing to gain
+    if (r_hi - r_lo + 1) * (c_hi - c_lo + 1) < _DFT_AREA:
+        return [line]  # one call: nothing to gain
     best_n, best = 1, cost(Lm + 1, 2 * (Lm + 1))
     for n in range(2, _MAX_SEGMENTS + 1):
         # the short line's taps, then n points of (up to) four taps spanning (n - 1) / n of the line
@@ -397,7 +396,7 @@ def streak(image: np.ndarray, length: float, angle: float, encode: bool = True) 
     so the same bytes). Returns uint8 (H, W, 3) (a new array), or with ``encode=False`` the float32
     linear light (a scratch array or a view into one)."""
     H, W, _ = image.shape
-    stages = [_crop(*stage) for stage in _plan(length, angle, H * W)]
+    stages = [_crop(*stage) for stage in _plan(length, angle)]
     if len(stages) == 1 and stages[0][0].size < _DFT_AREA:  # one filter2D call on the unpadded frame
         linear = _blur_linear(image, *stages[0])
         return encode_srgb(linear) if encode else linear

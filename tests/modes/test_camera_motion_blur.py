@@ -112,24 +112,22 @@ def _moments(k, angle):
 
 
 @pytest.mark.parametrize("angle", [0.05, 0.2, 0.6, math.pi / 4, 1.3, 2.5])
-def test_long_lines_factor_into_a_short_line_and_its_copies(angle, monkeypatch):
+def test_long_lines_factor_into_a_short_line_and_its_copies(angle):
     from scipy.signal import convolve2d
 
     L = 45.0
-    assert len(_plan(L, angle, pixels=100_000)) == 1  # small frames keep the line kernel
-    assert len(_plan(L, 0.0, pixels=1_000_000)) == 1  # as do lines that fit one filter2D call
-    stages = _plan(L, angle, pixels=1_000_000)
+    assert len(_plan(L, 0.0)) == 1  # lines that fit one filter2D call stay whole
+    stages = _plan(L, angle)
     assert len(stages) == 2
     composite = convolve2d(stages[0][0].astype(np.float64), stages[1][0].astype(np.float64))
     w, ma, mc, va, vc = _moments(composite, angle)
     w0, _, _, va0, vc0 = _moments(line_kernel(L, angle).astype(np.float64), angle)
-    # the line's weight, centroid and length; across it at most 0.27 px**2 more spread, along it 0.51 (of 169)
+    # the line's weight, centroid and length; across it at most 0.27 px**2 more spread, along it 0.54 (of 169)
     assert w == pytest.approx(1.0, abs=1e-5) and abs(ma) < 1e-5 and abs(mc) < 1e-5
-    assert va0 - 1e-3 <= va <= va0 + 0.52 and vc <= min(vc0 + 0.27, 0.42)
+    assert va0 - 1e-3 <= va <= va0 + 0.54 and vc <= min(vc0 + 0.27, 0.42)
     if angle == math.pi / 4:
         assert vc == pytest.approx(vc0, abs=1e-6)  # the copies land on the line's own pixels
     # and the two stages run that composite kernel exactly, borders included
-    monkeypatch.setattr(motion_blur, "_FACTOR_MIN_PIXELS", 0)
     x = camera_frame(5, 70, 150)
     ref = cv2.filter2D(decode_srgb(x).astype(np.float64), -1, composite, borderType=cv2.BORDER_REFLECT_101)
     assert np.abs(streak(x, L, angle, encode=False) - ref).max() <= 1e-5
@@ -177,13 +175,13 @@ def test_mask_is_the_uniform_blur_extent():
 def test_banded_stages_give_the_same_bytes_as_the_whole_frame(angle, length, monkeypatch):
     # bands of 7 rows (the last one short) read the padded rows their outputs need: the same sums
     x = camera_frame(6, 61, 150)
-    monkeypatch.setattr(motion_blur, "_FACTOR_MIN_PIXELS", 0)  # two stages, as on large frames
+    assert len(_plan(length, angle)) == (1 if (length, angle) == (21.0, 0.05) else 2)  # one filter2D call, or two stages
     monkeypatch.setattr(motion_blur, "_BAND_MIN_PIXELS", 10**9)
     whole = streak(x, length, angle)
     monkeypatch.setattr(motion_blur, "_BAND_MIN_PIXELS", 0)
     monkeypatch.setattr(motion_blur, "_BAND_ROWS", 7)
     assert np.array_equal(streak(x, length, angle), whole)
-    monkeypatch.setattr(motion_blur, "_FACTOR_MIN_PIXELS", 10**9)  # one stage in pieces
+    monkeypatch.setattr(motion_blur, "_MAX_SEGMENTS", 1)  # one stage in pieces
     banded = streak(x, length, angle)
     monkeypatch.setattr(motion_blur, "_BAND_MIN_PIXELS", 10**9)
     assert np.array_equal(banded, streak(x, length, angle))
