@@ -32,6 +32,7 @@ splash, where the frame is bit-identical.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -39,8 +40,8 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import last_result, new_noise_seed, scratch
-from corruptkit.camera._blobs import _TINY, area_guess, blob_fields, blob_geometry, check_blobs, draw_blobs, solve_scale, value_noise
-from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut, encode_code16, encode_code16_into, srgb_eotf
+from corruptkit.camera._blobs import _TINY, _cubic_matrix, area_guess, blob_fields, blob_geometry, check_blobs, draw_blobs, solve_scale, value_noise
+from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut16, encode_code16, encode_code16_into, srgb_eotf
 from corruptkit.params import Int, Num, Records, Seq
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
@@ -81,36 +82,58 @@ _OUTLINE_STREAM = 1
 
 
 def outline_noise(blobs: list[dict[str, Any]], shape: tuple[int, int], H: int, W: int, noise_seed: int) -> np.ndarray:
-    """float32 (n, gh, gw): each splash's roughness times its value noise on the lattice."""
+    """float32 (n, gh, gw): each splash's roughness times its value noise on the lattice.
+
+    Two octaves of :func:`corruptkit.camera._blobs.value_noise` per splash (cell OUTLINE_CELL x its
+    axis) from one stream, with every grid drawn in one call (the same values as one draw per grid,
+    in the same order) and value_noise's arithmetic: the same bytes for less call overhead."""
     diag = math.hypot(H, W)
-    out = np.empty((len(blobs), *shape), np.float32)
+    gh, gw = shape
+    sizes = []  # (ny, nx) of every grid, splash by splash, coarse octave first
+    for b in blobs:
+        for k in range(2):
+            c = max(2.0, OUTLINE_CELL * b["a"] * diag / 2**k)
+            sizes.append((max(2, math.ceil(H / c) + 1), max(2, math.ceil(W / c) + 1)))
     rng = make_rng([noise_seed, _OUTLINE_STREAM])  # one stream for every splash's grids (a SeedSequence costs ~20 us)
+    values = rng.uniform(-1.0, 1.0, sum(ny * nx for ny, nx in sizes)).astype(np.float32)
+    out = np.zeros((len(blobs), gh, gw), np.float32)
+    start = 0
+    for j, (ny, nx) in enumerate(sizes):
+        grid = values[start : start + ny * nx].reshape(ny, nx)
+        start += ny * nx
+        out[j // 2] += np.float32(0.5 ** (j % 2)) * (_cubic_matrix(ny, gh) @ grid @ _cubic_matrix(nx, gw).T)
     for i, b in enumerate(blobs):
-        out[i] = value_noise(shape, H, W, OUTLINE_CELL * b["a"] * diag, rng)
+        out[i] *= np.float32(1.0 / 1.5)
         out[i] *= np.float32(b["roughness"])
     out.setflags(write=False)
     return out
 
 
-def _outline_noise(image: np.ndarray, blobs: list[dict[str, Any]], shape: tuple[int, int], noise_seed: int) -> np.ndarray:
-    """:func:`outline_noise`, shared by the sampler and the kernel of one corruption (read-only):
-    remembered for the last arguments on this thread. The noise is a function of the frame's size,
-    never its content, so the key is exact without comparing frames (``_blobs.frame_memo``'s
-    full-frame compare cost ~15 us a call) and the same array object comes back, which
-    :func:`_film_at` keys on."""
+def _outline_offset(image: np.ndarray, blobs: list[dict[str, Any]], shape: tuple[int, int], noise_seed: int) -> np.ndarray:
+    """float32 (n, gh, gw), read-only: ``(1 + outline_noise) / EDGE``, the part of each splash's level
+    set (in edge units) that does not change with the scale, shared by the sampler and the kernel
+    of one corruption: remembered for the last arguments on this thread. It is a function of the
+    frame's size, never its content, so the key is exact without comparing frames
+    (``_blobs.frame_memo``'s full-frame compare cost ~15 us a call) and the same array object comes
+    back, which :func:`_film_at` keys on."""
     H, W = image.shape[:2]
     key = (H, W, noise_seed, tuple(shape), tuple((b["a"], b["roughness"]) for b in blobs))
-    return last_result("occlusion.outline", (), key, lambda: outline_noise(blobs, shape, H, W, noise_seed))
+
+    def compute() -> np.ndarray:
+        offset = outline_noise(blobs, shape, H, W, noise_seed) + np.float32(1.0)
+        offset *= np.float32(1.0 / EDGE)
+        return offset
+
+    return last_result("occlusion.offset", (), key, compute)
 
 
-def transmittance(rho2: np.ndarray, scale: float, peaks: np.ndarray, noise: np.ndarray) -> np.ndarray:
-    """(gh, gw) T = prod(1 - peak_i * smoothstep(level set_i / EDGE)) of the splashes at ``scale``."""
+def transmittance(rho2: np.ndarray, scale: float, peaks: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """(gh, gw) T = prod(1 - peak_i * smoothstep(level set_i / EDGE)) of the splashes at ``scale``:
+    the level set over EDGE is ``offset - rho2 / (scale^2 EDGE)`` (``offset`` from :func:`_outline_offset`)."""
     if scale <= 0:
         return np.ones(rho2.shape[1:], np.float32)
-    t = rho2 * np.float32(-1.0 / (scale * scale))
-    t += np.float32(1.0)
-    t += noise
-    t *= np.float32(1.0 / EDGE)
+    t = rho2 * np.float32(-1.0 / (scale * scale * EDGE))
+    t += offset
     np.maximum(t, 0.0, out=t)  # (the clip as two ufuncs: np.clip's Python wrapper costs more than the work)
     np.minimum(t, 1.0, out=t)
     u = np.float32(3.0) - np.float32(2.0) * t
@@ -141,17 +164,23 @@ def film(T: np.ndarray, g: float, reach: float) -> tuple[np.ndarray, np.ndarray]
     if float(field.max()) <= 1.0 - OPAQUE - RAMP:
         return T, field  # (the ramp is 1 everywhere: thin films only)
     steps = max(1, math.ceil(reach))
-    t = np.float32(min(1.0, reach - (steps - 1)))
-    inner = field if steps == 1 else cv2.dilate(field, np.ones((2 * steps - 1, 2 * steps - 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
-    near = cv2.dilate(field, np.ones((2 * steps + 1, 2 * steps + 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
-    near *= t
-    near += (np.float32(1.0) - t) * inner
-    ramp = np.subtract(np.float32(1.0 - OPAQUE), near, out=near)
-    ramp *= np.float32(1.0 / RAMP)
+    t = min(1.0, reach - (steps - 1))
+    inner = field if steps == 1 else cv2.dilate(field, _square(2 * steps - 1), borderType=cv2.BORDER_REPLICATE)
+    outer = cv2.dilate(field, _square(2 * steps + 1), borderType=cv2.BORDER_REPLICATE)
+    # (1 - OPAQUE - (t outer + (1 - t) inner)) / RAMP in one pass, clipped to [0, 1]
+    ramp = cv2.addWeighted(outer, -t / RAMP, inner, -(1.0 - t) / RAMP, (1.0 - OPAQUE) / RAMP)
     np.maximum(ramp, 0.0, out=ramp)  # (the clip as two ufuncs: np.clip's Python wrapper costs more than the work)
     np.minimum(ramp, 1.0, out=ramp)
     ramp *= T
     return ramp, mask_field(ramp, g)
+
+
+@functools.cache
+def _square(n: int) -> np.ndarray:
+    """An n x n cv2.dilate kernel (read-only)."""
+    k = np.ones((n, n), np.uint8)
+    k.setflags(write=False)
+    return k
 
 
 def _reach(H: int, W: int, shape: tuple[int, int]) -> float:
@@ -159,59 +188,77 @@ def _reach(H: int, W: int, shape: tuple[int, int]) -> float:
     return MARGIN * max(shape[0] / H, shape[1] / W)
 
 
-def _film_at(rho2: np.ndarray, scale: float, peaks: np.ndarray, noise: np.ndarray, g: float, reach: float) -> tuple[np.ndarray, np.ndarray]:
+def _film_at(rho2: np.ndarray, scale: float, peaks: np.ndarray, offset: np.ndarray, g: float, reach: float) -> tuple[np.ndarray, np.ndarray]:
     """:func:`film` of the :func:`transmittance` at ``scale``, remembered for the last arguments on
     this thread (read-only arrays, :func:`last_result`): the solver's last evaluation is the
-    kernel's, at the scale it returns. ``rho2`` and ``noise`` are the cached read-only arrays of the
+    kernel's, at the scale it returns. ``rho2`` and ``offset`` are the cached read-only arrays of the
     geometry and the outline (the same objects for the same blobs), the rest keyed exactly."""
 
     def compute() -> tuple[np.ndarray, np.ndarray]:
-        T, field = film(transmittance(rho2, scale, peaks, noise), g, reach)
+        T, field = film(transmittance(rho2, scale, peaks, offset), g, reach)
         for a in (T, field):
             a.setflags(write=False)
         return T, field
 
-    return last_result("occlusion.film", (rho2, noise), (scale, peaks.tobytes(), g, reach), compute)
+    return last_result("occlusion.film", (rho2, offset), (scale, peaks.tobytes(), g, reach), compute)
 
 
+#: The scattered light is the scene this many standard deviations of the blur around the splashes.
+HALO = 3.0
 #: The scene blur runs on the frame reduced f-fold (f a power of 2, at most this many times the
 #: blur's standard deviation: the 2 x 2 averages and the bilinear reading carry up to f^2 / 4 of its
 #: variance, the Gaussian there the rest, at least 0.44 reduced px: a short kernel on few pixels).
 REDUCTION = 1.5
 
 
-def scene_cells(image: np.ndarray, shape: tuple[int, int], sigma: float) -> np.ndarray:
-    """float32 (gh, gw, 3): the scene in linear light blurred and sampled at the points of a
-    ``shape`` lattice, so that once upsampled bilinearly (as the mask is) it is the scene blurred by
-    about a Gaussian of ``sigma`` px, or of 0.65 lattice cells where ``sigma`` is smaller than that
-    (a finer blur sampled at the lattice stride would alias).
+def scene_cells(
+    image: np.ndarray, shape: tuple[int, int], sigma: float, box: tuple[int, int, int, int] | None = None
+) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """The scene in linear light blurred and sampled at the points of a ``shape`` lattice, so that
+    once upsampled bilinearly (as the mask is) it is the scene blurred by about a Gaussian of
+    ``sigma`` px, or of 0.65 lattice cells where ``sigma`` is smaller than that (a finer blur sampled
+    at the lattice stride would alias).
 
-    The frame is reduced f-fold by exact 2 x 2 averages (``cv2.INTER_LINEAR`` at scale 1/2, faster
-    than ``cv2.INTER_AREA`` for the same mean; the first in 8 bits
-    before decoding, a quarter of the decoding: the sRGB average of two neighbours departs from the
-    linear one only across sharp edges, by less than the blur moves), blurred there and read at the
-    lattice points bilinearly. The reduction and that reading add about f^2 / 4 px^2 of variance and
-    the upsampling to pixels c^2 / 6 for a c px cell, which the Gaussian leaves out."""
+    With ``box`` (r0, r1, c0, c1) only the lattice points inside it are meant (the rest are left
+    undefined), and only the frame within HALO standard deviations of it is read.
+
+    Returns:
+        the float32 (gh, gw, 3) samples (linear light, white = 1); the frame region read, decoded to
+        the 16-bit linear code (``_ops.decode_lut16``, white = 65535: a uint16 (h, w, 3) per-thread
+        scratch array, valid until the next call; the kernel reads the sharp scene from it); and that
+        region's top-left pixel (row, column).
+
+    The region is decoded (half the bytes of float32 for the same ``cv2.LUT`` work, and 2 x 2
+    averages of 16-bit codes run twice as fast), reduced f-fold by exact 2 x 2 averages (``cv2.INTER_LINEAR``
+    at scale 1/2, faster than ``cv2.INTER_AREA`` for the same mean), blurred there and read at the
+    lattice points bilinearly: all in linear light (averaging sRGB codes first would dim the light
+    scattered from highlights, by 1.5-3 % of the blurred scene on average on KITTI and up to 27 %
+    beside them). The reduction and that reading add about f^2 / 4 px^2 of variance and the
+    upsampling to pixels c^2 / 6 for a c px cell, which the Gaussian leaves out."""
     H, W = image.shape[:2]
     gh, gw = shape
     cells = (W / gw, H / gh)
     var = [max(sigma * sigma - c * c / 6.0, c * c / 4.0) for c in cells]  # what the blur on the frame must add
+    r0, r1, c0, c1 = (0, H, 0, W) if box is None else box
+    pad = math.ceil(HALO * math.sqrt(max(var)))
+    r0, r1, c0, c1 = max(0, r0 - pad), min(H, r1 + pad), max(0, c0 - pad), min(W, c1 + pad)
+    region = image[r0:r1, c0:c1]
+    code = cv2.LUT(region, decode_lut16(), dst=scratch("occ.code16", region.shape, np.uint16))
     f = 1
-    while 2 * f <= REDUCTION * math.sqrt(min(var)) and min(H, W) >= 4 * f:
+    while 2 * f <= REDUCTION * math.sqrt(min(var)) and min(r1 - r0, c1 - c0) >= 4 * f:
         f *= 2
-    small = image
-    if f > 1:
-        small = cv2.resize(image[: H // 2 * 2, : W // 2 * 2], (W // 2, H // 2), interpolation=cv2.INTER_LINEAR)
-    small = cv2.LUT(small, decode_lut(), dst=scratch("occ.scene", small.shape, np.float32))
-    for _ in range(int(math.log2(f)) - 1):
+    small = code
+    for _ in range(int(math.log2(f))):
         h, w = small.shape[:2]
         small = cv2.resize(small[: h // 2 * 2, : w // 2 * 2], (w // 2, h // 2), interpolation=cv2.INTER_LINEAR)
+    small = small.astype(np.float32)  # (cv2.GaussianBlur on float32 is 2.5x faster than on uint16)
+    small *= np.float32(1.0 / LINEAR_LEVELS)
     sx, sy = (max(math.sqrt(v - f * f / 4.0) / f, 1e-3) for v in var)  # (1e-3: the 1-tap identity)
     small = cv2.GaussianBlur(small, (0, 0), sx, sigmaY=sy, borderType=cv2.BORDER_REFLECT)
-    # lattice point i is frame coordinate (i + 0.5) H / gh, reduced coordinate (i + 0.5) H / (gh f) - 0.5
-    h, w = small.shape[:2]
-    to_small = np.array([[W / (gw * f), 0.0, 0.5 * W / (gw * f) - 0.5], [0.0, H / (gh * f), 0.5 * H / (gh * f) - 0.5]])
-    return cv2.warpAffine(small, to_small, (gw, gh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+    # lattice point i is frame coordinate (i + 0.5) H / gh, reduced coordinate ((i + 0.5) H / gh - r0) / f - 0.5
+    to_small = np.array([[W / (gw * f), 0.0, (0.5 * W / gw - c0) / f - 0.5], [0.0, H / (gh * f), (0.5 * H / gh - r0) / f - 0.5]])
+    cells3 = cv2.warpAffine(small, to_small, (gw, gh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+    return cells3, code, (r0, c0)
 
 
 @register_mode("camera/local_occlusion")
@@ -238,12 +285,12 @@ class LocalOcclusion(Mode):
         k = BRIGHTNESS[0] + value * (BRIGHTNESS[1] - BRIGHTNESS[0])
         scatter = float(SCATTER[0] + g * (SCATTER[1] - SCATTER[0]))
         noise_seed = new_noise_seed(rng)
-        noise = _outline_noise(image, blobs, blob_geometry(blobs, H, W)[0].shape, noise_seed)
+        offset = _outline_offset(image, blobs, blob_geometry(blobs, H, W)[0].shape, noise_seed)
 
-        reach = _reach(H, W, noise.shape[1:])
+        reach = _reach(H, W, offset.shape[1:])
 
         def field(rho2: np.ndarray, scale: float, peaks: np.ndarray) -> np.ndarray:
-            return _film_at(rho2, scale, peaks, noise, scatter, reach)[1]
+            return _film_at(rho2, scale, peaks, offset, scatter, reach)[1]
 
         scale = solve_scale(
             LocalOcclusion, blobs, image.shape, field, rng=rng, K_target=K_target, scale_max=SCALE_MAX, guess=area_guess(blobs, H, W, GUESS_FACTOR)
@@ -264,8 +311,8 @@ class LocalOcclusion(Mode):
         blobs, scale = check_blobs(params, 1.0)
         g, darkening, noise_seed = float(params["scatter"]), float(params["darkening"]), int(params["noise_seed"])
         lattice, rho2, peaks = blob_geometry(blobs, H, W)
-        noise = _outline_noise(image, blobs, lattice.shape, noise_seed)
-        T, field = _film_at(rho2, scale, peaks, noise, g, _reach(H, W, lattice.shape))
+        offset = _outline_offset(image, blobs, lattice.shape, noise_seed)
+        T, field = _film_at(rho2, scale, peaks, offset, g, _reach(H, W, lattice.shape))
         mask = lattice.upsample(field)
         out = image.copy()
         boxes = lattice.supports(field)
@@ -286,14 +333,16 @@ class LocalOcclusion(Mode):
         film *= np.float32(g)
         film[clear] = 0.0
         # (per channel plane and cv2.merge: numpy broadcasting over a trailing axis of 3 costs ~10x more)
-        scene = cv2.split(scene_cells(image, lattice.shape, float(params["scatter_sigma"]) * math.hypot(H, W)))
+        around = (min(b[0] for b in boxes), max(b[1] for b in boxes), min(b[2] for b in boxes), max(b[3] for b in boxes))
+        cells, code, origin = scene_cells(image, lattice.shape, float(params["scatter_sigma"]) * math.hypot(H, W), around)
+        scene = cv2.split(cells)
         layer = cv2.merge([film * scene[c] + shade * color[c] for c in range(3)])
         sharp3 = cv2.merge([sharp, sharp, sharp])
         lost = lattice.above(field, 1.0 - OPAQUE, MARGIN)
         mud = encode_code16(np.rint(np.float32(LINEAR_LEVELS) * color).astype(np.uint16))  # (cv2's rounding: half to even)
         # each group of splashes in its own box (the pixels between groups have M == 0)
         for box in boxes:
-            _render(image, out, mask, box, sharp3, layer, mud, lost)
+            _render(image, code, origin, out, mask, box, sharp3, layer, mud, lost)
         return out, mask
 
 
@@ -302,11 +351,12 @@ _MARGIN_KERNEL = np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8)
 
 
 def _render(
-    image: np.ndarray, out: np.ndarray, mask: np.ndarray, box: tuple[int, int, int, int], sharp3: np.ndarray, layer: np.ndarray, mud: np.ndarray,
-    lost: tuple[int, int, int, int] | None,
+    image: np.ndarray, code: np.ndarray, origin: tuple[int, int], out: np.ndarray, mask: np.ndarray, box: tuple[int, int, int, int],
+    sharp3: np.ndarray, layer: np.ndarray, mud: np.ndarray, lost: tuple[int, int, int, int] | None,
 ) -> None:
     """Composite the film over one (r0, r1, c0, c1) box of ``out`` (uint8 (H, W, 3), written in place):
-    ``image`` the frame, ``mask`` its (H, W) mask, ``sharp3`` (gh, gw, 3) the weight of the sharp
+    ``image`` the frame, ``code`` a region of it holding the box as 16-bit linear codes, with its
+    top-left pixel at ``origin`` (from :func:`scene_cells`), ``mask`` the (H, W) mask, ``sharp3`` (gh, gw, 3) the weight of the sharp
     scene on the lattice (three equal channels) and ``layer`` (gh, gw, 3) the film's linear light,
     both upsampled as the mask is; ``mud`` the uint8 (3,) mud colour and ``lost`` a box holding every
     pixel within MARGIN px of one at M >= 1 - OPAQUE (None: there is none): those show the flat mud."""
@@ -325,9 +375,10 @@ def _render(
     # in linear light: the sharp scene times its weight, plus the layer; on the 16-bit linear code of
     # corruptkit.camera._ops.encode_srgb, rounded in one cv2.addWeighted
     src = image[r0:r1, c0:c1]
-    lin = cv2.LUT(src, decode_lut(), dst=scratch("occ.lin", (h, w, 3), np.float32))
-    cv2.multiply(lin, upsampled(sharp3, "occ.sharp"), dst=lin)
-    codes = cv2.addWeighted(lin, float(LINEAR_LEVELS), upsampled(layer, "occ.layer"), float(LINEAR_LEVELS), 0.0,
+    y0, x0 = r0 - origin[0], c0 - origin[1]
+    # (uint16 times float32 into float32: as fast as float32 times float32)
+    lin = cv2.multiply(code[y0 : y0 + h, x0 : x0 + w], upsampled(sharp3, "occ.sharp"), dst=scratch("occ.lin", (h, w, 3), np.float32), dtype=cv2.CV_32F)
+    codes = cv2.addWeighted(lin, 1.0, upsampled(layer, "occ.layer"), float(LINEAR_LEVELS), 0.0,
                             dst=scratch("occ.codes", (h, w, 3), np.uint16), dtype=cv2.CV_16U)
     dst = out[r0:r1, c0:c1]
     encode_code16_into(codes, dst)
