@@ -41,6 +41,7 @@ from corruptkit.lidar import _points, _returns, bernoulli
 from corruptkit.mode import ApplyResult, Mode
 from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
+from corruptkit.rng import make_rng
 from corruptkit.severity import draw_target, uniform_mask, unit_strength
 
 #: Virtual rays of the interfered sensor over the BEV's half-plane: azimuth steps (0.18 deg) x beams.
@@ -56,7 +57,7 @@ _DROP, _CELLS, _LOOK, _POINT, _ARCS = 1, 2, 3, 4, 5
 
 def _arc_ranges(seed: int) -> np.ndarray:
     """float64 (RAYS_AZIMUTH,): the normalised false range of each azimuth step (runs of a shared value)."""
-    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, _ARCS])))
+    rng = make_rng([seed, _ARCS])  # the library's PCG64 stream of that seed sequence
     lengths = rng.geometric(1.0 / ARC_STEPS, size=RAYS_AZIMUTH)  # more than enough runs
     starts = np.cumsum(lengths) - lengths
     n_runs = int(np.searchsorted(starts, RAYS_AZIMUTH))
@@ -77,7 +78,10 @@ def spurious_cells(params: dict[str, Any], s: float) -> np.ndarray:
     r_step = _arc_ranges(seed)
     # ray (step, beam), step-major, lies at its step's false range
     hit = bernoulli.draw_sparse(RAYS_AZIMUTH * BEAMS, lambda rays: r_step[rays // BEAMS], params["peak"], [seed, _CELLS], weight=s)
-    step = np.unique(hit // BEAMS)  # all beams of a step land in the same cell
+    # all beams of a step land in the same cell: the distinct steps, from the ascending rays in one
+    # pass (np.unique's sort is not needed)
+    step = hit // BEAMS
+    step = step[np.concatenate([[True], step[1:] != step[:-1]])] if step.size else step
     cos, sin = _step_azimuth()
     dist = r_step[step] * MAX_RANGE_M
     x, y = dist * cos[step], dist * sin[step]
@@ -144,6 +148,13 @@ class SignalDrop(Mode):
             return _points.finish(pts, kept.keep, float(s), cells, look_seed, _returns.SPURIOUS, ground_z, mask, cells=cells_pts, kept=kept, cols=cols)
         if s == 0:
             return x.copy(), mask
-        out = _points.lose_cells(x, np.flatnonzero(occupancy_of(x)), float(s), float(params["returns_10m"]), [seed, _DROP])
+        occ = np.flatnonzero(occupancy_of(x))
+        if s == 1:  # every return is lost: lose_cells empties every occupied cell (P = 1), no draw needed
+            out = x.copy()
+            flat = out.reshape(2, -1)
+            flat[0, occ] = 0.0
+            flat[1, occ] = 0.0
+        else:
+            out = _points.lose_cells(x, occ, float(s), float(params["returns_10m"]), [seed, _DROP])
         _returns.write_cells(out, cells, look_seed, _returns.SPURIOUS)
         return out, mask

@@ -98,3 +98,24 @@ def test_points_all_true_points_dropped_at_full_jamming():
     r = ck.corrupt(pts, "lidar/signal_drop", seed=1)
     assert not r.extras["kept"].any()
     assert r.data.shape[0] == int((r.extras["point_damage"] == 1).sum()) > 0
+
+
+def test_full_jamming_bev_is_lose_cells_at_certain_loss():
+    # at s = 1 the BEV kernel skips lose_cells' draw (every occupied cell is lost with P = 1): the
+    # same bytes, signed zeros of empty cells and negative heights of occupied ones included, and
+    # the spurious cells are the sorted distinct cells of np.unique
+    from corruptkit.lidar import _returns
+    from corruptkit.lidar.signal_drop import _LOOK
+
+    x = lidar_bev(5, occupancy=0.2)
+    x[0, 3, :40] = -0.0
+    x[1, 4, :40] = -0.0
+    x[0, 10, 10:20], x[1, 10, 10:20] = -0.5, 0.0  # occupied: a height below the ground
+    mode = ck.get_mode("lidar/signal_drop")
+    params = mode.sample(x, rng=np.random.default_rng(2), K_target=100.0)
+    out, _ = mode.apply(x, params)
+    want = _points.lose_cells(x, np.flatnonzero(occupancy_of(x)), 1.0, params["returns_10m"], [params["noise_seed"], 1])
+    cells = spurious_cells(params, 1.0)
+    assert np.array_equal(cells, np.unique(cells)) and cells.size > 0
+    _returns.write_cells(want, cells, [params["noise_seed"], _LOOK], _returns.SPURIOUS)
+    assert out.tobytes() == want.tobytes()
