@@ -208,21 +208,14 @@ def draw_blobs(
 ) -> list[dict[str, float]]:
     """Draw n blobs: centre (x, y as fractions of W, H), semi-axes (a, b as fractions of the frame
     diagonal at scale 1), orientation (radians) and peak value. Always n * 6 draws from ``rng``."""
-    blobs = []
-    for _ in range(n):
-        x, y, s, asp, angle, pk = rng.uniform(size=6)
-        a = size[0] + s * (size[1] - size[0])
-        blobs.append(
-            {
-                "x": float(x),
-                "y": float(y),
-                "a": float(a),
-                "b": float(a * (aspect[0] + asp * (aspect[1] - aspect[0]))),
-                "angle": float(math.pi * angle),
-                "peak": float(peak[0] + pk * (peak[1] - peak[0])),
-            }
-        )
-    return blobs
+    # (all n blobs' draws at once: the same stream and the same float64 operations as blob by blob)
+    x, y, s, asp, angle, pk = rng.uniform(size=(n, 6)).T
+    a = size[0] + s * (size[1] - size[0])
+    b = a * (aspect[0] + asp * (aspect[1] - aspect[0]))
+    return [
+        {"x": xi, "y": yi, "a": ai, "b": bi, "angle": ti, "peak": pi}
+        for xi, yi, ai, bi, ti, pi in zip(x.tolist(), y.tolist(), a.tolist(), b.tolist(), (math.pi * angle).tolist(), (peak[0] + pk * (peak[1] - peak[0])).tolist())
+    ]
 
 
 def check_blobs(params: dict[str, Any], peak_max: float) -> tuple[list[dict[str, float]], float]:
