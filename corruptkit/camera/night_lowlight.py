@@ -68,7 +68,9 @@ Z_LEVELS = 2**Z_BITS
 _NAMES = ("floor", "gamma", "warm_r", "warm_g", "warm_b", "contrast", "lift")
 _RANGES = (FLOOR, GAMMA, WARM_R, WARM_G, WARM_B, CONTRAST, LIFT)
 #: The log-uniform draws: name, log of the low end and the log span (the same doubles each call).
-_LOG_RANGES = tuple((name, math.log(lo), math.log(hi) - math.log(lo)) for name, (lo, hi) in (("max_gain", MAX_GAIN), ("electrons", ELECTRONS)))
+_LOG_RANGES = tuple(
+    (name, math.log(lo), math.log(hi) - math.log(lo)) for name, (lo, hi) in (("max_gain", MAX_GAIN), ("electrons", ELECTRONS))
+)
 
 
 def sensor_model(s: float, p: dict[str, Any]) -> tuple[float, np.ndarray, float, float]:
