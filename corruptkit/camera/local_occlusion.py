@@ -72,9 +72,11 @@ OPAQUE, RAMP = 0.005, 0.03
 #: leakage measure of corruptkit.fidelity reads).
 MARGIN = 3
 #: The severity solver's first scale, as a multiple of :func:`corruptkit.camera._blobs.area_guess`'s
-#: (the median ratio of the solved scale to it over the training range on synthetic and real frames
-#: is 1.23, 5-95 % 1.06-1.47; it sets only how many steps the solver takes, not where it lands).
-GUESS_FACTOR = 1.23
+#: (the solved scale over it at the training range's ends and middle and the Table II K on synthetic
+#: 160 x 704 and 375 x 1242 frames: median 1.31-1.35, 5-95 % 1.04-2.0; of 1.23, 1.28 and 1.35, 1.28
+#: takes the fewest steps, 3.2-3.4 lattice evaluations a solve; it sets only how many steps the
+#: solver takes, not where it lands).
+GUESS_FACTOR = 1.28
 
 
 #: Sub-stream of ``noise_seed`` the outline grids are drawn from (a stream key: see corruptkit.rng).
