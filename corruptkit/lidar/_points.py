@@ -197,11 +197,9 @@ def _encode(
     np.copyto(w, i)
     if counts is None:
         counts = np.bincount(flat, minlength=_N_CELLS)
-    # np.add.at accumulates in input order like np.bincount (the same float64 sums, bit for bit),
-    # into a reused array: a fresh grid-sized result a call is faulted in again on every call
-    sums = scratch("points.sums", (_N_CELLS,), np.float64)
-    sums[:] = 0.0
-    np.add.at(sums, flat, w)
+    # (bincount of no points is int64 whatever the weights; np.add.at into a reused array, the
+    # same sums, measured 1-2 % slower here)
+    sums = np.bincount(flat, weights=w, minlength=_N_CELLS) if flat.size else np.zeros(_N_CELLS)
     # the divisor in float64 (counts are exact there): one unbuffered float64 divide and one cast
     # to float32, the same values as dividing by the int64 counts straight into float32 (which
     # runs through a buffered, mixed-type loop at ~3x the cost); ``counts`` may be the caller's

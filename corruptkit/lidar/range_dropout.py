@@ -173,17 +173,13 @@ def _point_index(cols: np.ndarray) -> np.ndarray:
 
 def _point_tables(cols: np.ndarray, beta: float, gamma: float) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_range_tables` read at every return's planar range (:func:`_point_index`): the loss
-    before the rank term and the fade, float32 (N,) each, in work arrays. The two tables are
-    interleaved so that one gather of 8-byte pairs reads both (half the gathers of two tables)."""
+    before the rank term and the fade, float32 (N,) each, in work arrays. (One gather of
+    interleaved pairs runs fewer instructions but, split again, ~4 % slower.)"""
     index = _point_index(cols)
     a_table, fade_table = _range_tables(beta, gamma, int(index.max()) + 1)  # the entries the returns read
-    pair = np.stack([a_table, fade_table], axis=1)
     n = index.shape[0]
-    both = np.take(pair, index, axis=0, out=scratch("range_dropout.pair", (n, 2), np.float32), mode="clip")
-    p = scratch("range_dropout.p", (n,), np.float32)
-    fade = scratch("range_dropout.fade", (n,), np.float32)
-    np.copyto(p, both[:, 0])
-    np.copyto(fade, both[:, 1])
+    p = np.take(a_table, index, out=scratch("range_dropout.p", (n,), np.float32), mode="clip")
+    fade = np.take(fade_table, index, out=scratch("range_dropout.fade", (n,), np.float32), mode="clip")
     return p, fade
 
 
