@@ -34,16 +34,17 @@ three as taps), so a longer kernel is cut into pieces under that size, each run 
 padded frame it reads, and summed in float32. A long line is chosen per call, by an estimate of
 taps and calls, to run as a line of L / n followed by n copies of it end to end (two passes, about
 half the taps; :func:`_plan`), which keeps its length, weight and centroid and adds at most
-0.27 px**2 of spread across it. The last sum is scaled to the 16-bit
-linear code that the sRGB encode looks up, in the same pass. On frames of 10**6 pixels or more a
-plan of several calls runs in bands of 128 output rows, each decoded, blurred and encoded from the
-padded rows it reads (the same sums, so the same bytes), which keeps its intermediates in cache:
-0.82-0.91x the whole-frame run at 900 x 1600 (mid and Table II K).
+0.27 px**2 of spread across it. The last sum is scaled to the 16-bit linear code that the sRGB
+encode looks up, in the same pass. On frames of 10**6 pixels or more a plan of several calls runs
+in bands of 128 output rows, each decoded, blurred and encoded from the padded rows it reads (the
+same sums, so the same bytes), which keeps its intermediates in cache: 0.82-0.93x the whole-frame
+run at 900 x 1600 (mid and Table II K).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from typing import Any
 
 import cv2
@@ -70,7 +71,7 @@ _RADIAL_STEPS = 4
 _CALL_TAPS, _ADD_TAPS, _MAX_SEGMENTS = 9, 6, 6
 #: Frames of at least this many pixels run a plan of more than one ``filter2D`` call in bands of this
 #: many output rows (:func:`streak`), each band's float intermediates a few MB instead of the frame's
-#: 17-50 MB: 0.84-0.93x at 900 x 1600 (mid and Table II K), where 375 x 1242 ran 0.97-1.15x (the
+#: 17-50 MB: 0.82-0.93x at 900 x 1600 (mid and Table II K), where 375 x 1242 ran 0.97-1.15x (the
 #: margin rows each band recomputes cost more there than the cache saves; CPU time, A/B in one process).
 _BAND_MIN_PIXELS, _BAND_ROWS = 1_000_000, 128
 
@@ -408,6 +409,7 @@ def streak(image: np.ndarray, length: float, angle: float, encode: bool = True) 
         return _run_stages(_padded_linear(image, margins[0]), stages, margins, H, W, None)
     out = np.empty(image.shape, np.uint8)
     rows = _BAND_ROWS if H * W >= _BAND_MIN_PIXELS else H
+    bands: Iterable[tuple[int, int, np.ndarray]]  # (first output row, rows, the decoded padded rows they read)
     if rows >= H:
         bands = [(0, H, _padded_linear(image, margins[0]))]
     else:
