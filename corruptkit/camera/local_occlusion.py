@@ -41,7 +41,7 @@ import numpy as np
 
 from corruptkit._kernels import last_result, new_noise_seed, scratch
 from corruptkit.camera._blobs import _TINY, _cubic_matrix, area_guess, blob_fields, blob_geometry, check_blobs, draw_blobs, solve_scale, value_noise
-from corruptkit.camera._ops import LINEAR_LEVELS, decode_lut16, encode_code16, encode_code16_into, srgb_eotf
+from corruptkit.camera._ops import LINEAR_LEVELS, _encode_table, decode_lut16, encode_code16_into
 from corruptkit.params import Int, Num, Records, Seq
 from corruptkit.mode import Mode
 from corruptkit.registry import register_mode
@@ -324,7 +324,7 @@ class LocalOcclusion(Mode):
         # sharp scene weighs T (1 - beta) = 1 - M; the rest is a layer of linear light, the
         # scattered scene T beta = g a T plus the debris a (1 - 4 d a T), a = 1 - T: one mud
         # colour, darker at the rim where the film is half opaque
-        color = srgb_eotf(np.asarray(params["color"], np.float64) / 255.0).astype(np.float32)
+        color = np.array([_eotf(c / 255.0) for c in params["color"]], np.float32)
         a = np.float32(1.0) - T
         film = a * T
         clear = field < _TINY  # (no debris: weight 1 and no layer, exactly)
@@ -337,15 +337,20 @@ class LocalOcclusion(Mode):
         # (per channel plane and cv2.merge: numpy broadcasting over a trailing axis of 3 costs ~10x more)
         around = (min(b[0] for b in boxes), max(b[1] for b in boxes), min(b[2] for b in boxes), max(b[3] for b in boxes))
         cells, code, origin = scene_cells(image, lattice.shape, float(params["scatter_sigma"]) * math.hypot(H, W), around)
-        scene = cv2.split(cells)
-        layer = cv2.merge([film * scene[c] + shade * color[c] for c in range(3)])
+        layer = cv2.merge([film * cells[..., c] + shade * color[c] for c in range(3)])
         sharp3 = cv2.merge([sharp, sharp, sharp])
         lost = lattice.above(field, 1.0 - OPAQUE, MARGIN)
-        mud = encode_code16(np.rint(np.float32(LINEAR_LEVELS) * color).astype(np.uint16))  # (cv2's rounding: half to even)
+        mud = _encode_table()[np.rint(np.float32(LINEAR_LEVELS) * color).astype(np.intp)]  # (cv2's rounding: half to even)
         # each group of splashes in its own box (the pixels between groups have M == 0)
         for box in boxes:
             _render(image, code, origin, out, mask, box, sharp3, layer, mud, lost)
         return out, mask
+
+
+def _eotf(v: float) -> float:
+    """:func:`corruptkit.camera._ops.srgb_eotf` of one value, in plain floats (numpy's costs ~15 us
+    for the three of a colour)."""
+    return v / 12.92 if v <= 0.04045 else ((v + 0.055) / 1.055) ** 2.4
 
 
 #: The MARGIN neighbourhood as a cv2.dilate kernel.
