@@ -391,21 +391,20 @@ def _layout(pts: np.ndarray) -> tuple[Any, ...]:
 def _columns(pts: np.ndarray) -> np.ndarray:
     """The cloud's columns, contiguous, float32 (C, N), in this thread's work array (one blocked
     transpose; strided column passes read the whole cloud)."""
+    _LAST.cols_made = getattr(_LAST, "cols_made", 0) + 1  # the work array's contents change
     return cv2.transpose(pts, dst=scratch("feature_noise.cols", pts.shape[::-1], np.float32))
 
 
 def _recall_columns(pts: np.ndarray, noise_seed: int) -> np.ndarray:
     """:func:`_columns` of ``pts``: the sampler's, when it transposed this very array (the same
-    object, buffer, shape, strides and sampled rows) for these params' ``noise_seed`` and the work
-    array still holds them; else transposed now. Either way the same values, so ``apply`` stays a
+    object, buffer, shape, strides and sampled rows) for these params' ``noise_seed``, with no
+    transpose since (the work array still holds them); else transposed now. Either way the same values, so ``apply`` stays a
     pure function of (x, params). Taken once: ``apply`` overwrites them."""
     last, _LAST.cols = getattr(_LAST, "cols", None), None
     if last is not None and last[0]() is pts and last[2] == noise_seed:
         (ptr, shape, strides, sample), now = last[1], _layout(pts)
-        cols = last[3]
-        held = scratch("feature_noise.cols", pts.shape[::-1], np.float32)
-        if (ptr, shape, strides) == now[:3] and np.array_equal(sample, now[3]) and np.shares_memory(cols, held) and cols.shape == held.shape:
-            return cols
+        if (ptr, shape, strides) == now[:3] and np.array_equal(sample, now[3]) and last[4] == _LAST.cols_made:
+            return last[3]
     return _columns(pts)
 
 
@@ -438,7 +437,7 @@ class FeatureNoise(Mode):
             "ground_z": _points.ground_of(x, ground_z),
         }
         # ck.corrupt applies these params to this array next: the kernel jitters these columns
-        _LAST.cols = (weakref.ref(x), _layout(x), noise_seed, cols)
+        _LAST.cols = (weakref.ref(x), _layout(x), noise_seed, cols, _LAST.cols_made)
         return params
 
     @staticmethod

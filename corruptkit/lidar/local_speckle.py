@@ -448,12 +448,16 @@ def _dust_points(cells: np.ndarray, seed: int, ground_z: float, ncols: int) -> n
     return cv2.transpose(t)
 
 
-def _cloud_cells(pts: np.ndarray) -> tuple[_points.Cells, np.ndarray]:
-    """The cloud's :class:`corruptkit.lidar._points.Cells` and its occupancy, bool (256, 256)."""
-    cells = _points.cells_of(pts)
+def _cloud_cells(pts: np.ndarray) -> tuple[_points.Cells, np.ndarray, np.ndarray]:
+    """The cloud's :class:`corruptkit.lidar._points.Cells`, its occupancy, bool (256, 256), and its
+    columns, float32 (C, N) (:func:`corruptkit.lidar._points.columns`, in this thread's work array:
+    binned from contiguous x and y, and the encoding gathers z and intensity from them)."""
+    cols = cv2.transpose(pts, dst=scratch("local_speckle.cols", pts.shape[::-1], np.float32))
+    _LAST.cols_made = getattr(_LAST, "cols_made", 0) + 1  # the work array's contents change
+    cells = _points.cells_of(pts, cols)
     occ = np.zeros(N_CELLS, bool)
     occ[cells.flat] = True
-    return cells, occ.reshape(GRID_SIZE, GRID_SIZE)
+    return cells, occ.reshape(GRID_SIZE, GRID_SIZE), cols
 
 
 def _layout(pts: np.ndarray) -> tuple[Any, ...]:
@@ -462,20 +466,21 @@ def _layout(pts: np.ndarray) -> tuple[Any, ...]:
     return pts.__array_interface__["data"][0], pts.shape, pts.strides, sample
 
 
-def _remember_cells(pts: np.ndarray, noise_seed: int, got: tuple[_points.Cells, np.ndarray]) -> None:
+def _remember_cells(pts: np.ndarray, noise_seed: int, got: tuple[_points.Cells, np.ndarray, np.ndarray]) -> None:
     """Hand the sampler's binning of a cloud to the kernel that follows it (``ck.corrupt`` calls
     ``apply`` on the same array right after ``sample``): one entry per thread, taken once."""
-    _LAST.cells = (weakref.ref(pts), _layout(pts), noise_seed, got)
+    _LAST.cells = (weakref.ref(pts), _layout(pts), noise_seed, got, _LAST.cols_made)
 
 
-def _recall_cells(pts: np.ndarray, noise_seed: int) -> tuple[_points.Cells, np.ndarray]:
+def _recall_cells(pts: np.ndarray, noise_seed: int) -> tuple[_points.Cells, np.ndarray, np.ndarray]:
     """:func:`_cloud_cells` of ``pts``: the sampler's, when it binned this very array (the same
-    object, buffer, shape, strides and sampled x, y) for these params' ``noise_seed``; else binned
-    now. Either way the same cells, so ``apply`` stays a pure function of (x, params)."""
+    object, buffer, shape, strides and sampled x, y) for these params' ``noise_seed``, with no
+    binning since (the columns' work array still holds its cloud); else binned now. Either way the same cells and columns, so
+    ``apply`` stays a pure function of (x, params)."""
     last, _LAST.cells = getattr(_LAST, "cells", None), None
     if last is not None and last[0]() is pts and last[2] == noise_seed:
         (ptr, shape, strides, sample), now = last[1], _layout(pts)
-        if (ptr, shape, strides) == now[:3] and np.array_equal(sample, now[3]):
+        if (ptr, shape, strides) == now[:3] and np.array_equal(sample, now[3]) and last[4] == _LAST.cols_made:
             return last[3]
     return _cloud_cells(pts)
 
@@ -549,7 +554,7 @@ class LocalSpeckle(Mode):
     def apply(x: np.ndarray, params: dict[str, Any]) -> ApplyResult:
         seed = int(params["noise_seed"])
         if is_points(x):
-            return _apply_points(_points.checked_points(x), params, seed)
+            return _apply_points(x, params, seed)
         mask, echo = speckle_mask(params, _occupancy(x))
         echo_cells, hidden_cells = _decide(mask, echo, seed)
         out = x.copy()
@@ -564,11 +569,12 @@ def _apply_points(pts: np.ndarray, params: dict[str, Any], seed: int) -> tuple[n
     """The point form: every point of a struck cell dropped, one dust return per echo cell. The
     cells are the encoder's own binning (:func:`corruptkit.lidar._points.cells_of`), so every
     decision lands in the cell the BEV of the cloud puts the point in."""
+    cells, occ, cols = _recall_cells(pts, seed)
+    pts = _points.checked_points(pts, cols)
     g = params["ground_z"]
     if g is None:
         raise ValueError("params['ground_z'] must be a finite number for a point cloud (z of the ground in the sensor frame); got None")
     g = float(g)
-    cells, occ = _recall_cells(pts, seed)
     mask, echo = speckle_mask(params, occ)
     echo_cells, hidden_cells = _decide(mask, echo, seed)
     # per cell: M, or -1 where the cell is struck (its surface replaced by dust or hidden), so one
@@ -585,4 +591,4 @@ def _apply_points(pts: np.ndarray, params: dict[str, Any], seed: int) -> tuple[n
     fake = _dust_points(echo_cells, seed, g, pts.shape[1])
     kept = _points.survivors_of(keep, cells, kept_in_grid)
     # each dust point lies in its own echo cell, 0.05 cell or more from its edges, in that order
-    return _points.finish(pts, keep, damage, echo_cells, None, DUST, g, mask, cells=cells, fake=fake, kept=kept, fake_in_cells=True)
+    return _points.finish(pts, keep, damage, echo_cells, None, DUST, g, mask, cells=cells, fake=fake, kept=kept, fake_in_cells=True, cols=cols)

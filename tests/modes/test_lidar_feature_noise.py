@@ -219,3 +219,15 @@ def test_kernel_reuses_the_samplers_columns_only_for_the_same_cloud():
     changed[:, 0] += np.float32(0.5)  # every row moves, the sampled ones included
     out = mode.apply(changed, params)
     assert out[0].tobytes() == mode.apply(changed.copy(), params)[0].tobytes()
+
+
+def test_columns_handed_to_the_kernel_only_while_they_hold_its_cloud():
+    # a transpose of another cloud between sample and apply overwrites the work array: refused
+    a, b = point_cloud(7, 5000), point_cloud(8, 5000)
+    mode = ck.get_mode("lidar/feature_noise")
+    params = mode.sample(a, rng=np.random.default_rng(2), K_target=40.0, ground_z=-1.73)
+    want = mode.apply(a.copy(), params)
+    mode.sample(a, rng=np.random.default_rng(2), K_target=40.0, ground_z=-1.73)
+    fn._columns(b)
+    got = mode.apply(a, params)
+    assert got[0].tobytes() == want[0].tobytes() and got[2]["bev"].tobytes() == want[2]["bev"].tobytes()

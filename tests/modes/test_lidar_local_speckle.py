@@ -218,3 +218,20 @@ def test_fast_occupancy_and_integer_adjoint_are_exact():
     assert np.array_equal(ls._occupancy(bev), occupancy_of(bev))
     for occ in (occupancy_of(bev), np.ones((256, 256), bool), g.random((256, 256)) < 0.5):
         assert ls._adjoint_blocks_of(occ).tobytes() == ls._adjoint_blocks(occ.astype(np.float32)).tobytes()
+
+
+def test_columns_handed_to_the_kernel_only_while_they_hold_its_cloud():
+    # the sampler's transposed columns (x, y binned, z and intensity encoded) go to the apply that
+    # follows; a binning of another cloud in between overwrites their work array, so the kernel
+    # bins its cloud again: the same bytes either way
+    a, b = point_cloud(7, 5000), point_cloud(8, 5000)
+    drawn = ls.LocalSpeckle.sample(a, rng=np.random.default_rng(2), K_target=18.0)
+    params = normalise_params({"mode": "lidar/local_speckle", **drawn})
+    want = ls.LocalSpeckle.apply(a.copy(), params)
+    ls.LocalSpeckle.sample(a, rng=np.random.default_rng(2), K_target=18.0)
+    handed = ls.LocalSpeckle.apply(a, params)
+    ls.LocalSpeckle.sample(a, rng=np.random.default_rng(2), K_target=18.0)
+    ls._cloud_cells(b)
+    rebinned = ls.LocalSpeckle.apply(a, params)
+    for got in (handed, rebinned):
+        assert got[0].tobytes() == want[0].tobytes() and got[2]["bev"].tobytes() == want[2]["bev"].tobytes()
