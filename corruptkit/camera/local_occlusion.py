@@ -394,7 +394,8 @@ def _render(
         # nothing of the scene within MARGIN px of a pixel the mask calls lost (the 7 x 7
         # neighbourhood corruptkit.fidelity's leakage reads): the flat mud of a thick blot
         a0, a1, b0, b1 = max(lost[0], r0) - r0, min(lost[1], r1) - r0, max(lost[2], c0) - c0, min(lost[3], c1) - c0
-        hit = cv2.dilate(cv2.compare(m[a0:a1, b0:b1], 1.0 - OPAQUE, cv2.CMP_GE), _MARGIN_KERNEL)
+        # (numpy's comparisons: cv2.compare reads a 1 x 1 array as a scalar and returns 4 x 1)
+        hit = cv2.dilate(np.greater_equal(m[a0:a1, b0:b1], np.float32(1.0 - OPAQUE)).view(np.uint8), _MARGIN_KERNEL)
         cv2.copyTo(cv2.repeat(mud.reshape(1, 1, 3), a1 - a0, b1 - b0), hit, dst[a0:a1, b0:b1])
     # and M == 0: the frame as it was (bit-identical; cv2.copyTo writes into the view in place)
-    cv2.copyTo(src, cv2.compare(m, 0.0, cv2.CMP_EQ), dst)
+    cv2.copyTo(src, np.equal(m, 0.0).view(np.uint8), dst)
