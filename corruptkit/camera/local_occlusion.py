@@ -392,10 +392,15 @@ def _render(
     m = mask[r0:r1, c0:c1]
     if lost is not None and lost[0] < r1 and r0 < lost[1] and lost[2] < c1 and c0 < lost[3]:
         # nothing of the scene within MARGIN px of a pixel the mask calls lost (the 7 x 7
-        # neighbourhood corruptkit.fidelity's leakage reads): the flat mud of a thick blot
-        a0, a1, b0, b1 = max(lost[0], r0) - r0, min(lost[1], r1) - r0, max(lost[2], c0) - c0, min(lost[3], c1) - c0
-        # (numpy's comparisons: cv2.compare reads a 1 x 1 array as a scalar and returns 4 x 1)
-        hit = cv2.dilate(np.greater_equal(m[a0:a1, b0:b1], np.float32(1.0 - OPAQUE)).view(np.uint8), _MARGIN_KERNEL)
-        cv2.copyTo(cv2.repeat(mud.reshape(1, 1, 3), a1 - a0, b1 - b0), hit, dst[a0:a1, b0:b1])
+        # neighbourhood corruptkit.fidelity's leakage reads): the flat mud of a thick blot. The
+        # lost pixels are looked for MARGIN px beyond the box too (on small frames a lattice cell,
+        # the least gap between boxes, is narrower than that)
+        e0, e1, f0, f1 = max(lost[0], r0 - MARGIN), min(lost[1], r1 + MARGIN), max(lost[2], c0 - MARGIN), min(lost[3], c1 + MARGIN)
+        # (numpy's comparison: cv2.compare reads a 1 x 1 array as a scalar and returns 4 x 1)
+        hit = cv2.dilate(np.greater_equal(mask[e0:e1, f0:f1], np.float32(1.0 - OPAQUE)).view(np.uint8), _MARGIN_KERNEL)
+        a0, a1, b0, b1 = max(e0, r0), min(e1, r1), max(f0, c0), min(f1, c1)
+        if a0 < a1 and b0 < b1:
+            hit = hit[a0 - e0 : a1 - e0, b0 - f0 : b1 - f0]
+            cv2.copyTo(cv2.repeat(mud.reshape(1, 1, 3), a1 - a0, b1 - b0), hit, dst[a0 - r0 : a1 - r0, b0 - c0 : b1 - c0])
     # and M == 0: the frame as it was (bit-identical; cv2.copyTo writes into the view in place)
     cv2.copyTo(src, np.equal(m, 0.0).view(np.uint8), dst)
