@@ -155,3 +155,16 @@ def test_scattered_light_is_conserved_and_the_mask_counts_it():
     err = np.abs(lhs - T[:, None] * (DEC[200] - DEC[40]))  # (8-bit steps and the lattice's bilinear weights)
     assert np.percentile(err, 90) < 0.015 and err.max() < 0.04  # 0.012 and 0.033 measured
     assert np.all(T > 1.0 - m[sel])  # the scattered share is counted as lost, yet is scene light
+
+
+@pytest.mark.parametrize("h, w, frame_seed, seed, K", [(107, 9, 517, 359, 58.25), (24, 40, 3, 1, 40.0), (60, 90, 5, 2, 59.0)])
+def test_margin_holds_across_boxes_on_small_frames(h, w, frame_seed, seed, K):
+    # where a lattice cell is narrower than the 3 px margin, a lost pixel of one group of splashes can
+    # lie within the margin of another group's box: that box must still show the flat mud there
+    x = camera_frame(frame_seed, h, w)
+    r = ck.corrupt(x, MODE, K=K, seed=seed)
+    lost = r.mask >= 0.995
+    near = (cv2.dilate(lost.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0) & (r.mask > 0)
+    assert lost.any()
+    assert np.all(r.data[near] == r.data[near][0])
+    assert np.array_equal(r.data[r.mask == 0], x[r.mask == 0])
