@@ -40,7 +40,7 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import last_result, new_noise_seed, scratch
-from corruptkit.camera._blobs import _TINY, _cubic_matrix, area_guess, blob_fields, blob_geometry, check_blobs, draw_blobs, solve_scale, value_noise
+from corruptkit.camera._blobs import _TINY, _cubic_matrix, area_guess, blob_fields, blob_geometry, check_blobs, draw_blobs, solve_scale
 from corruptkit.camera._ops import LINEAR_LEVELS, _encode_table, decode_lut16, encode_code16_into
 from corruptkit.params import Int, Num, Records, Seq
 from corruptkit.mode import Mode
