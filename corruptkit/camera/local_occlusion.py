@@ -383,8 +383,10 @@ def _render(
     # corruptkit.camera._ops.encode_srgb, rounded in one cv2.addWeighted
     src = image[r0:r1, c0:c1]
     y0, x0 = r0 - origin[0], c0 - origin[1]
-    # (uint16 times float32 into float32: as fast as float32 times float32)
-    lin = cv2.multiply(code[y0 : y0 + h, x0 : x0 + w], upsampled(sharp3, "occ.sharp"), dst=scratch("occ.lin", (h, w, 3), np.float32), dtype=cv2.CV_32F)
+    # (uint16 times float32 into float32, as fast as float32 times float32, in place: one buffer
+    # fewer for the cache)
+    weight = upsampled(sharp3, "occ.sharp")
+    lin = cv2.multiply(code[y0 : y0 + h, x0 : x0 + w], weight, dst=weight, dtype=cv2.CV_32F)
     codes = cv2.addWeighted(lin, 1.0, upsampled(layer, "occ.layer"), float(LINEAR_LEVELS), 0.0,
                             dst=scratch("occ.codes", (h, w, 3), np.uint16), dtype=cv2.CV_16U)
     dst = out[r0:r1, c0:c1]
