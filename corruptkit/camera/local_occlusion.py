@@ -103,12 +103,21 @@ def outline_noise(blobs: list[dict[str, Any]], shape: tuple[int, int], H: int, W
     for j, (ny, nx) in enumerate(sizes):
         grid = values[start : start + ny * nx].reshape(ny, nx)
         start += ny * nx
-        out[j // 2] += np.float32(0.5 ** (j % 2)) * (_cubic_matrix(ny, gh) @ grid @ _cubic_matrix(nx, gw).T)
+        out[j // 2] += np.float32(0.5 ** (j % 2)) * (_cubic_matrix(ny, gh) @ grid @ _cubic_matrix_t(nx, gw))
     for i, b in enumerate(blobs):
         out[i] *= np.float32(1.0 / 1.5)
         out[i] *= np.float32(b["roughness"])
     out.setflags(write=False)
     return out
+
+
+@functools.lru_cache(maxsize=128)
+def _cubic_matrix_t(n_in: int, n_out: int) -> np.ndarray:
+    """``_blobs._cubic_matrix(n_in, n_out).T`` as a contiguous read-only array (the product on a
+    transposed view costs ~2 us more, the same values)."""
+    m = np.ascontiguousarray(_cubic_matrix(n_in, n_out).T)
+    m.setflags(write=False)
+    return m
 
 
 def _outline_offset(image: np.ndarray, blobs: list[dict[str, Any]], shape: tuple[int, int], noise_seed: int) -> np.ndarray:
