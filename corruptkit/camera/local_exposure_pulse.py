@@ -136,7 +136,7 @@ def draw_spots(rng: np.random.Generator, sources: tuple[np.ndarray, np.ndarray, 
         # (the source cells of all spots at once: the same float64 operations as spot by spot)
         xy, cdf, (cw, ch) = sources
         cell = xy[np.minimum(np.searchsorted(cdf, pick), len(cdf) - 1)]
-        centres = zip((cell[:, 0] + (jx - 0.5) * cw).tolist(), (cell[:, 1] + (jy - 0.5) * ch).tolist())
+        centres = list(zip((cell[:, 0] + (jx - 0.5) * cw).tolist(), (cell[:, 1] + (jy - 0.5) * ch).tolist()))
     else:
         centres = []
         for p, a, d in zip(pick.tolist(), along.tolist(), (OFFSET[0] + off * (OFFSET[1] - OFFSET[0])).tolist()):

@@ -261,7 +261,7 @@ def _add_noise(sub: np.ndarray, codes: np.ndarray, m: np.ndarray, table: np.ndar
     gather(table, codes, out)
     # a pixel with M == 0 (or too small to add a level) may lie within 2 px of the half-resolution
     # samples of a patch's edge: it stays bit-identical
-    cv2.copyTo(sub, cv2.compare(m, float(QUIET), cv2.CMP_LT), out)
+    cv2.copyTo(sub, cv2.compare(m, float(QUIET), cv2.CMP_LT), out)  # type: ignore[call-overload]
 
 
 @register_mode("camera/local_noise")

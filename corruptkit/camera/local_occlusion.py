@@ -262,8 +262,8 @@ def scene_cells(
     for _ in range(int(math.log2(f))):
         h, w = small.shape[:2]
         small = cv2.resize(small[: h // 2 * 2, : w // 2 * 2], (w // 2, h // 2), interpolation=cv2.INTER_LINEAR)
-    small = small.astype(np.float32)  # (cv2.GaussianBlur on float32 is 2.5x faster than on uint16)
-    small *= np.float32(1.0 / LINEAR_LEVELS)
+    # float32 linear light (cv2.GaussianBlur on float32 is 2.5x faster than on uint16)
+    small = np.multiply(small, np.float32(1.0 / LINEAR_LEVELS), dtype=np.float32)
     sx, sy = (max(math.sqrt(v - f * f / 4.0) / f, 1e-3) for v in var)  # (1e-3: the 1-tap identity)
     small = cv2.GaussianBlur(small, (0, 0), sx, sigmaY=sy, borderType=cv2.BORDER_REFLECT)
     # lattice point i is frame coordinate (i + 0.5) H / gh, reduced coordinate ((i + 0.5) H / gh - r0) / f - 0.5
