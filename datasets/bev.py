@@ -337,7 +337,10 @@ def estimate_ground_z(points: np.ndarray, *, radius_m: float = 30.0) -> float:
     Method: take the returns within ``radius_m`` (planar) of the sensor and outside 2.5 m (the ego
     car's own body and the ring gaps), keep the lowest 30 % by z, fit z = a x + b y + c by least
     squares, then three times keep the returns within 0.15 m of the plane (from the full set) and
-    refit. The result is the plane's height at the sensor, c.
+    refit. The result is the plane's height at the sensor, c. The 30 % quantile is numpy's linear
+    one from a two-element partition, and each fit solves the 3 x 3 normal equations (float64, the
+    same plane as an SVD least squares to ~1e-15 m; ~0.1 ms for the 2k returns
+    :func:`corruptkit.lidar._points.ground_of` fits, a third of np.quantile and np.linalg.lstsq).
 
     Args:
         points: (N, 3+) float x, y, z in the sensor frame.
@@ -358,12 +361,49 @@ def estimate_ground_z(points: np.ndarray, *, radius_m: float = 30.0) -> float:
             "of the sensor (need 50); pass ground_z explicitly"
         )
     z = near[:, 2]
-    sel = z <= np.quantile(z, 0.3)
-    design = np.column_stack([near[:, 0], near[:, 1], np.ones(near.shape[0])])
+    sel = z <= _quantile_linear(z, 0.3)
+    # rows x, y, 1, z: a selection's normal equations are the 4 x 4 product of these with
+    # themselves, weighted by the selection (no gather of the selected rows)
+    rows = np.column_stack([near[:, :2], np.ones(near.shape[0]), z])
+    design = rows[:, :3]
     coef: np.ndarray = np.zeros(3)
     for _ in range(4):
-        if sel.sum() < 3:
+        if np.count_nonzero(sel) < 3:
             break
-        coef, *_ = np.linalg.lstsq(design[sel], z[sel], rcond=None)
+        gram = (rows.T * sel) @ rows
+        coef = _plane_fit(gram, design, z, sel)
         sel = np.abs(design @ coef - z) < 0.15
     return float(coef[2])
+
+
+def _quantile_linear(v: np.ndarray, q: float) -> float:
+    """``np.quantile(v, q)`` (its default linear method, the same lerp) of a float64 (n,) array from
+    a partition around the two order statistics it interpolates (np.quantile's own bookkeeping
+    costs several times the partition on a few thousand values)."""
+    n = v.shape[0]
+    pos = q * (n - 1)
+    lo = int(np.floor(pos))
+    hi = min(lo + 1, n - 1)
+    part = np.partition(v, [lo, hi])
+    a, b, t = part[lo], part[hi], pos - lo
+    diff = b - a
+    return float(b - diff * (1.0 - t) if t >= 0.5 else a + diff * t)
+
+
+def _plane_fit(gram: np.ndarray, design: np.ndarray, z: np.ndarray, sel: np.ndarray) -> np.ndarray:
+    """Least-squares plane ``z ~= a x + b y + c`` of the selected returns from their normal
+    equations, given ``gram`` = R^T R (float64 (4, 4)) for the selected rows R = (x, y, 1, z), solved
+    by Cramer's rule in Python floats (np.linalg.solve's call costs ~5x the arithmetic here); a
+    (nearly) rank-deficient selection (returns on one line) falls back to np.linalg.lstsq's
+    minimum-norm fit of ``design[sel]`` (rows x, y, 1) to ``z[sel]``."""
+    (a, b, c, p), (_, e, f, q), (_, _, i, t) = gram.tolist()[:3]
+    d, g, h = b, c, f  # symmetric
+    ei_fh, di_fg, dh_eg = e * i - f * h, d * i - f * g, d * h - e * g
+    det = a * ei_fh - b * di_fg + c * dh_eg
+    if not abs(det) > 1e-12 * abs(a * e * i):  # also NaN
+        coef, *_ = np.linalg.lstsq(design[sel], z[sel], rcond=None)
+        return np.asarray(coef)
+    x = (p * ei_fh - b * (q * i - f * t) + c * (q * h - e * t)) / det
+    y = (a * (q * i - f * t) - p * di_fg + c * (d * t - q * g)) / det
+    w = (a * (e * t - q * h) - b * (d * t - q * g) + p * dh_eg) / det
+    return np.array([x, y, w])

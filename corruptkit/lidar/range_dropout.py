@@ -45,6 +45,7 @@ drawn weak, low false return.
 from __future__ import annotations
 
 import functools
+import math
 from typing import Any
 
 import cv2
@@ -76,14 +77,39 @@ _DROP, _CELLS, _LOOK, _POINT = 1, 2, 3, 4
 
 
 def drop_probability(r: np.ndarray, beta: float, gamma: float) -> np.ndarray:
-    """p(r) = 1 - exp(-(beta r)^gamma), float32 of ``r``'s shape."""
-    t = np.asarray(r, np.float32) * np.float32(beta)
-    if gamma != 1.0:
-        np.power(t, np.float32(gamma), out=t)
+    """p(r) = 1 - exp(-(beta r)^gamma), float32 of ``r``'s shape (as :func:`_drop_of_log` of
+    ``log r``, which the kernels read from a cache)."""
+    return _drop_of_log(_log32(np.asarray(r, np.float32)), beta, gamma)
+
+
+def _log32(r: np.ndarray) -> np.ndarray:
+    """log of float32 ranges (taken in float64, rounded to float32; -inf at 0)."""
+    with np.errstate(divide="ignore"):
+        return np.log(r.astype(np.float64)).astype(np.float32)
+
+
+def _drop_of_log(log_r: np.ndarray, beta: float, gamma: float) -> np.ndarray:
+    """:func:`drop_probability` from the normalised ranges' logarithms (float32, cached per fixed
+    range set: :func:`_log_of`): ``(beta r)^gamma = exp(gamma (log r + log beta))``, two vectorised
+    exponentials instead of a scalar ``powf`` per value (the same p to a few float32 ULP)."""
+    log_beta = math.log(beta) if beta > 0.0 else -math.inf
+    t = np.add(log_r, np.float32(log_beta))
+    t *= np.float32(gamma)
+    np.exp(t, out=t)
     np.negative(t, out=t)
     np.expm1(t, out=t)
     np.negative(t, out=t)
     return t
+
+
+@functools.cache
+def _log_of(which: str) -> np.ndarray:
+    """log of a fixed set of normalised ranges, float32, read-only (-inf at 0): ``"cells"`` the
+    distinct cell-centre ranges (:func:`corruptkit.lidar._grid.radial_values`), ``"table"`` the
+    tables' (:func:`_table_ranges`)."""
+    out = _log32(radial_values()[0] if which == "cells" else _table_ranges()[1])
+    out.setflags(write=False)
+    return out
 
 
 def _blur_inverse(p: np.ndarray) -> np.ndarray:
@@ -145,27 +171,23 @@ def _range_tables(beta: float, gamma: float, size: int = _TABLE_SIZE) -> tuple[n
     exponentials and the piecewise inverse. ``size``: only the first entries (the BEV form reads
     those of its cell centres, a quarter of the table; each entry is computed on its own, so a
     prefix holds the same values)."""
-    dist, r = _table_ranges()
-    dist, r = dist[:size], r[:size]
-    a = _blur_inverse(drop_probability(r, beta, gamma))
+    a = _blur_inverse(_drop_of_log(_log_of("table")[:size], beta, gamma))
     a *= np.float32(1.0 / SPECKLE)
-    return a, np.exp(-MARGIN_NEPERS * beta * dist / MAX_RANGE_M).astype(np.float32)
+    fade = np.multiply(_table_ranges()[1][:size], np.float32(-MARGIN_NEPERS * beta))
+    return a, np.exp(fade, out=fade)
 
 
 def _point_index(cols: np.ndarray) -> np.ndarray:
     """Index of every point's planar range into :func:`_range_tables`, intp (N,) in a work array
     (r > 1 beyond the grid's corners; farther than the tables reach: the last entry), from the
-    cloud's contiguous columns (:func:`corruptkit.lidar._points.columns`)."""
+    cloud's contiguous columns (:func:`corruptkit.lidar._points.columns`): the range in one pass
+    (cv2.magnitude), scaled to table steps and rounded to int32 in another (cv2.multiply, which
+    saturates rather than overflows), then clamped and widened (numpy's x*x + y*y, sqrt, scale,
+    round and two casts ran ~3x longer)."""
     n = cols.shape[1]
-    d = np.multiply(cols[0], cols[0], out=scratch("range_dropout.d", (n,), np.float32))
-    d += np.multiply(cols[1], cols[1], out=scratch("range_dropout.y2", (n,), np.float32))
-    np.sqrt(d, out=d)
-    d *= np.float32(1.0 / _TABLE_STEP_M)
-    d += np.float32(0.5)
-    np.minimum(d, np.float32(_TABLE_SIZE - 1), out=d)
-    # float32 -> int32 is one vector instruction, float32 -> int64 is not: two casts beat one
-    narrow = scratch("range_dropout.index32", (n,), np.int32)
-    np.copyto(narrow, d, casting="unsafe")
+    d = cv2.magnitude(cols[0], cols[1], scratch("range_dropout.d", (n,), np.float32))
+    narrow = cv2.multiply(d, 1.0 / _TABLE_STEP_M, scratch("range_dropout.index32", (n,), np.int32), dtype=cv2.CV_32S)
+    np.minimum(narrow, np.int32(_TABLE_SIZE - 1), out=narrow)
     index = scratch("range_dropout.index", (n,), np.intp)
     np.copyto(index, narrow)
     return index
@@ -200,13 +222,38 @@ def _cell_table_size() -> int:
 def _drop_mask(beta: float, gamma: float) -> np.ndarray:
     """``drop_probability`` of every cell centre, float32 (256, 256), computed once per distinct
     range (:func:`corruptkit.lidar._grid.radial_values`)."""
-    return radial_map(drop_probability(radial_values()[0], beta, gamma))
+    return radial_map(_drop_of_log(_log_of("cells"), beta, gamma))
 
 
 def _K_of(beta: float, gamma: float) -> float:
-    # mean of p(r) over the grid from a fine radial histogram (~10 us; error << 0.01 pp)
-    g = grid()
-    return float(100.0 * np.dot(g.radial_w, -np.expm1(-((beta * g.radial_r) ** gamma))))
+    # mean of p(r) over the grid from a fine radial histogram (error << 0.01 pp), (beta r)^gamma as
+    # exp(gamma (log r + log beta)) with log r cached: vectorised, unlike a float64 power
+    if beta <= 0.0:
+        return 0.0
+    t = _log_radial_r() + math.log(beta)
+    t *= gamma
+    np.exp(t, out=t)
+    np.negative(t, out=t)
+    np.expm1(t, out=t)
+    return float(-100.0 * np.dot(grid().radial_w, t))
+
+
+@functools.cache
+def _log_radial_r() -> np.ndarray:
+    """log of :func:`corruptkit.lidar._grid.grid`'s radial histogram ranges, float64 (read-only)."""
+    out = np.log(grid().radial_r)
+    out.setflags(write=False)
+    return out
+
+
+#: Curvature of the strength scale the solver walks (:func:`_beta_of`).
+_SOLVE_CURVE = 4.0
+
+
+def _beta_of(s: float) -> float:
+    """beta at solver coordinate s in [0, 1]: ``BETA_MAX * expm1(c s) / expm1(c)``, on which K is
+    closer to linear than on beta itself (K saturates): ~4.7 evaluations a solve instead of ~7."""
+    return BETA_MAX if s >= 1.0 else BETA_MAX * math.expm1(_SOLVE_CURVE * s) / math.expm1(_SOLVE_CURVE)
 
 
 def _backscatter_cells(params: dict[str, Any], beta: float, gamma: float, mask: np.ndarray) -> np.ndarray:
@@ -257,7 +304,8 @@ class RangeDropout(Mode):
         noise_seed = new_noise_seed(rng)
         K_lo, K_hi = 0.0, _K_of(BETA_MAX, gamma)
         K = draw_target(RangeDropout.spec.train_K, rng, K_target, (K_lo, K_hi))
-        beta = solve_strength(lambda b: _K_of(b, gamma), K, 0.0, BETA_MAX, mode=RangeDropout.qualified, K_lo=K_lo, K_hi=K_hi)
+        s = solve_strength(lambda s: _K_of(_beta_of(s), gamma), K, 0.0, 1.0, mode=RangeDropout.qualified, K_lo=K_lo, K_hi=K_hi)
+        beta = _beta_of(s)
         points = is_points(x)
         return {
             "beta": beta,
