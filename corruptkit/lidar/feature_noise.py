@@ -45,6 +45,7 @@ import functools
 import math
 import threading
 import weakref
+from collections.abc import Sequence
 from typing import Any
 
 import cv2
@@ -101,14 +102,15 @@ def _normal_lut() -> np.ndarray:
     return _normal_lut8().reshape(256)
 
 
-def _normals(n: int, noise_seed: int, scales: tuple[float, float, float]) -> list[np.ndarray]:
+def _normals(n: int, noise_seed: int, scales: tuple[float, float, float], out: Sequence[np.ndarray] | None = None) -> list[np.ndarray]:
     """Three (n,) float32 normal fields, each times its scale: one random byte per sample through a
-    256-level inverse-CDF table (tails cut at 2.9 sigma, exact unit variance; ``cv2.LUT``)."""
+    256-level inverse-CDF table (tails cut at 2.9 sigma, exact unit variance; ``cv2.LUT``), written
+    into ``out`` (three float32 (1, n)) or per-thread work arrays."""
     bits = random_bytes(3 * n, noise_seed).reshape(3, 1, n)
     lut = _normal_lut()
     # per-thread work arrays: fresh cloud-sized temporaries cost more in page faults than the lookup
-    out = scratch("feature_noise.normals", (3, 1, n), np.float32)
-    return [cv2.LUT(bits[k], (lut * np.float32(sc)).reshape(1, 256), dst=out[k]).reshape(n) for k, sc in enumerate(scales)]
+    dst = scratch("feature_noise.normals", (3, 1, n), np.float32) if out is None else out
+    return [cv2.LUT(bits[k], (lut * np.float32(sc)).reshape(1, 256), dst=dst[k]).reshape(n) for k, sc in enumerate(scales)]
 
 
 def _contiguous(v: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -199,19 +201,21 @@ def _returns_map(returns_10m: float) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=4)
-def _slots(returns_10m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Where every cell's N_SUB_MAX pseudo-return slots sit, in cells (8 x, 8 y), float32
-    (65536, 3) each (read-only): the cell centre plus its n(r)'s in-cell offsets, unused slots far
-    behind the sensor. A BEV call gathers the rows of its occupied cells."""
+def _cell_table(returns_10m: float) -> np.ndarray:
+    """What a BEV call needs of every cell, one 32-byte row each, float32 (65536, 8) (read-only): the
+    x of its N_SUB_MAX pseudo-return slots, then their y (in cells: the centre plus its n(r)'s in-cell
+    offsets, unused slots far behind the sensor), the centre's planar range (metres) and its square.
+    A call gathers the rows of its occupied cells (32-byte rows: numpy's fast copy path, ~5x a
+    gather of 12-byte rows) and transposes them into slot-major rows."""
     n = _returns_map(returns_10m)
-    cx, cy, _ = _centres()
-    px = np.take(_SUB_X, n, axis=0)
-    px += cx[:, None]
-    py = np.take(_SUB_Y, n, axis=0)
-    py += cy[:, None]
-    for a in (px, py):
-        a.setflags(write=False)
-    return px, py
+    cx, cy, rho = _centres()
+    table = np.zeros((GRID_SIZE * GRID_SIZE, 8), np.float32)
+    table[:, :N_SUB_MAX] = np.take(_SUB_X, n, axis=0) + cx[:, None]
+    table[:, N_SUB_MAX : 2 * N_SUB_MAX] = np.take(_SUB_Y, n, axis=0) + cy[:, None]
+    table[:, 6] = rho
+    table[:, 7] = np.square(rho)
+    table.setflags(write=False)
+    return table
 
 
 def _occupied(x: np.ndarray) -> np.ndarray:
@@ -224,39 +228,19 @@ def _occupied(x: np.ndarray) -> np.ndarray:
 
 def _bev_returns(x: np.ndarray, returns_10m: float) -> tuple[np.ndarray, ...]:
     """The pseudo-returns an occupied-cell BEV stands for, in N_SUB_MAX slots per occupied cell of
-    which the first n = min(N_SUB_MAX, round(n(r))) are used (the others lie far outside the grid):
-    x, y in cells (8 x, 8 y), float32 (n_occ, 3) each, the cell's z (ground at z = -SENSOR_HEIGHT),
-    float32 (n_occ,), and the cells (flat indices, (n_occ,)). x, y and z are work arrays (valid until
-    the next call on this thread)."""
+    which the first n = min(N_SUB_MAX, round(n(r))) are used (the others lie far outside the grid),
+    slot-major: x, y in cells (8 x, 8 y), float32 (N_SUB_MAX, n_occ) each (column j: the j-th
+    occupied cell's slots), then per cell (n_occ,): its z (ground at z = -SENSOR_HEIGHT), the flat
+    cell index, the centre's planar range (metres) and its square. All but the cells are work arrays
+    (valid until the next call on this thread)."""
     occ = _occupied(x)
     n = occ.size
     # np.take, not fancy indexing: ~6x faster for these row gathers (mode="clip": unbuffered with out=)
-    slot_x, slot_y = _slots(float(returns_10m))
-    px = np.take(slot_x, occ, axis=0, out=scratch("feature_noise.px", (n, N_SUB_MAX), np.float32), mode="clip")
-    py = np.take(slot_y, occ, axis=0, out=scratch("feature_noise.py", (n, N_SUB_MAX), np.float32), mode="clip")
+    rows = np.take(_cell_table(float(returns_10m)), occ, axis=0, out=scratch("feature_noise.rows", (n, 8), np.float32), mode="clip")
+    t = cv2.transpose(rows, dst=scratch("feature_noise.table", (8, n), np.float32)) if n else rows.T
     pz = np.take(x.reshape(2, -1)[0], occ, out=scratch("feature_noise.pz", (n,), np.float32), mode="clip")
     pz -= np.float32(SENSOR_HEIGHT)
-    return px, py, pz, occ
-
-
-def _repeat(v: np.ndarray) -> np.ndarray:
-    """``np.repeat(v, N_SUB_MAX)`` of a float32 (n,) as (n, N_SUB_MAX): cv2.merge's interleave, ~2x faster."""
-    if v.shape[0] == 0:  # cv2.merge refuses empty planes
-        return np.zeros((0, N_SUB_MAX), np.float32)
-    return cv2.merge([v] * N_SUB_MAX).reshape(v.shape[0], N_SUB_MAX)
-
-
-def _hypot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``np.hypot`` of float32 (n,) arrays, as glibc's ``hypotf`` computes it (the sum of squares and
-    its square root in float64, rounded once to float32; the squares are exact): the same values, in
-    half the time of numpy's float32 loop."""
-    a64 = a.astype(np.float64)
-    b64 = b.astype(np.float64)
-    np.square(a64, out=a64)  # reads its input once: half the traffic of a64 *= a64, the same values
-    np.square(b64, out=b64)
-    a64 += b64
-    np.sqrt(a64, out=a64)
-    return a64.astype(np.float32)
+    return t[:N_SUB_MAX], t[N_SUB_MAX : 2 * N_SUB_MAX], pz, occ, t[6], t[7]
 
 
 def _bev_form(x: np.ndarray, s: float, noise_seed: int, returns_10m: float) -> np.ndarray:
@@ -264,22 +248,29 @@ def _bev_form(x: np.ndarray, s: float, noise_seed: int, returns_10m: float) -> n
     :func:`jitter`, with the range sigma from their cell's centre range, height and intensity (so it
     is computed once per cell) and without the elevation jitter's horizontal part (under 1 cm), and
     re-encoded."""
-    px, py, z, occ = _bev_returns(x, returns_10m)
+    px, py, z, occ, rho, rho2 = _bev_returns(x, returns_10m)
+    if occ.size == 0:
+        return np.zeros((2, GRID_SIZE, GRID_SIZE), np.float32)
     intensity = np.take(x.reshape(2, -1)[1], occ)
-    rho = np.take(_centres()[2], occ)
-    R = _hypot(rho, z)
+    R = np.square(z)  # the cell's 3-D range, float32
+    R += rho2
+    np.sqrt(R, out=R)
     f = np.maximum(intensity, np.float32(I_FLOOR))
     np.divide(np.float32(I_REF), f, out=f)
     np.sqrt(f, out=f)
     np.clip(f, F_MIN, F_MAX, out=f)
-    rel = np.divide(np.float32(s * S0), R)  # relative range sigma, per cell
+    rel = np.divide(np.float32(s * S0), R, out=R)  # relative range sigma, per cell
     rel += np.float32(s * S1)
     rel *= f
-    shape = px.shape
-    z_r, d_az, d_el = (v.reshape(shape) for v in _normals(px.size, noise_seed, (1.0, s * ANGLE, s * ANGLE)))
-    # per-cell values repeated to the slots, then flat products (a broadcast over rows of 3 costs
-    # ~3x), in place on the work arrays: x' = x k - d_az y, y' = y k + d_az x, z' = k z + d_el rho
-    k = np.multiply(z_r, _repeat(rel), out=z_r)
+    shape, size = px.shape, px.size
+    # the normals' work array holds (d_az, d_el, z_r): once d_az and d_el are spent, their 8 bytes a
+    # return hold the encoder's intp cells (fewer distinct work arrays: this form runs between
+    # cloud-sized calls that evict them from the cache)
+    work = scratch("feature_noise.bev_work", (3, 1, size), np.float32)
+    z_r, d_az, d_el = (v.reshape(shape) for v in _normals(size, noise_seed, (1.0, s * ANGLE, s * ANGLE), out=(work[2], work[0], work[1])))
+    # slot-major rows: per-cell values broadcast along each row; in place on the work arrays:
+    # x' = x k - d_az y, y' = y k + d_az x, z' = k z + d_el rho
+    k = np.multiply(z_r, rel, out=z_r)
     k += np.float32(1.0)
     turn_y = np.multiply(d_az, py, out=scratch("feature_noise.turn", shape, np.float32))
     np.multiply(d_az, px, out=d_az)  # d_az x, the turn's part along y
@@ -287,48 +278,51 @@ def _bev_form(x: np.ndarray, s: float, noise_seed: int, returns_10m: float) -> n
     mx -= turn_y
     my = np.multiply(py, k, out=py)
     my += d_az
-    mz = np.multiply(k, _repeat(z), out=k)
-    d_el *= _repeat(rho)
+    mz = np.multiply(k, z, out=k)
+    d_el *= rho
     mz += d_el
-    return _encode(mx, my, mz, intensity)
+    return _encode(mx, my, mz, intensity, work[:2].reshape(-1).view(np.intp).reshape(shape))
 
 
-def _encode(x8: np.ndarray, y8: np.ndarray, z: np.ndarray, intensity: np.ndarray) -> np.ndarray:
+def _encode(x8: np.ndarray, y8: np.ndarray, z: np.ndarray, intensity: np.ndarray, cell: np.ndarray) -> np.ndarray:
     """The paper's BEV of returns at (x8, y8) cells forward / left and height z (ground at z =
-    -SENSOR_HEIGHT), float32 (n_occ, 3), each row carrying ``intensity`` (n_occ,): max height and
-    mean intensity per cell, with the encoder's binning (row = 255 - floor(8 x), col = floor(128 - 8 y))."""
+    -SENSOR_HEIGHT), float32 (N_SUB_MAX, n_occ) each, column j carrying ``intensity[j]``: max height
+    and mean intensity per cell, with the encoder's binning (row = 255 - floor(8 x), col =
+    floor(128 - 8 y)). ``cell`` is an intp work array of their shape (overwritten)."""
     # padded row 1 + (255 - floor(x8)) = floor(257 - x8) and column 1 + floor(128 - y8) = floor(129 - y8)
     # (the two differ only where x8 or y8 is an integer exactly); truncation is floor on the grid and
     # whatever leaves the grid lands in the border: clipped to [0, 257] before the truncation, which
     # is the truncation clipped. The padded flat cell row * 258 + col is formed in float32 (integers
-    # below 2^17: exact) and converted once (float32 -> intp conversions are the slow pass)
+    # below 2^17: exact, so cv2.scaleAdd's one pass gives the same values) and converted once
+    # (float32 -> intp conversions are the slow pass)
     np.subtract(np.float32(GRID_SIZE + 1), x8, out=x8)
     np.clip(x8, np.float32(0.0), np.float32(_PAD - 1), out=x8)
     np.trunc(x8, out=x8)
     np.subtract(np.float32(GRID_SIZE // 2 + 1), y8, out=y8)
     np.clip(y8, np.float32(0.0), np.float32(_PAD - 1), out=y8)
     np.trunc(y8, out=y8)
-    x8 *= np.float32(_PAD)
-    x8 += y8
-    # into a work array: a fresh 240 KB intp array a call cost 3 % of the call (1500 interleaved calls)
-    cell = scratch("feature_noise.cell", (x8.size,), np.intp)
-    np.copyto(cell, x8.reshape(-1), casting="unsafe")
+    flat = x8.reshape(1, -1)
+    cv2.scaleAdd(flat, float(_PAD), y8.reshape(1, -1), dst=flat)
+    np.copyto(cell, x8, casting="unsafe")
     h = np.add(z, np.float32(SENSOR_HEIGHT), out=z)  # heights below the ground count as 0: top starts at 0
-    # accumulate into reused work arrays (np.add.at sums in input order, as np.bincount does): fresh
-    # grid-sized arrays every call cost more in page faults than the sums
-    top = scratch("feature_noise.top", (_PAD * _PAD,), np.float32)
-    top[:] = 0.0
-    np.maximum.at(top, cell, h.ravel())
-    counts = scratch("feature_noise.counts", (_PAD * _PAD,), np.float32)
-    counts[:] = 0.0
-    np.add.at(counts, cell, np.float32(1.0))
-    sums = scratch("feature_noise.sums", (_PAD * _PAD,), np.float32)
-    sums[:] = 0.0
-    np.add.at(sums, cell, _repeat(intensity).ravel())
+    # accumulate into one reused grid-sized work array (np.add.at sums in input order, as np.bincount
+    # does): the max height, copied out, then the counts; fresh grid-sized arrays every call cost
+    # more in page faults than the sums
+    acc = scratch("feature_noise.top", (_PAD * _PAD,), np.float32)
+    acc[:] = 0.0
+    cells = cell.reshape(-1)  # flat: numpy 2.4's ufunc.at broadcasts values over a 2-D index wrongly
+    np.maximum.at(acc, cells, h.reshape(-1))
     bev = np.empty((2, GRID_SIZE, GRID_SIZE), np.float32)
     inner = (slice(1, -1), slice(1, -1))
-    bev[0] = top.reshape(_PAD, _PAD)[inner]
-    np.maximum(counts, np.float32(1.0), out=counts)  # contiguous: 3x faster than on the inner view
+    bev[0] = acc.reshape(_PAD, _PAD)[inner]
+    counts = acc
+    # an empty cell divides 0 by 1e-30 (0); c returns give c + 1e-30 = c exactly (far below half an ulp)
+    counts[:] = np.float32(1e-30)
+    np.add.at(counts, cells, np.float32(1.0))
+    sums = scratch("feature_noise.sums", (_PAD * _PAD,), np.float32)
+    sums[:] = 0.0
+    for row in cell:  # slot by slot: the cells' intensities, in the order of the flat cells
+        np.add.at(sums, row, intensity)
     # cv2.divide: the IEEE quotient (the same bits as np.divide), ~3x faster on the strided inner views
     cv2.divide(sums.reshape(_PAD, _PAD)[inner], counts.reshape(_PAD, _PAD)[inner], dst=bev[1])
     return bev

@@ -141,7 +141,8 @@ def test_bev_cells_stand_for_their_expected_returns():
     cells = [(250, 128), (200, 128), (100, 128), (0, 0)]  # 0.7 m, 7 m, 20 m, 35 m ahead
     for r, c in cells:
         x[:, r, c] = (0.5, 0.3)
-    px, py, pz, occ = fn._bev_returns(x, 4.0)
+    px, py, pz, occ, rho, rho2 = fn._bev_returns(x, 4.0)
+    px, py = px.T, py.T  # slot-major rows -> one row of slots per occupied cell
     used = px > -1000  # unused slots lie far behind the sensor
     n = used.sum(1)
     assert np.array_equal(used, np.arange(3)[None, :] < n[:, None]), "the first n slots are used"
@@ -152,6 +153,8 @@ def test_bev_cells_stand_for_their_expected_returns():
         expect = min(fn.N_SUB_MAX, round(float(_points.expected_returns(grid().r[r, c], 4.0))))
         assert k == expect, (r, c, k, expect)
     assert np.allclose(pz, 0.5 - fn.SENSOR_HEIGHT) and np.array_equal(np.repeat(occ, n), rows * 256 + cols)
+    ahead = [math.hypot((255.5 - c // 256) / 8, (127.5 - c % 256) / 8) for c in occ]  # the centres' planar ranges
+    assert np.allclose(rho, ahead, rtol=1e-6) and np.allclose(rho2, rho.astype(np.float64) ** 2, rtol=1e-6)
     p = ck.corrupt(point_cloud(0, 5000), "lidar/feature_noise", K=30.0, seed=0, ground_z=-1.73).params
     b = ck.corrupt(x, "lidar/feature_noise", K=30.0, seed=0).params
     assert b["returns_10m"] == _points.RETURNS_10M and p["returns_10m"] != b["returns_10m"]
@@ -173,16 +176,17 @@ def test_point_form_properties(seed, cloud, K):
     assert again.data.tobytes() == r.data.tobytes() and again.extras["bev"].tobytes() == r.extras["bev"].tobytes()
 
 
-def test_bev_helpers_match_numpy():
-    # _repeat is np.repeat by 3 (also of nothing); _hypot is np.hypot bit for bit (float64 squares and
-    # root, rounded once, as glibc's hypotf), over ranges, heights, zeros, signed zeros and extremes
+def test_bev_form_at_vanishing_strength_keeps_every_cell():
+    # nothing moves: each cell's n returns stay in it, so the max height and the mean of its own
+    # intensity come back (every slot's intensity counted once, each return counted once)
     g = np.random.default_rng(5)
-    for n in (0, 1, 7, 1000):
-        v = g.normal(size=n).astype(np.float32)
-        assert fn._repeat(v).tobytes() == np.repeat(v, 3).tobytes()
-    a = np.concatenate([g.uniform(0, 40, 5000), [0.0, -0.0, 1e-30, 3e38, 1.0]]).astype(np.float32)
-    b = np.concatenate([g.uniform(-4, 3, 5000), [0.0, 0.0, 1e-30, 1.0, -0.0]]).astype(np.float32)
-    assert fn._hypot(a, b).tobytes() == np.hypot(a, b).tobytes()
+    x = np.zeros((2, 256, 256), np.float32)
+    cells = g.choice(256 * 256, 3000, replace=False)
+    x[0].flat[cells] = g.uniform(0.0, 2.5, cells.size)
+    x[1].flat[cells] = g.uniform(0.01, 1.0, cells.size)
+    out = fn._bev_form(x, 1e-7, 3, 4.0)
+    assert np.array_equal(occupancy_of(out), occupancy_of(x))
+    assert np.allclose(out[0], x[0], atol=1e-5) and np.allclose(out[1], x[1], rtol=1e-6, atol=0)
     # an empty BEV: nothing to move, nothing returned
     out = ck.corrupt(np.zeros((2, 256, 256), np.float32), "lidar/feature_noise", K=20, seed=1)
     assert not out.data.any()
