@@ -38,7 +38,7 @@ import functools
 import math
 import threading
 import weakref
-from typing import Any
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
@@ -194,8 +194,16 @@ def _adjoint(cells: np.ndarray) -> np.ndarray:
     """Polar lattice weights W with ``sum(up(L) * cells) == dot(W, L)``, float32 (N_RANGE * N_AZ,),
     for a (256, 256) weight map ``cells`` (the occupancy, or ones)."""
     blocks = (_adjoint_blocks_of(cells) if cells.dtype == np.bool_ else _adjoint_blocks(cells.astype(np.float32))).ravel()
+    idx, w = _block_corners()
+    # each corner's share of every block (float64, as bincount sums), corner after corner
+    return np.bincount(idx, weights=(w * blocks.astype(np.float64)).ravel(), minlength=N_RANGE * N_AZ).astype(np.float32)
+
+
+@functools.cache
+def _block_corners() -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_block_map`'s nodes and weights corner-major: flat intp (4 * 4096,) and float64 (4, 4096)."""
     _, _, idx, w = _block_map()
-    return np.bincount(idx.ravel(), weights=(w * blocks[:, None]).ravel(), minlength=N_RANGE * N_AZ).astype(np.float32)
+    return np.ascontiguousarray(idx.T).ravel(), np.ascontiguousarray(w.T)
 
 
 @functools.cache
@@ -207,17 +215,36 @@ def _blob_key(blobs: list[list[float]]) -> tuple[tuple[float, ...], ...]:
     return tuple(tuple(float(v) for v in blob) for blob in blobs)
 
 
-def _lattice_q(blobs: list[list[float]]) -> tuple[tuple[Any, ...], ...]:
-    """:func:`_blob_lattice` of the blobs (cached: the sampler and the kernel ask for the same ones)."""
-    return _blob_lattice(_blob_key(blobs))
+class _Blobs(NamedTuple):
+    """The blobs on the polar lattice at unit scale (:func:`_blob_lattice`).
+
+    Attributes:
+        half_q: float32 (n_blobs * N_RANGE * N_AZ,), read-only: half the squared Mahalanobis distance
+            of every lattice node to each blob at unit scale, blob after blob.
+        log_amp: float32 (n_blobs,): the log of each amplitude over the bump's normaliser.
+        amp_cut: float32 (n_blobs,): that amplitude times the cut level (the density subtracts it).
+    """
+
+    half_q: np.ndarray
+    log_amp: np.ndarray
+    amp_cut: np.ndarray
+
+
+class _Support(NamedTuple):
+    """The (blob, node) pairs that can hold dust up to a scale (:func:`_support`), blob after blob and
+    node after node: each pair's ``half_q``, its blob's ``log_amp`` and ``amp_cut`` (float32), and
+    its node (flat lattice index, intp)."""
+
+    half_q: np.ndarray
+    log_amp: np.ndarray
+    amp_cut: np.ndarray
+    node: np.ndarray
+    area: float  # scale^2 up to which every pair with dust is held
 
 
 @functools.lru_cache(maxsize=8)
-def _blob_lattice(blobs: tuple[tuple[float, ...], ...]) -> tuple[tuple[Any, ...], ...]:
-    """Per blob: half its unit-scale squared Mahalanobis distance at every lattice node, float32
-    (N_RANGE, N_AZ) (read-only), the log of its amplitude over the bump's normaliser and that
-    amplitude times the cut level (both float32, as the density adds them), and its centre's range
-    (m), azimuth (rad) and major axis (cells per unit scale), which bound its support at a scale."""
+def _blob_lattice(blobs: tuple[tuple[float, ...], ...]) -> _Blobs:
+    """The blobs' :class:`_Blobs` (cached: the sampler and the kernel ask for the same ones)."""
     row, col = _nodes()
     axes = [_blob_axes(list(blob)) for blob in blobs]
     # all blobs at once (the same float32 operations per node, one pass each over the stack)
@@ -233,50 +260,45 @@ def _blob_lattice(blobs: tuple[tuple[float, ...], ...]) -> tuple[tuple[Any, ...]
     v *= v
     u += v
     u *= np.float32(0.5)
+    u = u.reshape(-1)
     u.setflags(write=False)
-    out = []
-    for k, (r0, c0, a_major, _, _, amp) in enumerate(axes):
-        x, y = (GRID_SIZE - 0.5 - r0) / PX_PER_M, (GRID_SIZE / 2 - 0.5 - c0) / PX_PER_M
-        a = amp / (1.0 - _E_T)
-        out.append((u[k], np.float32(math.log(a)), np.float32(a * _E_T), math.hypot(x, y), math.atan2(y, x), a_major))
-    return tuple(out)
+    amp = [v[5] / (1.0 - _E_T) for v in axes]
+    return _Blobs(u, np.array([math.log(v) for v in amp], np.float32), np.array([v * _E_T for v in amp], np.float32))
 
 
-def _window(R: float, az: float, radius: float) -> tuple[slice, slice]:
-    """Lattice rows and columns holding every node within ``radius`` metres of (R, az)."""
-    r0 = max(0, math.floor((R - radius) / _D_R - 0.5))
-    r1 = min(N_RANGE, math.ceil((R + radius) / _D_R - 0.5) + 1)
-    if radius >= R:
-        return slice(r0, r1), slice(0, N_AZ)
-    half = math.asin(radius / R)
-    a0 = max(0, math.floor((az - half + 0.5 * math.pi) / _D_AZ - 0.5))
-    a1 = min(N_AZ, math.ceil((az + half + 0.5 * math.pi) / _D_AZ - 0.5) + 1)
-    return slice(r0, r1), slice(a0, a1)
+def _support(blobs: _Blobs, area: float) -> _Support:
+    """The (blob, node) pairs of ``blobs`` with dust at some scale^2 up to ``area``.
+
+    A blob's bump is non-zero where ``q < (TRUNCATE s)^2``, i.e. ``half_q < 2 s^2``; pairs up to 0.1 %
+    beyond are kept too (far more than float32 rounding can move the cut), so every pair with dust
+    is held and the others add exact zeros."""
+    sel = np.flatnonzero(blobs.half_q < np.float32(0.5 * TRUNCATE**2 * 1.001 * area))
+    k, node = np.divmod(sel, N_RANGE * N_AZ)  # the blob and the node of each pair
+    return _Support(blobs.half_q[sel], blobs.log_amp[k], blobs.amp_cut[k], node, area)
 
 
-def _density(lattice: tuple[tuple[Any, ...], ...], scale: float) -> tuple[np.ndarray, slice]:
+def _density(support: _Support, scale: float) -> tuple[np.ndarray, slice]:
     """Dust density min(1, sum_k amp_k * bump(q_k / scale^2)) on the lattice, float32 (N_RANGE, N_AZ),
     with ``q_k`` the squared Mahalanobis distance to blob k at unit scale, and the span of azimuth
     columns that hold any dust.
 
-    Each blob is evaluated only inside the window of its support (``q <= (2 scale)^2`` lies within
-    ``2 * scale * a_major`` cells of its centre), where the bump is non-zero; outside it is exactly 0.
+    Every blob at once on the pairs of ``support`` (which must hold ``scale``): the bumps where
+    they can be non-zero, summed into their nodes (float64 sums in pair order, then float32), so the
+    density is the same for every support that holds the scale; elsewhere it is exactly 0.
     """
-    rho = np.zeros((N_RANGE, N_AZ), np.float32)
     if scale <= 0:
-        return rho, slice(0, 0)
-    c = np.float32(-1.0 / scale**2)
-    c0, c1 = N_AZ, 0
-    for half_q, log_amp, amp_cut, R, az, a_major in lattice:
-        rows, cols = _window(R, az, TRUNCATE * scale * a_major / PX_PER_M)
-        c0, c1 = min(c0, cols.start), max(c1, cols.stop)
-        t = np.multiply(half_q[rows, cols], c)
-        t += log_amp  # amp * exp(-q / 2 s^2) as one exp
-        np.exp(t, out=t)
-        t -= amp_cut
-        np.maximum(t, 0.0, out=t)
-        rho[rows, cols] += t
-    return np.minimum(rho, 1.0, out=rho), slice(c0, max(c0, c1))
+        return np.zeros((N_RANGE, N_AZ), np.float32), slice(0, 0)
+    if not scale**2 <= support.area:
+        raise ValueError(f"the support holds scales up to {math.sqrt(support.area)}; got {scale}")
+    t = np.multiply(support.half_q, np.float32(-1.0 / scale**2))
+    t += support.log_amp  # amp * exp(-q / 2 s^2) as one exp
+    np.exp(t, out=t)
+    t -= support.amp_cut
+    np.maximum(t, 0.0, out=t)
+    rho = np.bincount(support.node, weights=t, minlength=N_RANGE * N_AZ).astype(np.float32).reshape(N_RANGE, N_AZ)
+    live = np.flatnonzero(rho.any(axis=0))
+    cols = slice(int(live[0]), int(live[-1]) + 1) if live.size else slice(0, 0)
+    return np.minimum(rho, 1.0, out=rho), cols
 
 
 @functools.cache
@@ -309,11 +331,11 @@ def _params_key(blobs: tuple[tuple[float, ...], ...], scale: float, beta: float)
     return np.array([v for blob in blobs for v in blob] + [scale, beta], np.float64).tobytes()
 
 
-def _lattice_parts(lattice: tuple[tuple[Any, ...], ...], scale: float, beta: float) -> tuple[np.ndarray, np.ndarray, slice]:
+def _lattice_parts(support: _Support, scale: float, beta: float) -> tuple[np.ndarray, np.ndarray, slice]:
     """The interception probability ``m`` on the azimuth columns ``cols`` that hold dust, float32
     (N_RANGE, n_cols), its part inside the dust (``echo``, the same shape; ``m - echo`` lies behind
-    it) and ``cols``."""
-    rho, cols = _density(lattice, scale)
+    it) and ``cols``, from the blobs' ``support`` (holding ``scale``)."""
+    rho, cols = _density(support, scale)
     rho = rho[:, cols]  # the rays that cross no dust are not intercepted
     m = interception(rho, beta)
     return m, np.multiply(m, rho > 0), cols
@@ -324,7 +346,7 @@ def _parts(params: dict[str, Any]) -> np.ndarray:
     channel 0) and the part behind it (shadow, channel 1), float32 (N_RANGE, N_AZ, 2): each node
     holds one of the two."""
     blobs, scale, beta = _blob_key(params["blobs"]), float(params["scale"]), float(params["beta"])
-    m, echo, cols = last_result("speckle.parts", (), _params_key(blobs, scale, beta), lambda: _lattice_parts(_blob_lattice(blobs), scale, beta))
+    m, echo, cols = last_result("speckle.parts", (), _params_key(blobs, scale, beta), lambda: _lattice_parts(_support(_blob_lattice(blobs), scale**2), scale, beta))
     parts = np.zeros((N_RANGE, N_AZ, 2), np.float32)
     parts[:, cols, 0] = echo
     np.subtract(m, echo, out=parts[:, cols, 1])
@@ -340,8 +362,8 @@ def speckle_mask(params: dict[str, Any], occupied: np.ndarray) -> tuple[np.ndarr
     """
     echo, mask = _up(_parts(params))
     np.multiply(mask, occupied, out=mask)
-    mask += echo
-    np.minimum(mask, 1.0, out=mask)  # each node holds one part and the weights sum to 1
+    cv2.add(mask, echo, dst=mask)  # (cv2.add / cv2.min: the same float32 values as numpy's, faster on a grid)
+    cv2.min(mask, 1.0, dst=mask)  # each node holds one part and the weights sum to 1
     return mask, echo
 
 
@@ -357,10 +379,14 @@ def _solve(blobs: list[list[float]], beta: float, occupied: np.ndarray, K: float
     w_occ = (_adjoint(occupied) * np.float32(100.0 / N_CELLS)).reshape(N_RANGE, N_AZ)
     w_dust = _adjoint_all().reshape(N_RANGE, N_AZ) * np.float32(100.0 / N_CELLS) - w_occ
 
+    held: list[_Support] = []  # the pairs with dust up to 1.6x the area that needed them (steps rarely go further)
+
     def K_of(area: float) -> float:  # solved in scale^2: K is close to linear in it until blobs merge
         scale = math.sqrt(area)
-        # remembered: the kernel's, if this is the solution
-        m, echo, cols = last_result("speckle.parts", (), _params_key(key, scale, beta), lambda: _lattice_parts(lattice, scale, beta))
+        if not held or not scale**2 <= held[0].area:
+            held[:] = [_support(lattice, 1.6 * scale**2)]
+        # remembered: the kernel's, if this is the solution (the same density from any support holding it)
+        m, echo, cols = last_result("speckle.parts", (), _params_key(key, scale, beta), lambda: _lattice_parts(held[0], scale, beta))
         k = float(np.einsum("ij,ij->", w_occ[:, cols], m))
         return k + float(np.einsum("ij,ij->", w_dust[:, cols], echo))
 
