@@ -337,7 +337,13 @@ def survivors(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed: A
         threshold = math.ceil(float(np.float32(p) * np.float32(65536.0)))
         lost = u < np.uint16(threshold) if threshold < 65536 else np.ones(n, bool)
     else:
-        lost = u < np.multiply(p, np.float32(65536.0), out=scratch("points.t", (n,), np.float32))
+        # the uniforms as float32 u / 65536 (exact), compared with p itself: the same outcomes as
+        # u < 65536 p (both sides scaled by a power of two), each a same-type vector comparison
+        # where uint16 against float32 runs a buffered cast (and no scaled copy of p)
+        uf = scratch("points.uf", (n,), np.float32)
+        np.copyto(uf, u)
+        uf *= np.float32(1.0 / 65536.0)
+        lost = uf < p
     ins, f = cells.ins, cells.flat
     m = ins.size
     if m == 0:
@@ -369,9 +375,11 @@ def survivors(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed: A
         cond = np.subtract(pin, P, out=scratch("points.cond", (m,), np.float32))
         np.subtract(np.float32(1.0), P, out=P)
         np.maximum(P, np.float32(1e-30), out=P)
-        cond /= P
-        cond *= np.float32(65536.0)
-    lost_in = np.take(u, ins, out=scratch("points.uin", (m,), np.uint16), mode="clip") >= cond
+        cond /= P  # compared with uf: in units of 1, not 1 / 65536
+    if pin is None:
+        lost_in = np.take(u, ins, out=scratch("points.uin", (m,), np.uint16), mode="clip") >= cond
+    else:
+        lost_in = np.take(uf, ins, out=scratch("points.ufin", (m,), np.float32), mode="clip") >= cond
     np.logical_not(lost_in, out=lost_in)
     kept_in = np.flatnonzero(~lost_in)
     flat = np.take(f, kept_in, mode="clip")
@@ -404,7 +412,9 @@ def keep_points(p: np.ndarray | float, cells: Cells, cell_seed: Any, point_seed:
     return survivors(p, cells, cell_seed, point_seed).keep
 
 
-def lose_cells(bev: np.ndarray, occ: np.ndarray, p: float | np.ndarray, returns_10m: float, seed: Any) -> np.ndarray:
+def lose_cells(
+    bev: np.ndarray, occ: np.ndarray, p: float | np.ndarray, returns_10m: float, seed: Any, returns: np.ndarray | None = None
+) -> np.ndarray:
     """The BEV form of losing returns (the emulation of :func:`keep_points`): a copy of ``bev``
     with each occupied cell emptied when its uniform ``u_c`` falls below ``E[p ** N]``.
 
@@ -414,6 +424,8 @@ def lose_cells(bev: np.ndarray, occ: np.ndarray, p: float | np.ndarray, returns_
         p: the loss probability of one of a cell's returns: a scalar or one per ``occ`` cell.
         returns_10m: the sensor's returns per occupied cell at 10 m (:func:`expected_returns`).
         seed: the per-cell uniforms' stream (the one :func:`keep_points` reads as ``cell_seed``).
+        returns: float32 (len(occ),), ``n(r)`` of each ``occ`` cell where the caller has it (e.g.
+            tabled over range), else :func:`expected_returns` at the cell centres; overwritten.
 
     ``N``, the number of returns a cell holds, is not recorded by a BEV: it is taken as geometric with
     mean ``n(r)`` (:func:`expected_returns`), the law of a surface crossed by a random stretch of a
@@ -422,8 +434,11 @@ def lose_cells(bev: np.ndarray, occ: np.ndarray, p: float | np.ndarray, returns_
     """
     out = bev.copy()
     p_occ = np.full(occ.size, p, np.float32) if np.ndim(p) == 0 else np.asarray(p, np.float32)
-    n = np.divide(np.float32(10.0 * returns_10m), np.take(_cell_distance(), occ))  # expected_returns
-    np.maximum(n, np.float32(1.0), out=n)
+    if returns is None:
+        n = np.divide(np.float32(10.0 * returns_10m), np.take(_cell_distance(), occ))  # expected_returns
+        np.maximum(n, np.float32(1.0), out=n)
+    else:
+        n = returns
     n *= np.float32(1.0) - p_occ
     n += p_occ  # >= 1: n(r) >= 1
     P = np.divide(p_occ, n, out=n)

@@ -52,7 +52,7 @@ import cv2
 import numpy as np
 
 from corruptkit._kernels import new_noise_seed, scratch
-from corruptkit.datasets.bev import MAX_RANGE_M, occupancy_of
+from corruptkit.datasets.bev import MAX_RANGE_M
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
 from corruptkit.lidar._grid import grid, near_cells, radial_map, radial_values
@@ -205,6 +205,23 @@ def _point_tables(cols: np.ndarray, beta: float, gamma: float) -> tuple[np.ndarr
     return p, fade
 
 
+@functools.lru_cache(maxsize=8)
+def _returns_table(returns_10m: float) -> np.ndarray:
+    """:func:`corruptkit.lidar._points.expected_returns` over the tables' ranges (the entries the
+    cell centres read), float32, read-only: a BEV call gathers it at its cells' table index."""
+    out = _points.expected_returns(_table_ranges()[1][: _cell_table_size()], returns_10m)
+    out.setflags(write=False)
+    return out
+
+
+def _occupied(x: np.ndarray) -> np.ndarray:
+    """Flat indices of the occupied cells of a checked (2, 256, 256) BEV (any channel non-zero, as
+    :func:`corruptkit.datasets.bev.occupancy_of`), through work arrays."""
+    occ = np.not_equal(x[0], 0.0, out=scratch("range_dropout.occ", x.shape[1:], np.bool_))
+    occ |= np.not_equal(x[1], 0.0, out=scratch("range_dropout.occ1", x.shape[1:], np.bool_))
+    return np.flatnonzero(occ)
+
+
 @functools.cache
 def _cell_index() -> np.ndarray:
     """Index of every cell centre's planar range into :func:`_range_tables`, intp (65536,)."""
@@ -264,7 +281,8 @@ def _backscatter_cells(params: dict[str, Any], beta: float, gamma: float, mask: 
         return np.zeros(0, np.intp)
     fog = float(-np.expm1(-(beta**gamma)))  # p at r = 1: how dense the medium is
     idx, r, profile = _echo_profile()
-    hit = bernoulli.draw(r, params["peak"], [int(params["noise_seed"]), _CELLS], weight=fog * profile)
+    # draw_sparse: draw()'s candidates without its dense result over the ~3.6k cells
+    hit = bernoulli.draw_sparse(r.size, r.__getitem__, params["peak"], [int(params["noise_seed"]), _CELLS], fog * profile)
     cells = idx[hit]
     return cells[mask.ravel()[cells] > 0]  # never where M underflowed to 0 (honesty)
 
@@ -349,7 +367,7 @@ class RangeDropout(Mode):
         if beta == 0.0:
             return x.copy(), mask
         a_table, fade_table = _range_tables(beta, gamma, _cell_table_size())
-        occ = np.flatnonzero(occupancy_of(x))
+        occ = _occupied(x)
         b, rank = _rank_bins(np.take(x[1].ravel(), occ), "range_dropout.cell_bins")
         at = np.take(_cell_index(), occ)
         p_occ = np.take(a_table, at, mode="clip")
@@ -360,7 +378,9 @@ class RangeDropout(Mode):
             zero = np.take(mask.ravel(), occ) == 0
             p_occ[zero] = 0.0
             fade[zero] = 1.0
-        out = _points.lose_cells(x, occ, p_occ, float(params["returns_10m"]), [seed, _DROP])
+        returns_10m = float(params["returns_10m"])
+        n_occ = np.take(_returns_table(returns_10m), at, mode="clip")  # n(r), tabled like p and the fade
+        out = _points.lose_cells(x, occ, p_occ, returns_10m, [seed, _DROP], returns=n_occ)
         intensity = out[1].ravel()
         intensity[occ] *= fade
         _returns.write_cells(out, cells, look_seed, _returns.BACKSCATTER)
