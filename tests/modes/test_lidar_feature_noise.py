@@ -202,7 +202,8 @@ def test_returns_estimate_from_columns_is_the_shared_one():
 
     g = np.random.default_rng(11)
     box = np.stack([g.uniform(5.5, 14.5, 3000), g.uniform(-6.5, 6.5, 3000), g.uniform(-2, 1, 3000), g.uniform(0, 1, 3000)], 1)
-    edges = np.array([[6.0, 0.0, 0, 0.5], [6.125, -6.0, 0, 0.5], [14.0, 5.875, 0, 0.5], [13.875, 0.125, 0, 0.5], [8.0, -0.0, 0, 0.5]])
+    edges = np.array([[6.0, 0.0, 0, 0.5], [6.125, -6.0, 0, 0.5], [14.0, 5.875, 0, 0.5], [13.875, 0.125, 0, 0.5], [8.0, -0.0, 0, 0.5], [8.0, 6.0, 0, 0.5], [8.0, 5.9999995, 0, 0.5],
+                      [6.0000005, -5.9999995, 0, 0.5], [13.999999, 0.5, 0, 0.5], [-7.0, 0.5, 0, 0.5]])
     clouds = [point_cloud(s, 20000) for s in range(3)] + [np.concatenate([box, edges]).astype(np.float32)]
     clouds += [np.array([[20.0, 0.0, -1.7, 0.5], [-8.0, 1.0, -1.7, 0.5]], np.float32), np.zeros((0, 4), np.float32)]
     for pts in clouds:
