@@ -235,3 +235,28 @@ def test_columns_handed_to_the_kernel_only_while_they_hold_its_cloud():
     rebinned = ls.LocalSpeckle.apply(a, params)
     for got in (handed, rebinned):
         assert got[0].tobytes() == want[0].tobytes() and got[2]["bev"].tobytes() == want[2]["bev"].tobytes()
+
+
+def test_density_on_support_pairs_is_the_bump_sum_for_any_support_that_holds_the_scale():
+    # the solver evaluates on pairs picked for up to 1.6x an area, the kernel (on replay) on the pairs
+    # of its own scale: both must give the same bytes, and the value is min(1, sum of the blobs'
+    # truncated bumps) computed directly on every node (float64 reference)
+    g = np.random.default_rng(5)
+    for _ in range(6):
+        n = int(g.integers(2, 6))
+        blobs = [[g.uniform(24, 232), g.uniform(24, 232), a, a * g.uniform(0.5, 1.0), g.uniform(0, math.pi), g.uniform(0.6, 1.0)]
+                 for a in g.uniform(0.6, 1.4, n)]
+        lattice = ls._blob_lattice(ls._blob_key(blobs))
+        scale = float(g.uniform(5.0, 40.0))
+        rho, cols = ls._density(ls._support(lattice, scale**2), scale)
+        for cap in (1.3, 4.0, 1e4):
+            again, cols_again = ls._density(ls._support(lattice, cap * scale**2), scale)
+            assert again.tobytes() == rho.tobytes() and cols_again == cols
+        q = 2.0 * lattice.half_q.reshape(n, ls.N_RANGE, ls.N_AZ).astype(np.float64)
+        amp = np.array([b[5] for b in blobs])[:, None, None] / (1 - math.exp(-2.0))
+        bump = np.maximum(amp * (np.exp(-q / (2 * scale**2)) - math.exp(-2.0)), 0.0).sum(0)
+        assert np.allclose(rho, np.minimum(bump, 1.0), rtol=1e-5, atol=1e-6)
+        live = np.flatnonzero(bump.max(0) > 0)
+        assert (cols.start, cols.stop) == (live[0], live[-1] + 1), "the dusty azimuth span"
+    with pytest.raises(ValueError, match="support holds"):
+        ls._density(ls._support(lattice, 0.5 * scale**2), scale)
