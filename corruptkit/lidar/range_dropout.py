@@ -25,8 +25,9 @@ which averages to exactly p(r) over the ranks. Survivors' intensity is multiplie
 1 cm (:func:`_range_tables`), the same for both forms.
 
 Mask: ``M = p(r)`` on every cell of the grid, occupied or not (a global fault: the medium degrades
-any reading at that range): the probability that a return at the cell's range is lost, so K = 100 *
-mean(p(r)) reaches its training range on every frame.
+any reading at that range), r the cell centre's range rounded to the tables' 1 cm step (the range
+its loss and fade are read at; p moves < 1e-3 within a step): the probability that a return at the
+cell's range is lost, so K = 100 * mean(p(r)) reaches its training range on every frame.
 
 Points (N, 4+): each return is lost with its p_j; a cell is emptied when all its returns are, decided
 by one per-cell uniform (:func:`corruptkit.lidar._points.keep_points`). Backscatter: range-modulated
@@ -55,7 +56,7 @@ from corruptkit._kernels import new_noise_seed, scratch
 from corruptkit.datasets.bev import MAX_RANGE_M
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
-from corruptkit.lidar._grid import grid, near_cells, radial_map, radial_values
+from corruptkit.lidar._grid import GRID_SIZE, grid, near_cells
 from corruptkit.mode import ApplyResult, Mode
 from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
@@ -90,7 +91,7 @@ def _log32(r: np.ndarray) -> np.ndarray:
 
 def _drop_of_log(log_r: np.ndarray, beta: float, gamma: float) -> np.ndarray:
     """:func:`drop_probability` from the normalised ranges' logarithms (float32, cached per fixed
-    range set: :func:`_log_of`): ``(beta r)^gamma = exp(gamma (log r + log beta))``, two vectorised
+    range set: :func:`_table_logs`): ``(beta r)^gamma = exp(gamma (log r + log beta))``, two vectorised
     exponentials instead of a scalar ``powf`` per value (the same p to a few float32 ULP)."""
     log_beta = math.log(beta) if beta > 0.0 else -math.inf
     t = np.add(log_r, np.float32(log_beta))
@@ -103,11 +104,9 @@ def _drop_of_log(log_r: np.ndarray, beta: float, gamma: float) -> np.ndarray:
 
 
 @functools.cache
-def _log_of(which: str) -> np.ndarray:
-    """log of a fixed set of normalised ranges, float32, read-only (-inf at 0): ``"cells"`` the
-    distinct cell-centre ranges (:func:`corruptkit.lidar._grid.radial_values`), ``"table"`` the
-    tables' (:func:`_table_ranges`)."""
-    out = _log32(radial_values()[0] if which == "cells" else _table_ranges()[1])
+def _table_logs() -> np.ndarray:
+    """log of the tables' normalised ranges (:func:`_table_ranges`), float32, read-only (-inf at 0)."""
+    out = _log32(_table_ranges()[1])
     out.setflags(write=False)
     return out
 
@@ -164,17 +163,18 @@ def _table_ranges() -> tuple[np.ndarray, np.ndarray]:
     return dist, r
 
 
-def _range_tables(beta: float, gamma: float, size: int = _TABLE_SIZE) -> tuple[np.ndarray, np.ndarray]:
-    """Tables over planar range every 1 cm (p moves < 1e-3 within a step), float32 (T,):
-    ``T^-1(p(R)) / SPECKLE`` (the loss of a rank-0 return, before the rank term) and the survivors'
-    fade ``exp(-2 alpha R)``, so each return or cell needs one table index instead of a power, two
-    exponentials and the piecewise inverse. ``size``: only the first entries (the BEV form reads
-    those of its cell centres, a quarter of the table; each entry is computed on its own, so a
-    prefix holds the same values)."""
-    a = _blur_inverse(_drop_of_log(_log_of("table")[:size], beta, gamma))
+def _range_tables(beta: float, gamma: float, size: int = _TABLE_SIZE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Tables over planar range every 1 cm (p moves < 1e-3 within a step), float32 (T,): p(R)
+    itself (the mask's values, :func:`_cell_map`), ``T^-1(p(R)) / SPECKLE`` (the loss of a rank-0
+    return, before the rank term) and the survivors' fade ``exp(-2 alpha R)``, so each return or
+    cell needs one table index instead of a power, two exponentials and the piecewise inverse.
+    ``size``: only the first entries (the cell centres read a quarter of the table; each entry is
+    computed on its own, so a prefix holds the same values)."""
+    p = _drop_of_log(_table_logs()[:size], beta, gamma)
+    a = _blur_inverse(p)
     a *= np.float32(1.0 / SPECKLE)
     fade = np.multiply(_table_ranges()[1][:size], np.float32(-MARGIN_NEPERS * beta))
-    return a, np.exp(fade, out=fade)
+    return p, a, np.exp(fade, out=fade)
 
 
 def _point_index(cols: np.ndarray) -> np.ndarray:
@@ -193,12 +193,10 @@ def _point_index(cols: np.ndarray) -> np.ndarray:
     return index
 
 
-def _point_tables(cols: np.ndarray, beta: float, gamma: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_range_tables` read at every return's planar range (:func:`_point_index`): the loss
-    before the rank term and the fade, float32 (N,) each, in work arrays. (One gather of
+def _point_tables(index: np.ndarray, a_table: np.ndarray, fade_table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_range_tables` read at every return's planar range (``index``, :func:`_point_index`):
+    the loss before the rank term and the fade, float32 (N,) each, in work arrays. (One gather of
     interleaved pairs runs fewer instructions but, split again, ~4 % slower.)"""
-    index = _point_index(cols)
-    a_table, fade_table = _range_tables(beta, gamma, int(index.max()) + 1)  # the entries the returns read
     n = index.shape[0]
     p = np.take(a_table, index, out=scratch("range_dropout.p", (n,), np.float32), mode="clip")
     fade = np.take(fade_table, index, out=scratch("range_dropout.fade", (n,), np.float32), mode="clip")
@@ -236,10 +234,32 @@ def _cell_table_size() -> int:
     return int(_cell_index().max()) + 1
 
 
+def _cell_map(table: np.ndarray) -> np.ndarray:
+    """A range table (:func:`_range_tables`) read at every cell centre's 1 cm step, float32
+    (256, 256) fresh: the left half gathered, the right half its mirror image (cv2.flip; the grid's
+    ranges are symmetric about its centre line, :func:`corruptkit.lidar._grid.radial_map`)."""
+    left = np.take(table, _left_cell_index(), mode="clip")
+    out = np.empty((GRID_SIZE, GRID_SIZE), np.float32)
+    out[:, : GRID_SIZE // 2] = left
+    cv2.flip(left, 1, dst=out[:, GRID_SIZE // 2 :])
+    return out
+
+
+@functools.cache
+def _left_cell_index() -> np.ndarray:
+    """:func:`_cell_index` of the grid's left half, intp (256, 128), read-only."""
+    index = _cell_index().reshape(GRID_SIZE, GRID_SIZE)
+    left = np.ascontiguousarray(index[:, : GRID_SIZE // 2])
+    if not np.array_equal(left[:, ::-1], index[:, GRID_SIZE // 2 :]):  # symmetric by construction
+        raise AssertionError("BEV grid ranges are not mirror-symmetric about the centre line")
+    left.setflags(write=False)
+    return left
+
+
 def _drop_mask(beta: float, gamma: float) -> np.ndarray:
-    """``drop_probability`` of every cell centre, float32 (256, 256), computed once per distinct
-    range (:func:`corruptkit.lidar._grid.radial_values`)."""
-    return radial_map(_drop_of_log(_log_of("cells"), beta, gamma))
+    """The mask: ``drop_probability`` at every cell centre's range rounded to the tables' 1 cm step
+    (the range the cell's loss and fade are read at), float32 (256, 256)."""
+    return _cell_map(_range_tables(beta, gamma, _cell_table_size())[0])
 
 
 def _K_of(beta: float, gamma: float) -> float:
@@ -338,17 +358,22 @@ class RangeDropout(Mode):
     def apply(x: np.ndarray, params: dict[str, Any]) -> ApplyResult:
         beta, gamma = float(params["beta"]), float(params["gamma"])
         seed = int(params["noise_seed"])
-        mask = _drop_mask(beta, gamma)
-        cells = _backscatter_cells(params, beta, gamma, mask)
         look_seed = [seed, _LOOK]
+        size = _cell_table_size()  # the table entries the cell centres read
         if is_points(x):
             if params["ground_z"] is None:
                 raise ValueError("params['ground_z'] must be a number for a point cloud (z of the ground in the sensor frame); got None")
             cols = _points.columns(x)  # x, y and intensity are each read more than once
             pts = _points.checked_points(x, cols)
             ground_z = float(params["ground_z"])
+            index = _point_index(cols)
+            size = max(size, int(index.max()) + 1 if index.size else 0)  # and those the returns read
+        p_table, a_table, fade_table = _range_tables(beta, gamma, size)
+        mask = _cell_map(p_table)  # the same values as _drop_mask(beta, gamma)
+        cells = _backscatter_cells(params, beta, gamma, mask)
+        if is_points(x):
             cells_pts = _points.cells_of(pts, cols)
-            p, fade = _point_tables(cols, beta, gamma)
+            p, fade = _point_tables(index, a_table, fade_table)
             b, rank = _rank_bins(cols[3], "range_dropout.bins")
             # p_j = clip((T^-1(p(R_j)) - (1 - SPECKLE) q_j) / SPECKLE, 0, 1)
             p -= cv2.LUT(b, rank, dst=scratch("range_dropout.q", (pts.shape[0],), np.float32))  # rank[b], 8-bit gather
@@ -366,7 +391,6 @@ class RangeDropout(Mode):
             )
         if beta == 0.0:
             return x.copy(), mask
-        a_table, fade_table = _range_tables(beta, gamma, _cell_table_size())
         occ = _occupied(x)
         b, rank = _rank_bins(np.take(x[1].ravel(), occ), "range_dropout.cell_bins")
         at = np.take(_cell_index(), occ)

@@ -16,7 +16,13 @@ R = normalised_range()
 def test_mask_is_the_drop_probability_at_range():
     r = ck.corrupt(lidar_bev(0), "lidar/range_dropout", K=40.0, seed=3)
     p = r.params
-    assert np.array_equal(r.mask, drop_probability(R, p["beta"], p["gamma"]))
+    # p(r) at each cell centre's range rounded to the 1 cm step its loss and fade are read at
+    steps = np.round(R.astype(np.float64) * MAX_RANGE_M / 0.01)
+    R_cm = (steps * 0.01 / MAX_RANGE_M).astype(np.float32)
+    assert np.array_equal(r.mask, drop_probability(R_cm, p["beta"], p["gamma"]))
+    assert np.abs(r.mask - drop_probability(R, p["beta"], p["gamma"])).max() < 2e-3
+    pts = ck.corrupt(point_cloud(0), "lidar/range_dropout", K=40.0, seed=3)
+    assert np.array_equal(pts.mask, drop_probability(R_cm, pts.params["beta"], pts.params["gamma"]))
     order = np.argsort(R.ravel())
     assert np.all(np.diff(r.mask.ravel()[order]) >= 0), "M rises with range"
     assert r.mask.min() > 0, "a global fault: every cell is degraded"
