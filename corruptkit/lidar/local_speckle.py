@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import functools
 import math
+import struct
 import threading
 import weakref
 from typing import Any, NamedTuple
@@ -326,9 +327,19 @@ def interception(rho: np.ndarray, beta: float) -> np.ndarray:
 _LAST = threading.local()
 
 
-def _params_key(blobs: tuple[tuple[float, ...], ...], scale: float, beta: float) -> bytes:
-    """The exact bits of (blobs, scale, beta) (-0.0 and 0.0 differ)."""
-    return np.array([v for blob in blobs for v in blob] + [scale, beta], np.float64).tobytes()
+def _params_key(blobs: tuple[tuple[float, ...], ...] | bytes, scale: float, beta: float) -> bytes:
+    """The exact bits of (blobs, scale, beta) (-0.0 and 0.0 differ); ``blobs`` may be given as
+    :func:`_blobs_bytes` of them (a solver asks for many scales of the same blobs)."""
+    head = blobs if isinstance(blobs, bytes) else _blobs_bytes(blobs)
+    return head + _PAIR.pack(scale, beta)
+
+
+def _blobs_bytes(blobs: tuple[tuple[float, ...], ...]) -> bytes:
+    """The blobs' values as native float64 bytes, blob after blob."""
+    return np.array([v for blob in blobs for v in blob], np.float64).tobytes()
+
+
+_PAIR = struct.Struct("=dd")  # two native float64, as numpy lays them out
 
 
 def _lattice_parts(support: _Support, scale: float, beta: float) -> tuple[np.ndarray, np.ndarray, slice]:
@@ -379,6 +390,7 @@ def _solve(blobs: list[list[float]], beta: float, occupied: np.ndarray, K: float
     w_occ = (_adjoint(occupied) * np.float32(100.0 / N_CELLS)).reshape(N_RANGE, N_AZ)
     w_dust = _adjoint_all().reshape(N_RANGE, N_AZ) * np.float32(100.0 / N_CELLS) - w_occ
 
+    head = _blobs_bytes(key)
     held: list[_Support] = []  # the pairs with dust up to 1.6x the area that needed them (steps rarely go further)
 
     def K_of(area: float) -> float:  # solved in scale^2: K is close to linear in it until blobs merge
@@ -386,7 +398,7 @@ def _solve(blobs: list[list[float]], beta: float, occupied: np.ndarray, K: float
         if not held or not scale**2 <= held[0].area:
             held[:] = [_support(lattice, 1.6 * scale**2)]
         # remembered: the kernel's, if this is the solution (the same density from any support holding it)
-        m, echo, cols = last_result("speckle.parts", (), _params_key(key, scale, beta), lambda: _lattice_parts(held[0], scale, beta))
+        m, echo, cols = last_result("speckle.parts", (), _params_key(head, scale, beta), lambda: _lattice_parts(held[0], scale, beta))
         k = float(np.einsum("ij,ij->", w_occ[:, cols], m))
         return k + float(np.einsum("ij,ij->", w_dust[:, cols], echo))
 
