@@ -141,22 +141,20 @@ def jitter(
     # costs 3x a pass (each is last read before, or by, the operation that writes its primed value)
     x, y, h = (v if v.flags.c_contiguous else _contiguous(v, buf(name)) for v, name in ((x, "x"), (y, "y"), (h, "h")))
     z_r, d_az, d_el = _normals(n, noise_seed, (1.0, s * ANGLE, s * ANGLE))
-    # np.square reads its input once: half the memory traffic of x * x, the same values
-    rho = np.square(x, out=buf("rho"))
+    # planar and 3-D range, each one cv2.magnitude pass (sqrt(a^2 + b^2) in float32, within 2 ulp of
+    # numpy's squares, sum and root, in half their time)
+    rho = np.asarray(cv2.magnitude(x, y, buf("rho")), np.float32).reshape(n)
     t = buf("t")
-    rho += np.square(y, out=t)
-    k = np.square(h, out=buf("k"))
-    k += rho
-    np.sqrt(k, out=k)
-    np.sqrt(rho, out=rho)
+    k = np.asarray(cv2.magnitude(rho, h, buf("k")), np.float32).reshape(n)
     np.maximum(k, np.float32(1e-3), out=k)
     # relative range error dR / R = z * f(I) * s * (S0 / R + S1): k = 1 + dR / R moves the point along its ray
     np.divide(np.float32(s * S0), k, out=k)
     k += np.float32(s * S1)
-    f = np.maximum(intensity, np.float32(I_FLOOR), out=buf("f"))
+    # f(I) for I in [0, 1]: the floor at I_REF / F_MAX^2 (1/30) is the clip at F_MAX (and covers
+    # I_FLOOR); the clip at F_MIN binds only above I = I_REF / F_MIN^2 = 1.2
+    f = np.maximum(intensity, np.float32(I_REF / F_MAX**2), out=buf("f"))
     np.divide(np.float32(I_REF), f, out=f)
     np.sqrt(f, out=f)
-    np.clip(f, F_MIN, F_MAX, out=f)
     k *= f
     k *= z_r
     k += np.float32(1.0)
@@ -454,8 +452,7 @@ class FeatureNoise(Mode):
                 *_, rho = jitter(cols[0], cols[1], cols[2], cols[3], s, seed, out=cols[:3])
                 data = cv2.transpose(cols)
             # M at each return's own planar range
-            damage = np.multiply(rho, np.float32(s * S1 / _NORM))
-            damage += np.float32(s * S0 / _NORM)
+            damage = np.asarray(cv2.addWeighted(rho, s * S1 / _NORM, rho, 0.0, s * S0 / _NORM), np.float32).reshape(rho.shape)  # one pass
             np.minimum(damage, np.float32(s), out=damage)
             # encode_bev(data)'s encoding, bit-identical, binned from the columns (contiguous: cols
             # holds data's columns, and cols.T is data with its columns contiguous)
