@@ -185,8 +185,13 @@ def _point_index(cols: np.ndarray) -> np.ndarray:
     saturates rather than overflows), then clamped and widened (numpy's x*x + y*y, sqrt, scale,
     round and two casts ran ~3x longer)."""
     n = cols.shape[1]
-    d = cv2.magnitude(cols[0], cols[1], scratch("range_dropout.d", (n,), np.float32))
-    narrow = cv2.multiply(d, 1.0 / _TABLE_STEP_M, scratch("range_dropout.index32", (n,), np.int32), dtype=cv2.CV_32S)
+    narrow = scratch("range_dropout.index32", (n,), np.int32)
+    if n > 4:
+        d = cv2.magnitude(cols[0], cols[1], scratch("range_dropout.d", (n,), np.float32))
+        cv2.multiply(d, 1.0 / _TABLE_STEP_M, narrow, dtype=cv2.CV_32S)
+    else:  # OpenCV would read an array of up to 4 values as a scalar
+        steps = np.rint(np.hypot(cols[0], cols[1]).astype(np.float64) / _TABLE_STEP_M)
+        np.copyto(narrow, np.minimum(steps, _TABLE_SIZE - 1), casting="unsafe")
     np.minimum(narrow, np.int32(_TABLE_SIZE - 1), out=narrow)
     index = scratch("range_dropout.index", (n,), np.intp)
     np.copyto(index, narrow)

@@ -125,3 +125,17 @@ def test_vanishing_beta_leaves_M0_cells_bit_identical():
         clean, _ = _points.encode_cells(pts, _points.cells_of(pts), -1.73)
         zero = rp.mask == 0
         assert np.array_equal(rp.extras["bev"][:, zero].view(np.uint32), clean[:, zero].view(np.uint32))
+
+
+def test_tiny_clouds_and_a_far_return():
+    # OpenCV reads a 1-D array of up to 4 values as a scalar: the range index must not
+    for n in (1, 2, 3, 4, 5):
+        pts = np.zeros((n, 4), np.float32)
+        pts[:, 0] = np.linspace(3.0, 20.0, n)
+        pts[:, 3] = 0.5
+        r = ck.corrupt(pts, "lidar/range_dropout", K=40.0, seed=1, ground_z=-1.73)
+        assert np.array_equal(ck.replay(pts, r.params).data, r.data)
+        assert r.extras["kept"].shape == (n,)
+    far = np.array([[1e6, 0.0, 0.0, 0.5], [3.0, 1.0, -1.7, 0.2]], np.float32)  # beyond the tables' reach
+    r = ck.corrupt(far, "lidar/range_dropout", K=40.0, seed=1, ground_z=-1.73)
+    assert r.data.shape[1] == 4
