@@ -121,7 +121,9 @@ def random_bytes(n: int, noise_seed: int) -> np.ndarray:
     160 x 704 x 3), which is most of the cost of a frame-sized noise field.
     """
     words = make_rng(noise_seed).bit_generator.random_raw((n + 7) // 8)
-    return words.view(np.uint8)[:n]
+    out = words.view(np.uint8)[:n]
+    out.flags.writeable = False  # as documented: callers that need to write take a copy
+    return out
 
 
 def noise_field8(shape: tuple[int, int, int], noise_seed: int, slot: str | None = None) -> np.ndarray:

@@ -106,3 +106,16 @@ def test_the_scan_finds_bare_numbers():
     assert _stream_calls_with_bare_numbers("sample_rng(seed, 1 + frame, 'scene')\n")
     assert _stream_calls_with_bare_numbers("np.random.SeedSequence([s, 7])\n")
     assert not _stream_calls_with_bare_numbers("make_rng([seed, epoch, SHARD_ORDER_CODE])\nmake_rng(x[0])\n")
+
+
+def test_random_bytes_are_the_seeds_stream_and_read_only():
+    from corruptkit._kernels import random_bytes, uniform_field
+
+    a, b = random_bytes(1001, 7), random_bytes(1001, 7)
+    assert a.dtype == np.uint8 and a.shape == (1001,) and np.array_equal(a, b)
+    assert not np.array_equal(a, random_bytes(1001, 8))
+    field = uniform_field((3, 5, 7), 7)
+    assert np.array_equal(field.ravel(), random_bytes(105, 7))
+    for arr in (a, field):
+        with pytest.raises(ValueError):
+            arr[0] = 1  # documented read-only: a caller that writes takes a copy
