@@ -141,11 +141,16 @@ def jitter(
     # costs 3x a pass (each is last read before, or by, the operation that writes its primed value)
     x, y, h = (v if v.flags.c_contiguous else _contiguous(v, buf(name)) for v, name in ((x, "x"), (y, "y"), (h, "h")))
     z_r, d_az, d_el = _normals(n, noise_seed, (1.0, s * ANGLE, s * ANGLE))
-    # planar and 3-D range, each one cv2.magnitude pass (sqrt(a^2 + b^2) in float32, within 2 ulp of
-    # numpy's squares, sum and root, in half their time)
-    rho = np.asarray(cv2.magnitude(x, y, buf("rho")), np.float32).reshape(n)
+    # planar and 3-D range by numpy's squares, sum and root: IEEE operations, so the same bits
+    # wherever the arrays lie (cv2.magnitude, half the time, rounds differently with the buffers'
+    # alignment: same seed, other bytes after another call; tests/test_determinism.py)
+    rho = np.square(x, out=buf("rho"))
     t = buf("t")
-    k = np.asarray(cv2.magnitude(rho, h, buf("k")), np.float32).reshape(n)
+    rho += np.square(y, out=t)
+    k = np.square(h, out=buf("k"))
+    k += rho
+    np.sqrt(k, out=k)
+    np.sqrt(rho, out=rho)
     np.maximum(k, np.float32(1e-3), out=k)
     # relative range error dR / R = z * f(I) * s * (S0 / R + S1): k = 1 + dR / R moves the point along its ray
     np.divide(np.float32(s * S0), k, out=k)
@@ -452,7 +457,8 @@ class FeatureNoise(Mode):
                 *_, rho = jitter(cols[0], cols[1], cols[2], cols[3], s, seed, out=cols[:3])
                 data = cv2.transpose(cols)
             # M at each return's own planar range
-            damage = np.asarray(cv2.addWeighted(rho, s * S1 / _NORM, rho, 0.0, s * S0 / _NORM), np.float32).reshape(rho.shape)  # one pass
+            damage = np.multiply(rho, np.float32(s * S1 / _NORM))
+            damage += np.float32(s * S0 / _NORM)
             np.minimum(damage, np.float32(s), out=damage)
             # encode_bev(data)'s encoding, bit-identical, binned from the columns (contiguous: cols
             # holds data's columns, and cols.T is data with its columns contiguous)

@@ -180,14 +180,18 @@ def _range_tables(beta: float, gamma: float, size: int = _TABLE_SIZE) -> tuple[n
 def _point_index(cols: np.ndarray) -> np.ndarray:
     """Index of every point's planar range into :func:`_range_tables`, intp (N,) in a work array
     (r > 1 beyond the grid's corners; farther than the tables reach: the last entry), from the
-    cloud's contiguous columns (:func:`corruptkit.lidar._points.columns`): the range in one pass
-    (cv2.magnitude), scaled to table steps and rounded to int32 in another (cv2.multiply, which
-    saturates rather than overflows), then clamped and widened (numpy's x*x + y*y, sqrt, scale,
-    round and two casts ran ~3x longer)."""
+    cloud's contiguous columns (:func:`corruptkit.lidar._points.columns`): the range by numpy's
+    squares, sum and root (not cv2.magnitude, whose rounding depends on the buffers' alignment),
+    scaled to table steps and rounded to int32 in one pass (cv2.multiply, which saturates rather
+    than overflows), then clamped and widened."""
     n = cols.shape[1]
     narrow = scratch("range_dropout.index32", (n,), np.int32)
     if n > 4:
-        d = cv2.magnitude(cols[0], cols[1], scratch("range_dropout.d", (n,), np.float32))
+        # the range by numpy's squares, sum and root (IEEE operations: the same bits wherever the
+        # arrays lie; cv2.magnitude rounds differently with the buffers' alignment)
+        d = np.square(cols[0], out=scratch("range_dropout.d", (n,), np.float32))
+        d += np.square(cols[1], out=scratch("range_dropout.y2", (n,), np.float32))
+        np.sqrt(d, out=d)
         cv2.multiply(d, 1.0 / _TABLE_STEP_M, narrow, dtype=cv2.CV_32S)
     else:  # OpenCV would read an array of up to 4 values as a scalar
         steps = np.rint(np.hypot(cols[0], cols[1]).astype(np.float64) / _TABLE_STEP_M)
