@@ -209,11 +209,11 @@ def test_point_cells_is_the_textbook_binning():
     assert bev.point_occupancy(cloud).sum() == np.unique(flat).size
 
 
-def test_radial_map_is_the_gather_of_every_cell():
-    from corruptkit.lidar._grid import radial_map, radial_values
+def test_mirror_gather_is_the_gather_of_every_cell():
+    from corruptkit.lidar._grid import left_half, mirror_gather, radial_values
 
     values, index = radial_values()
     v = np.random.default_rng(0).random(values.size).astype(np.float32)
-    out = radial_map(v)
+    out = mirror_gather(v, left_half(index))
     assert out.dtype == np.float32 and out.shape == (256, 256) and out.flags.c_contiguous
     assert out.tobytes() == v[index].reshape(256, 256).tobytes()

@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import Literal
 
 import cv2
 import numpy as np
 
 from corruptkit.datasets.bev import GRID_SIZE, PX_PER_M, cell_centres, normalised_range
 
-__all__ = ["Grid", "grid", "near_cells", "radial_values", "radial_map", "N_CELLS", "GRID_SIZE", "PX_PER_M"]
+__all__ = ["Grid", "grid", "near_cells", "radial_values", "left_half", "mirror_gather", "N_CELLS", "GRID_SIZE", "PX_PER_M"]
 
 N_CELLS = GRID_SIZE * GRID_SIZE
 _RADIAL_BINS = 1024
@@ -99,25 +100,30 @@ def radial_values() -> tuple[np.ndarray, np.ndarray]:
     return values, index
 
 
-def radial_map(values: np.ndarray) -> np.ndarray:
-    """``values[index]`` as a fresh float32 (256, 256) grid, for ``values = f(radial_values()[0])``:
-    ``f`` of every cell's normalised range. The grid is mirror-symmetric about its centre line
-    (column c and 255 - c lie at the same distance), so the left half is gathered and the right
-    half is its mirror image (cv2.flip), ~1.7x faster than gathering all 65,536 cells."""
-    left = np.take(values, _left_index())
-    out = np.empty((GRID_SIZE, GRID_SIZE), np.float32)
-    out[:, : GRID_SIZE // 2] = left
-    cv2.flip(left, 1, dst=out[:, GRID_SIZE // 2 :])
-    return out
+def left_half(index: np.ndarray) -> np.ndarray:
+    """The left half of a per-cell index, intp (256, 128), read-only, for :func:`mirror_gather`.
 
+    Args:
+        index: (65536,) index of every cell into a table of a function of the cell's range.
 
-@functools.cache
-def _left_index() -> np.ndarray:
-    """:func:`radial_values`' index of the left half's cells, intp (256, 128), read-only."""
-    index = radial_values()[1].reshape(GRID_SIZE, GRID_SIZE)
-    left = np.ascontiguousarray(index[:, : GRID_SIZE // 2])
-    right = index[:, GRID_SIZE // 2 :]
-    if not np.array_equal(left[:, ::-1], right):  # the geometry is symmetric by construction
+    Raises:
+        AssertionError: the index is not mirror-symmetric about the grid's centre line (the grid's
+            ranges are, by construction: column c and 255 - c lie at the same distance).
+    """
+    full = index.reshape(GRID_SIZE, GRID_SIZE)
+    left = np.ascontiguousarray(full[:, : GRID_SIZE // 2])
+    if not np.array_equal(left[:, ::-1], full[:, GRID_SIZE // 2 :]):
         raise AssertionError("BEV grid ranges are not mirror-symmetric about the centre line")
     left.setflags(write=False)
     return left
+
+
+def mirror_gather(values: np.ndarray, left: np.ndarray, mode: Literal["raise", "wrap", "clip"] = "raise") -> np.ndarray:
+    """``values[index]`` as a fresh float32 (256, 256) grid, for ``left = left_half(index)``: the
+    left half gathered (``np.take`` with ``mode``), the right half its mirror image (cv2.flip),
+    ~1.7x faster than gathering all 65,536 cells."""
+    half = np.take(values, left, mode=mode)
+    out = np.empty((GRID_SIZE, GRID_SIZE), np.float32)
+    out[:, : GRID_SIZE // 2] = half
+    cv2.flip(half, 1, dst=out[:, GRID_SIZE // 2 :])
+    return out

@@ -56,7 +56,7 @@ from corruptkit._kernels import new_noise_seed, scratch
 from corruptkit.datasets.bev import MAX_RANGE_M
 from corruptkit.inputs import is_points
 from corruptkit.lidar import _points, _returns, bernoulli
-from corruptkit.lidar._grid import GRID_SIZE, grid, near_cells
+from corruptkit.lidar._grid import grid, left_half, mirror_gather, near_cells
 from corruptkit.mode import ApplyResult, Mode
 from corruptkit.params import Int, Num, Opt
 from corruptkit.registry import register_mode
@@ -245,24 +245,15 @@ def _cell_table_size() -> int:
 
 def _cell_map(table: np.ndarray) -> np.ndarray:
     """A range table (:func:`_range_tables`) read at every cell centre's 1 cm step, float32
-    (256, 256) fresh: the left half gathered, the right half its mirror image (cv2.flip; the grid's
-    ranges are symmetric about its centre line, :func:`corruptkit.lidar._grid.radial_map`)."""
-    left = np.take(table, _left_cell_index(), mode="clip")
-    out = np.empty((GRID_SIZE, GRID_SIZE), np.float32)
-    out[:, : GRID_SIZE // 2] = left
-    cv2.flip(left, 1, dst=out[:, GRID_SIZE // 2 :])
-    return out
+    (256, 256) fresh (:func:`corruptkit.lidar._grid.mirror_gather`: the grid's ranges are
+    symmetric about its centre line)."""
+    return mirror_gather(table, _left_cell_index(), mode="clip")
 
 
 @functools.cache
 def _left_cell_index() -> np.ndarray:
     """:func:`_cell_index` of the grid's left half, intp (256, 128), read-only."""
-    index = _cell_index().reshape(GRID_SIZE, GRID_SIZE)
-    left = np.ascontiguousarray(index[:, : GRID_SIZE // 2])
-    if not np.array_equal(left[:, ::-1], index[:, GRID_SIZE // 2 :]):  # symmetric by construction
-        raise AssertionError("BEV grid ranges are not mirror-symmetric about the centre line")
-    left.setflags(write=False)
-    return left
+    return left_half(_cell_index())
 
 
 def _drop_mask(beta: float, gamma: float) -> np.ndarray:
