@@ -34,6 +34,8 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
+import weakref
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -66,6 +68,7 @@ __all__ = [
     "beam_heights",
     "RETURNS_10M",
     "OUTSIDE",
+    "Handoff",
 ]
 
 _N_CELLS = GRID_SIZE * GRID_SIZE
@@ -599,3 +602,47 @@ def finish(
     h_fake = fake_rows[:, 2] - np.float32(ground_z)
     bev, occupancy = _encode(flat_k, h, i, counts_k, (fake_flat, h_fake, fake_rows[:, 3]), emptied)
     return data, mask, {"bev": bev, "occupancy": occupancy, "point_damage": dmg, "kept": keep}
+
+
+class Handoff:
+    """A per-thread, one-entry hand-off from a point mode's ``sample`` to the ``apply`` that
+    ``ck.corrupt`` runs right after it on the same array: work derived from the cloud (its
+    contiguous columns, its binning) kept in this thread's work arrays, so the kernel need not
+    redo it.
+
+    :meth:`take` hands it back only for the very array it was given for (the same object, buffer,
+    shape, strides and a strided sample of 512 rows) and the same params' ``noise_seed``, and only
+    while the work arrays still hold it (:meth:`made` counts every overwrite); taken once. A miss
+    returns None and the kernel recomputes the same values, so ``apply`` stays a pure function of
+    (x, params).
+    """
+
+    def __init__(self) -> None:
+        self._local = threading.local()
+
+    def made(self) -> None:
+        """The work arrays were overwritten (a new transpose or binning on this thread)."""
+        self._local.made = getattr(self._local, "made", 0) + 1
+
+    def drop(self) -> None:
+        """Forget what was given (a sampler that will not give this time)."""
+        self._local.entry = None
+
+    def give(self, pts: np.ndarray, noise_seed: int, value: Any) -> None:
+        self._local.entry = (weakref.ref(pts), _layout(pts), noise_seed, value, getattr(self._local, "made", 0))
+
+    def take(self, pts: np.ndarray, noise_seed: int) -> Any:
+        """What :meth:`give` handed over for ``pts`` and ``noise_seed``, or None."""
+        last, self._local.entry = getattr(self._local, "entry", None), None
+        if last is None or last[0]() is not pts or last[2] != noise_seed or last[4] != getattr(self._local, "made", 0):
+            return None
+        (ptr, shape, strides, sample), now = last[1], _layout(pts)
+        if (ptr, shape, strides) == now[:3] and np.array_equal(sample, now[3]):
+            return last[3]
+        return None
+
+
+def _layout(pts: np.ndarray) -> tuple[Any, ...]:
+    """Where and how a cloud's buffer lies, and a strided sample of its rows (512)."""
+    sample = pts[:: max(1, pts.shape[0] // 512)].copy()
+    return pts.__array_interface__["data"][0], pts.shape, pts.strides, sample

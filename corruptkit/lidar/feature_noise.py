@@ -43,8 +43,6 @@ from __future__ import annotations
 
 import functools
 import math
-import threading
-import weakref
 from collections.abc import Sequence
 from typing import Any
 
@@ -376,33 +374,21 @@ def _returns_10m(cols: np.ndarray) -> float:
 
 
 #: The cloud's columns the sampler made, handed to the kernel that follows it (:func:`_recall_columns`).
-_LAST = threading.local()
-
-
-def _layout(pts: np.ndarray) -> tuple[Any, ...]:
-    """Where and how a cloud's buffer lies, and a strided sample of its rows (512)."""
-    sample = pts[:: max(1, pts.shape[0] // 512)].copy()
-    return pts.__array_interface__["data"][0], pts.shape, pts.strides, sample
+_HANDOFF = _points.Handoff()
 
 
 def _columns(pts: np.ndarray) -> np.ndarray:
     """The cloud's columns, contiguous, float32 (C, N), in this thread's work array (one blocked
     transpose; strided column passes read the whole cloud)."""
-    _LAST.cols_made = getattr(_LAST, "cols_made", 0) + 1  # the work array's contents change
+    _HANDOFF.made()  # the work array's contents change
     return cv2.transpose(pts, dst=scratch("feature_noise.cols", pts.shape[::-1], np.float32))
 
 
 def _recall_columns(pts: np.ndarray, noise_seed: int) -> np.ndarray:
-    """:func:`_columns` of ``pts``: the sampler's, when it transposed this very array (the same
-    object, buffer, shape, strides and sampled rows) for these params' ``noise_seed``, with no
-    transpose since (the work array still holds them); else transposed now. Either way the same values, so ``apply`` stays a
-    pure function of (x, params). Taken once: ``apply`` overwrites them."""
-    last, _LAST.cols = getattr(_LAST, "cols", None), None
-    if last is not None and last[0]() is pts and last[2] == noise_seed:
-        (ptr, shape, strides, sample), now = last[1], _layout(pts)
-        if (ptr, shape, strides) == now[:3] and np.array_equal(sample, now[3]) and last[4] == _LAST.cols_made:
-            return last[3]
-    return _columns(pts)
+    """:func:`_columns` of ``pts``: the sampler's (:class:`corruptkit.lidar._points.Handoff`), else
+    transposed now; either way the same values. Taken once: ``apply`` overwrites them."""
+    cols = _HANDOFF.take(pts, noise_seed)
+    return _columns(pts) if cols is None else cols
 
 
 @register_mode("lidar/feature_noise")
@@ -422,7 +408,7 @@ class FeatureNoise(Mode):
         s = K / (100.0 * mean_g)
         if s > 1.0 + 1e-9:
             raise SeverityError(FeatureNoise.qualified, K, (0.0, 100.0 * mean_g))
-        _LAST.cols = None
+        _HANDOFF.drop()
         if not is_points(x):
             return {"strength": min(s, 1.0), "noise_seed": noise_seed, "returns_10m": _points.RETURNS_10M, "ground_z": None}
         cols = _columns(x)
@@ -434,7 +420,7 @@ class FeatureNoise(Mode):
             "ground_z": _points.ground_of(x, ground_z),
         }
         # ck.corrupt applies these params to this array next: the kernel jitters these columns
-        _LAST.cols = (weakref.ref(x), _layout(x), noise_seed, cols, _LAST.cols_made)
+        _HANDOFF.give(x, noise_seed, cols)
         return params
 
     @staticmethod

@@ -37,8 +37,6 @@ from __future__ import annotations
 import functools
 import math
 import struct
-import threading
-import weakref
 from typing import Any, NamedTuple
 
 import cv2
@@ -321,10 +319,10 @@ def interception(rho: np.ndarray, beta: float) -> np.ndarray:
     return tau
 
 
-#: The cloud binning the sampler hands to the kernel that follows it (:func:`_remember_cells`). The
+#: The cloud binning the sampler hands to the kernel that follows it (:func:`_recall_cells`). The
 #: solver's lattice evaluations are remembered by :func:`last_result` under "speckle.parts", keyed on
 #: the params' exact bytes, so the kernel stays a pure function of its params.
-_LAST = threading.local()
+_HANDOFF = _points.Handoff()
 
 
 def _params_key(blobs: tuple[tuple[float, ...], ...] | bytes, scale: float, beta: float) -> bytes:
@@ -491,36 +489,18 @@ def _cloud_cells(pts: np.ndarray) -> tuple[_points.Cells, np.ndarray, np.ndarray
     columns, float32 (C, N) (:func:`corruptkit.lidar._points.columns`, in this thread's work array:
     binned from contiguous x and y, and the encoding gathers z and intensity from them)."""
     cols = cv2.transpose(pts, dst=scratch("local_speckle.cols", pts.shape[::-1], np.float32))
-    _LAST.cols_made = getattr(_LAST, "cols_made", 0) + 1  # the work array's contents change
+    _HANDOFF.made()  # the work array's contents change
     cells = _points.cells_of(pts, cols)
     occ = np.zeros(N_CELLS, bool)
     occ[cells.flat] = True
     return cells, occ.reshape(GRID_SIZE, GRID_SIZE), cols
 
 
-def _layout(pts: np.ndarray) -> tuple[Any, ...]:
-    """Where and how a cloud's buffer lies, and a strided sample of its x, y (512 rows)."""
-    sample = pts[:: max(1, pts.shape[0] // 512), :2].copy()
-    return pts.__array_interface__["data"][0], pts.shape, pts.strides, sample
-
-
-def _remember_cells(pts: np.ndarray, noise_seed: int, got: tuple[_points.Cells, np.ndarray, np.ndarray]) -> None:
-    """Hand the sampler's binning of a cloud to the kernel that follows it (``ck.corrupt`` calls
-    ``apply`` on the same array right after ``sample``): one entry per thread, taken once."""
-    _LAST.cells = (weakref.ref(pts), _layout(pts), noise_seed, got, _LAST.cols_made)
-
-
 def _recall_cells(pts: np.ndarray, noise_seed: int) -> tuple[_points.Cells, np.ndarray, np.ndarray]:
-    """:func:`_cloud_cells` of ``pts``: the sampler's, when it binned this very array (the same
-    object, buffer, shape, strides and sampled x, y) for these params' ``noise_seed``, with no
-    binning since (the columns' work array still holds its cloud); else binned now. Either way the same cells and columns, so
-    ``apply`` stays a pure function of (x, params)."""
-    last, _LAST.cells = getattr(_LAST, "cells", None), None
-    if last is not None and last[0]() is pts and last[2] == noise_seed:
-        (ptr, shape, strides, sample), now = last[1], _layout(pts)
-        if (ptr, shape, strides) == now[:3] and np.array_equal(sample, now[3]) and last[4] == _LAST.cols_made:
-            return last[3]
-    return _cloud_cells(pts)
+    """:func:`_cloud_cells` of ``pts``: the sampler's (:class:`corruptkit.lidar._points.Handoff`),
+    else binned now; either way the same cells and columns."""
+    got = _HANDOFF.take(pts, noise_seed)
+    return _cloud_cells(pts) if got is None else got
 
 
 def _occupancy(bev: np.ndarray) -> np.ndarray:
@@ -575,7 +555,7 @@ class LocalSpeckle(Mode):
         beta = uniform(u[-1], *BETA_RANGE)
         noise_seed = new_noise_seed(rng)
         K = draw_target(LocalSpeckle.spec.train_K, rng, K_target)
-        _LAST.cells = None
+        _HANDOFF.drop()
         binned = _cloud_cells(x) if is_points(x) else None
         params = {
             "blobs": blobs,
@@ -585,7 +565,7 @@ class LocalSpeckle(Mode):
             "ground_z": _ground(x, ground_z),
         }
         if binned is not None:
-            _remember_cells(x, noise_seed, binned)
+            _HANDOFF.give(x, noise_seed, binned)
         return params
 
     @staticmethod
