@@ -60,6 +60,7 @@ __all__ = [
     "encode_cells",
     "expected_returns",
     "estimate_returns_10m",
+    "returns_10m_of_columns",
     "keep_points",
     "Survivors",
     "survivors",
@@ -252,31 +253,55 @@ def estimate_returns_10m(points: np.ndarray) -> float:
     """The cloud's returns per occupied cell scaled to 10 m (what :func:`expected_returns` takes):
     mean of ``count * R / 10 m`` over the occupied cells of the box 6-14 m ahead, |y| < 6 m, from the
     returns in that box only. :data:`RETURNS_10M` where the box is empty."""
-    # 6 < x < 14 over the cloud in one unsigned test of x's bit pattern on a contiguous copy of x
-    # (positive floats order as their patterns; negative ones, sign bit set, read as huge): the
-    # pattern minus 6.0's next one is below the span up to 14.0's previous one. |y| < 6 runs on
-    # those returns only (each pass over a strided column reads the whole cloud).
     points = np.ascontiguousarray(points, np.float32)  # the bit test reads float32 patterns
     n = points.shape[0]
     if n == 0:
         return RETURNS_10M
-    x_bits = cv2.extractChannel(points.reshape(n, 1, points.shape[1]), 0).reshape(n).view(np.uint32)
-    x_bits -= _X6_BITS + np.uint32(1)
-    box = np.less(x_bits, _X14_BITS - _X6_BITS - np.uint32(1), out=scratch("points.box", (n,), np.bool_))
-    # cv2.findNonZero: the box holds a small share of the cloud, which it skips 16 bytes at a time
-    cand = cv2.findNonZero(box.view(np.uint8).reshape(1, n))
-    if cand is None:
+    # x as one contiguous copy (each pass over a strided column reads the whole cloud)
+    idx = _ahead_6_14(cv2.extractChannel(points.reshape(n, 1, points.shape[1]), 0).reshape(n), overwrite=True)
+    if idx is None:
         return RETURNS_10M
-    sub = np.take(points, np.asarray(cand).reshape(-1, 2)[:, 0], axis=0, mode="clip")  # (column, row) pairs of a 1 x n image
-    box = np.abs(sub[:, 1]) < np.float32(6.0)
-    sub = np.take(sub, np.flatnonzero(box), axis=0, mode="clip")  # a row gather, ~10x faster than sub[box]
-    if sub.shape[0] == 0:
+    sub = np.take(points, idx, axis=0, mode="clip")  # a row gather (a strided y would be copied whole first)
+    return _box_estimate(sub[:, 0], sub[:, 1])
+
+
+def returns_10m_of_columns(cols: np.ndarray) -> float:
+    """:func:`estimate_returns_10m` of a cloud given as its contiguous columns, float32 (C, N)
+    (``cols[0]`` x, ``cols[1]`` y): the same value bit for bit, for a mode that has them already."""
+    if cols.shape[1] == 0:
+        return RETURNS_10M
+    idx = _ahead_6_14(cols[0])
+    if idx is None:
+        return RETURNS_10M
+    return _box_estimate(np.take(cols[0], idx, mode="clip"), np.take(cols[1], idx, mode="clip"))
+
+
+def _ahead_6_14(x: np.ndarray, overwrite: bool = False) -> np.ndarray | None:
+    """Positions of the returns with 6 < x < 14 in a contiguous float32 (N,) x, or None if none.
+
+    One unsigned test of x's bit pattern (positive floats order as their patterns; negative ones,
+    sign bit set, read as huge): the pattern minus 6.0's next one is below the span up to 14.0's
+    previous one. cv2.findNonZero lists them (the box holds a small share of the cloud, which it
+    skips 16 bytes at a time). ``overwrite``: ``x`` is the caller's own copy, tested in place (a
+    cloud-sized array fewer through the cache: ~5 % of the estimate on 120k points)."""
+    n = x.shape[0]
+    x_bits = np.subtract(x.view(np.uint32), _X6_BITS + np.uint32(1), out=x.view(np.uint32) if overwrite else scratch("points.x_bits", (n,), np.uint32))
+    box = np.less(x_bits, _X14_BITS - _X6_BITS - np.uint32(1), out=scratch("points.box", (n,), np.bool_))
+    cand = cv2.findNonZero(box.view(np.uint8).reshape(1, n))
+    return None if cand is None else np.asarray(cand).reshape(-1, 2)[:, 0]  # (column, row) pairs of a 1 x n image
+
+
+def _box_estimate(x: np.ndarray, y: np.ndarray) -> float:
+    """:func:`estimate_returns_10m` from the x and y, float32 (M,), of the returns with 6 < x < 14."""
+    near = np.flatnonzero(np.abs(y) < np.float32(6.0))
+    if near.size == 0:
         return RETURNS_10M
     # 6 < x < 14 puts every return in rows 144-207 (row = 255 - floor(8 x), 8 x exact) and
     # |y| < 6 in columns 80-175: count over those 64 rows only, binned as point_cells bins (the
     # same float32 products and sums, positive here, so truncation is the floor)
-    v = np.trunc(sub[:, 0] * np.float32(PX_PER_M))
-    u = sub[:, 1] * np.float32(-PX_PER_M)
+    # (indexing, not np.take: it reads a strided x or y in place, np.take copies it whole first)
+    v = np.trunc(x[near] * np.float32(PX_PER_M))
+    u = y[near] * np.float32(-PX_PER_M)
     u += np.float32(GRID_SIZE // 2)
     np.trunc(u, out=u)
     rel = (111 - v.astype(np.intp)) * GRID_SIZE  # row - 144

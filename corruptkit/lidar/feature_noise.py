@@ -329,48 +329,11 @@ def _encode(x8: np.ndarray, y8: np.ndarray, z: np.ndarray, intensity: np.ndarray
     return bev
 
 
-_X6_BITS = np.float32(6.0).view(np.uint32)
-_X14_BITS = np.float32(14.0).view(np.uint32)
-
-
 def _returns_10m(cols: np.ndarray) -> float:
     """:func:`corruptkit.lidar._points.estimate_returns_10m` of a cloud from its contiguous columns
-    (float32 (C, N), ``cols[0]`` x): the same returns of the same box in the same order, so the
-    same value bit for bit, without the strided copy of x (the columns are what :meth:`FeatureNoise.apply`
-    jitters, made once for both)."""
-    n = cols.shape[1]
-    if n == 0:
-        return _points.RETURNS_10M
-    # 6 < x < 14 in one unsigned test of x's bit pattern (as estimate_returns_10m), then |y| < 6
-    x_bits = np.subtract(cols[0].view(np.uint32), _X6_BITS + np.uint32(1), out=scratch("feature_noise.x_bits", (n,), np.uint32))
-    box = np.less(x_bits, _X14_BITS - _X6_BITS - np.uint32(1), out=scratch("feature_noise.box", (n,), np.bool_))
-    cand = cv2.findNonZero(box.view(np.uint8).reshape(1, n))
-    if cand is None:
-        return _points.RETURNS_10M
-    idx = np.asarray(cand).reshape(-1, 2)[:, 0]  # (column, row) pairs of a 1 x n image
-    y = np.take(cols[1], idx, mode="clip")
-    near = np.flatnonzero(np.abs(y) < np.float32(6.0))
-    if near.size == 0:
-        return _points.RETURNS_10M
-    # the encoder's binning (point_cells: row = 255 - trunc(8 x), col = trunc(128 - 8 y), in float32),
-    # every return of the box in the grid's rows 144-207: counted over those 64 rows, as the original
-    v = np.take(cols[0], np.take(idx, near, mode="clip"), mode="clip")
-    v *= np.float32(PX_PER_M)
-    np.trunc(v, out=v)
-    u = np.take(y, near, mode="clip")
-    u *= np.float32(-PX_PER_M)
-    u += np.float32(GRID_SIZE // 2)
-    np.trunc(u, out=u)
-    first = (GRID_SIZE - 1 - 111) * GRID_SIZE
-    np.subtract(np.float32(111), v, out=v)  # the row within the 64, exact (integers below 2^24)
-    v *= np.float32(GRID_SIZE)
-    v += u
-    counts = np.bincount(v.astype(np.intp), minlength=64 * GRID_SIZE)
-    occ = np.flatnonzero(counts > 0)
-    counts = counts[occ]
-    occ += first
-    est = float(np.mean(counts * grid().r_flat[occ].astype(np.float64) * (MAX_RANGE_M / 10.0)))
-    return float(min(max(est, _points.RETURNS_10M_RANGE[0]), _points.RETURNS_10M_RANGE[1]))
+    (float32 (C, N), ``cols[0]`` x; the columns :meth:`FeatureNoise.apply` jitters, made once for
+    both): the same value bit for bit, without the strided copy of x."""
+    return _points.returns_10m_of_columns(cols)
 
 
 #: The cloud's columns the sampler made, handed to the kernel that follows it (:func:`_recall_columns`).
