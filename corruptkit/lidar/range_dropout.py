@@ -185,17 +185,16 @@ def _point_index(cols: np.ndarray) -> np.ndarray:
     scaled to table steps and rounded to int32 in one pass (cv2.multiply, which saturates rather
     than overflows), then clamped and widened."""
     n = cols.shape[1]
-    narrow = scratch("range_dropout.index32", (n,), np.int32)
-    if n > 4:
-        # the range by numpy's squares, sum and root (IEEE operations: the same bits wherever the
-        # arrays lie; cv2.magnitude rounds differently with the buffers' alignment)
-        d = np.square(cols[0], out=scratch("range_dropout.d", (n,), np.float32))
-        d += np.square(cols[1], out=scratch("range_dropout.y2", (n,), np.float32))
-        np.sqrt(d, out=d)
-        cv2.multiply(d, 1.0 / _TABLE_STEP_M, narrow, dtype=cv2.CV_32S)
-    else:  # OpenCV would read an array of up to 4 values as a scalar
-        steps = np.rint(np.hypot(cols[0], cols[1]).astype(np.float64) / _TABLE_STEP_M)
-        np.copyto(narrow, np.minimum(steps, _TABLE_SIZE - 1), casting="unsafe")
+    # (at least 5 values: OpenCV reads an array of up to 4 as a scalar; the padding is never read)
+    m = max(n, 5)
+    d = scratch("range_dropout.d", (m,), np.float32)
+    d[n:] = 0.0
+    # the range by numpy's squares, sum and root (IEEE operations: the same bits wherever the
+    # arrays lie; cv2.magnitude rounds differently with the buffers' alignment)
+    np.square(cols[0], out=d[:n])
+    d[:n] += np.square(cols[1], out=scratch("range_dropout.y2", (n,), np.float32))
+    np.sqrt(d, out=d)
+    narrow = cv2.multiply(d, 1.0 / _TABLE_STEP_M, scratch("range_dropout.index32", (m,), np.int32), dtype=cv2.CV_32S)[:n]
     np.minimum(narrow, np.int32(_TABLE_SIZE - 1), out=narrow)
     index = scratch("range_dropout.index", (n,), np.intp)
     np.copyto(index, narrow)
