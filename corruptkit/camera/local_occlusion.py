@@ -63,8 +63,6 @@ ROUGHNESS, OUTLINE_CELL = (0.3, 0.6), 0.12
 #: Scattering: share g of the transmitted light scattered per unit alpha, and the scatter blur's
 #: standard deviation as a fraction of the frame diagonal.
 SCATTER, SCATTER_SIGMA = (0.3, 0.7), (0.006, 0.02)
-#: Thin-film texture: relative depth and grain (noise cell as a fraction of the mean splash axis).
-TEXTURE, TEXTURE_CELL = 0.3, 0.05
 #: Where M >= 1 - OPAQUE the mask calls the scene lost: the transmittance ramps to 0 where the film,
 #: dilated by MARGIN px, is within RAMP of that (a film passing < 2 % of the light is taken as opaque).
 OPAQUE, RAMP = 0.005, 0.03
