@@ -515,9 +515,7 @@ def _occupancy(bev: np.ndarray) -> np.ndarray:
 
 def _ground(x: np.ndarray, known: float | None) -> float | None:
     """The ground z a point form records (the caller's, else fitted); None for a BEV."""
-    if not is_points(x):
-        return None
-    return float(known) if known is not None else _points.ground_of(x)
+    return _points.ground_of(x, known) if is_points(x) else None
 
 
 @register_mode("lidar/local_speckle")
