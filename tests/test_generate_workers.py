@@ -169,6 +169,43 @@ def _workers(pid: int) -> list[int]:
     return out
 
 
+_SPAWNING_PARENT = """
+import multiprocessing as mp, os, sys, time
+from concurrent.futures import ProcessPoolExecutor
+import corruptkit.shards.generate
+gen = sys.modules["corruptkit.shards.generate"]
+if __name__ == "__main__":
+    ex = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"), initializer=gen._worker_init, initargs=(os.getpid(), None))
+    print(ex.submit(os.getpid).result(timeout=60), flush=True)
+    ex.submit(time.sleep, 120)
+    time.sleep(120)
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to see the worker; POSIX re-parenting")
+def test_kill_9_of_the_parent_ends_a_spawned_worker_within_seconds(tmp_path):
+    # a spawned worker (no fork server) watches its parent's pid: killed parent, worker gone
+    script = tmp_path / "parent.py"
+    script.write_text(_SPAWNING_PARENT)
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    worker = 0
+    try:
+        assert proc.stdout is not None
+        worker = int(proc.stdout.readline())
+        assert worker != proc.pid and _alive(worker)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        deadline = time.time() + 10
+        while time.time() < deadline and _alive(worker):
+            time.sleep(0.05)
+        assert not _alive(worker), "the spawned worker outlived its killed parent"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        if worker and _alive(worker):
+            os.kill(worker, signal.SIGKILL)
+
+
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to find the worker processes")
 def test_kill_9_of_the_parent_ends_its_workers_within_seconds(tmp_path):
     # --workers 3 on 4 shards: this process and two worker processes share the shards

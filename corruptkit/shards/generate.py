@@ -201,16 +201,22 @@ def _process_stats(role: str, first: dict[str, Any], last: dict[str, Any], entri
 def _exit_with_parent(parent_pid: int) -> None:
     """End this worker process as soon as its parent is gone (a SIGKILLed parent cannot stop it).
 
-    Linux, for a worker forked from the fork server: ``prctl(PR_SET_PDEATHSIG, SIGKILL)``, so the
-    kernel kills the worker with the server (which exits when the process that started it is gone).
-    Not for a worker the generating process started itself (spawned): the kernel sends that signal
-    when the *thread* that started the child ends, and :func:`_run_shards` starts its workers from a
-    short-lived thread, so the worker would be killed mid-run. Everywhere (and for a parent that
-    died before the prctl): a daemon thread blocks on the parent sentinel of :mod:`multiprocessing`
-    (a pipe whose far end the generating process holds, closed when it dies) and exits the process
-    when it fires.
+    A worker forked from the fork server (its parent process is the server): on Linux
+    ``prctl(PR_SET_PDEATHSIG, SIGKILL)``, so the kernel kills it with the server (which exits when
+    the process that started it is gone), and a daemon thread blocks on the parent sentinel of
+    :mod:`multiprocessing` (for a server that died before the prctl).
+
+    A worker the generating process started itself (spawned, on POSIX): neither. The kernel sends
+    PR_SET_PDEATHSIG when the *thread* that started the child ends, and :func:`_run_shards` starts
+    its workers from a short-lived thread; and a spawned child's sentinel is the pipe its start-up
+    data came through, which reads as closed once the parent's end of it is closed, not only when
+    the parent dies (CI twice saw a spawned worker end silently mid-run; this is the one silent exit
+    left that does not need the parent gone). A daemon thread polls the parent pid instead: an
+    orphan is re-parented, so it changes exactly when the parent is gone. On Windows (no re-parenting) the
+    sentinel is the parent's process handle, which is what it waits on there.
     """
-    if sys.platform.startswith("linux") and os.getppid() != parent_pid:
+    spawned_here = os.getppid() == parent_pid
+    if sys.platform.startswith("linux") and not spawned_here:
         try:
             import ctypes
 
@@ -218,14 +224,14 @@ def _exit_with_parent(parent_pid: int) -> None:
             libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
         except (OSError, AttributeError):
             pass
-    parent = mp.parent_process()
+    parent = mp.parent_process() if (not spawned_here or os.name == "nt") else None
 
     def watch() -> None:
         if parent is not None:
             from multiprocessing.connection import wait as wait_for
 
             wait_for([parent.sentinel])
-        else:  # not started by multiprocessing: poll (an orphan is re-parented)
+        else:  # poll: an orphan is re-parented
             while os.getppid() == parent_pid:
                 time.sleep(0.5)
         os._exit(1)
